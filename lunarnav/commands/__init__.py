@@ -1,0 +1,1 @@
+"""Subcommands of the ``lunarnav`` command line (one module each)."""

@@ -1,0 +1,33 @@
+"""Small dense products by explicit loops (no BLAS): bit-reproducible across machines
+and thread counts, and fast for the 3x3 to 12x12 blocks of the models."""
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def mv(a, x):
+    """Matrix-vector product ``a @ x``."""
+    m, n = a.shape
+    out = np.zeros(m)
+    for i in range(m):
+        s = 0.0
+        for k in range(n):
+            s += a[i, k] * x[k]
+        out[i] = s
+    return out
+
+
+@njit(cache=True)
+def mm(a, b):
+    """Matrix-matrix product ``a @ b``."""
+    m, n = a.shape
+    p = b.shape[1]
+    out = np.zeros((m, p))
+    for i in range(m):
+        for j in range(p):
+            s = 0.0
+            for k in range(n):
+                s += a[i, k] * b[k, j]
+            out[i, j] = s
+    return out

@@ -1,0 +1,175 @@
+"""First-order Markov processes (paper eqs. 12-17; spec.md "Stochastic models").
+
+Every sensor and actuator parameter ``p`` and every environment state ``eps`` is a
+first-order Gauss-Markov process::
+
+    p' = -p / tau + w,    E[w(t) w(t')] = (2 sigma^2 / tau) delta(t - t')
+
+so that the steady-state variance is ``sigma^2`` (the extraction's ``sigma^2 / 2 tau``
+in eqs. 16-17 is a typo). ``tau = inf`` is a random constant (initial variance
+``sigma^2``, no process noise). Environment states are correlated by distance
+(eq. 13): ``tau = d / |v|``.
+
+The discretization over a step ``dt`` is exact::
+
+    p(t + dt) = phi p(t) + sqrt(qd) z,   phi = exp(-dt / tau),
+    qd = sigma^2 (1 - phi^2),            z ~ N(0, 1)
+
+and stays exact when ``tau`` is far smaller than ``dt`` (``phi -> 0``, ``qd -> sigma^2``:
+a fresh independent draw each step, as for the altimeter terrain state).
+
+Kernels work element-wise on 1-D float64 arrays (one element per process) and never
+raise; inputs outside their domain (negative ``sigma``, ``tau`` or ``dt``, NaN) give NaN.
+The truth simulator and the flight software both use these functions.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def markov_phi_q(sigma, tau, dt):
+    """Exact one-step transition and discrete noise variance (eqs. 12-17).
+
+    Parameters
+    ----------
+    sigma : (n,) steady-state standard deviations (state units)
+    tau : (n,) time constants (s); ``inf`` = random constant, ``0`` = white sequence
+    dt : float, step (s), ``>= 0``
+
+    Returns
+    -------
+    phi : (n,) ``exp(-dt / tau)`` (1 for ``tau = inf``, 0 for ``tau = 0`` and ``dt > 0``)
+    qd : (n,) ``sigma^2 (1 - phi^2)`` (state units squared), computed with ``expm1`` so that
+        it keeps full relative accuracy when ``dt << tau``.
+    """
+    n = sigma.shape[0]
+    phi = np.empty(n)
+    qd = np.empty(n)
+    for k in range(n):
+        s = sigma[k]
+        t = tau[k]
+        if not (s >= 0.0 and t >= 0.0 and dt >= 0.0):  # also catches NaN
+            phi[k] = np.nan
+            qd[k] = np.nan
+        elif dt == 0.0:
+            phi[k] = 1.0
+            qd[k] = 0.0
+        elif t == 0.0:
+            phi[k] = 0.0
+            qd[k] = s * s
+        else:
+            x = dt / t  # 0 for tau = inf, may overflow to inf for tiny tau (exp -> 0)
+            phi[k] = math.exp(-x)
+            qd[k] = -s * s * math.expm1(-2.0 * x)
+    return phi, qd
+
+
+@njit(cache=True)
+def distance_tau(d, speed):
+    """Time constant of a distance-correlated process, ``tau = d / |v|`` (eq. 13).
+
+    Parameters
+    ----------
+    d : (n,) correlation distances (m); ``inf`` gives ``tau = inf``
+    speed : float, speed ``|v|`` (m/s) along the path the correlation refers to
+        (the paper uses ``|v^i|``); its sign is ignored
+
+    Returns
+    -------
+    tau : (n,) time constants (s). A vehicle at rest (``speed == 0``) does not move
+        through the field, so ``tau = inf`` whatever ``d`` (also for ``d = 0``).
+        ``d < 0`` or NaN gives NaN.
+    """
+    n = d.shape[0]
+    tau = np.empty(n)
+    v = abs(speed)
+    for k in range(n):
+        dk = d[k]
+        if not (dk >= 0.0) or v != v:
+            tau[k] = np.nan
+        elif v == 0.0 or dk == np.inf:
+            tau[k] = np.inf
+        else:
+            tau[k] = dk / v
+    return tau
+
+
+@njit(cache=True)
+def markov_step(p, phi, qd, z):
+    """One exact step of first-order Markov processes: ``phi p + sqrt(qd) z``.
+
+    Parameters
+    ----------
+    p : (n,) states at ``t``
+    phi, qd : (n,) from :func:`markov_phi_q`
+    z : (n,) independent standard normal draws
+
+    Returns
+    -------
+    (n,) states at ``t + dt``.
+    """
+    n = p.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        out[k] = phi[k] * p[k] + math.sqrt(qd[k]) * z[k]
+    return out
+
+
+@njit(cache=True)
+def markov_psd(sigma, tau):
+    """Spectral density of the driving white noise, ``2 sigma^2 / tau`` (spec, eqs. 16-17).
+
+    Parameters
+    ----------
+    sigma : (n,) steady-state standard deviations
+    tau : (n,) time constants (s)
+
+    Returns
+    -------
+    (n,) densities (state units^2 / s): 0 for ``tau = inf``, ``inf`` for ``tau = 0``
+    (``sigma > 0``), NaN for negative inputs.
+    """
+    n = sigma.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        s = sigma[k]
+        t = tau[k]
+        if not (s >= 0.0 and t >= 0.0):
+            out[k] = np.nan
+        elif t == np.inf:
+            out[k] = 0.0
+        elif t == 0.0:
+            out[k] = np.inf if s > 0.0 else 0.0
+        else:
+            out[k] = 2.0 * s * s / t
+    return out
+
+
+@njit(cache=True)
+def markov_decay_rate(tau):
+    """Continuous dynamics coefficient ``d p' / d p = -1 / tau`` (1/s) of eq. 12.
+
+    Parameters
+    ----------
+    tau : (n,) time constants (s)
+
+    Returns
+    -------
+    (n,) rates (1/s): 0 for ``tau = inf``, ``-inf`` for ``tau = 0``, NaN for ``tau < 0``.
+    The continuous form is meant for finite, non-zero ``tau``; use the exact
+    discretization (:func:`markov_phi_q`) otherwise.
+    """
+    n = tau.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        t = tau[k]
+        if not (t >= 0.0):
+            out[k] = np.nan
+        elif t == 0.0:
+            out[k] = -np.inf
+        else:
+            out[k] = -1.0 / t
+    return out

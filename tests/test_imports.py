@@ -1,0 +1,57 @@
+"""The flight software never imports the truth simulator."""
+
+import ast
+import pathlib
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+FLIGHT = ROOT / "flight_sw"
+
+
+def _imported_modules(path):
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.extend(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative import inside flight_sw
+                names.append("flight_sw." + (node.module or ""))
+            else:
+                names.append(node.module or "")
+        elif isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(
+                node.func, "id", "")) in ("import_module", "__import__"):
+            names.extend(a.value for a in node.args if isinstance(a, ast.Constant)
+                         and isinstance(a.value, str))
+    return names
+
+
+def test_flight_sources_do_not_import_truth_sim():
+    files = sorted(FLIGHT.rglob("*.py"))
+    assert files, "no flight software sources found"
+    offenders = {}
+    for f in files:
+        bad = [m for m in _imported_modules(f) if m == "truth_sim" or m.startswith("truth_sim.")]
+        if bad:
+            offenders[str(f.relative_to(ROOT))] = bad
+    assert not offenders, f"flight software imports the truth simulator: {offenders}"
+
+
+def test_checker_sees_truth_imports(tmp_path):
+    # the AST check itself can fail
+    f = tmp_path / "m.py"
+    f.write_text("import numpy\nfrom truth_sim.dynamics import x\nimport truth_sim as t\n")
+    assert _imported_modules(f).count("truth_sim.dynamics") == 1
+    assert "truth_sim" in _imported_modules(f)
+
+
+def test_import_flight_sw_leaves_truth_sim_unloaded():
+    code = ("import sys, flight_sw, flight_sw.navigation, flight_sw.starcam, flight_sw.control\n"
+            "bad = sorted(m for m in sys.modules if m == 'truth_sim' or "
+            "m.startswith('truth_sim.'))\n"
+            "print(repr(bad))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", out.stdout

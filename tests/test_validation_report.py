@@ -1,0 +1,281 @@
+"""Tests of validation.compare (verdicts on synthetic data) and validation.report (files)."""
+
+import json
+import os
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from validation import compare, report
+from validation.compare import CHECKPOINTS, HEADLINE, build_comparison
+from validation.report import summary_json, write_report
+
+TIMES = np.arange(0.0, 601.0, 10.0)  # 61 output times, s
+CP = {"pdi": 150.0, "braking_end": 452.0, "landing": 600.0}
+HEAD = [n for names in HEADLINE.values() for n in names]
+INFO = ["truth_alt_dispersion"]
+
+
+def _sigmas():
+    """LinCov sigmas: smooth in time, m for positions and m/s for velocities."""
+    base = 40.0 + 30.0 * np.cos(TIMES / 200.0)
+    out = {}
+    for k, n in enumerate(HEAD + INFO):
+        scale = 0.05 if n.startswith("nav_vel") else 1.0
+        out[n] = base * scale * (1.0 + 0.15 * k)
+    return out
+
+
+def _case(N, seed, scale=None):
+    """Monte Carlo samples drawn from the LinCov sigmas; scale: {(name, t): factor}."""
+    rng = np.random.default_rng(seed)
+    lc = _sigmas()
+    mc = {n: rng.standard_normal((N, TIMES.size)) * s for n, s in lc.items()}
+    for (n, t), f in (scale or {}).items():
+        j = int(np.argmin(np.abs(TIMES - t)))
+        mc[n][:, j] *= f
+    return mc, lc
+
+
+@pytest.fixture(scope="module")
+def agree():
+    mc, lc = _case(1000, seed=2024)
+    pv = np.stack([mc[n] for n in HEAD], axis=2)
+    cov = np.stack([np.diag([lc[n][j] ** 2 for n in HEAD]) for j in range(TIMES.size)])
+    c = build_comparison(mc, lc, TIMES, CP, pv_errors=pv, pv_cov=cov)
+    return c, mc, lc
+
+
+# ----------------------------------------------------------------------- comparison
+def test_agree_at_1000_runs(agree):
+    # With 18 headline checkpoint items, a perfect match at N = 1000 is shown "agree" with
+    # probability ~0.89 (0.994 per item); otherwise the verdict would be "inconclusive".
+    c, mc, lc = agree
+    assert c.verdict == "agree", c.summary_lines()
+    assert c.runs == 1000 and c.min_runs == 167
+    assert len(c.table) == (len(HEAD) + len(INFO)) * TIMES.size
+    assert c.comparisons == len(HEAD) * TIMES.size
+    assert c.failures <= c.allowed_failures
+    assert c.failures == int(((~c.table["equal"]) & c.table["headline"]).sum())
+    assert set(c.table.loc[c.table["output"].isin(INFO), "group"]) == {"informative"}
+    assert not c.table.loc[c.table["output"].isin(INFO), "failed"].any()
+    assert (c.failing["kind"] == "checkpoint").sum() == 0
+    # checkpoints at the nearest output time
+    assert c.checkpoints["braking_end"].time == 450.0
+    assert c.checkpoints["braking_end"].time_requested == 452.0
+    for name in CHECKPOINTS:
+        s = c.checkpoints[name]
+        assert s.passed
+        assert set(s.group_ratios) == {"nav_position_ratio", "nav_velocity_ratio"}
+        for v in s.group_ratios.values():
+            assert v == pytest.approx(1.0, abs=0.05)
+    # RSS group ratio from the table
+    rows = c.table[(c.table["time"] == 450.0) & (c.table["group"] == "nav_position")]
+    rss = np.sqrt((rows["sigma_mc"] ** 2).sum() / (rows["sigma_lc"] ** 2).sum())
+    assert c.checkpoints["braking_end"].group_ratios["nav_position_ratio"] == pytest.approx(rss)
+    # phases
+    ph = c.series("nav_pos_altitude").set_index("time")["phase"]
+    assert ph[140.0] == "before_pdi" and ph[150.0] == "braking" and ph[460.0] == "final_descent"
+    # NEES of draws from the right covariance
+    assert len(c.nees) == TIMES.size
+    assert 0 <= c.nees_outside <= c.nees_allowed
+
+
+@pytest.mark.parametrize("name, checkpoint, factor", [
+    ("nav_vel_crosstrack", "braking_end", 1.2), ("nav_pos_downrange", "pdi", 0.8)])
+def test_disagree_when_one_checkpoint_is_off_by_20_percent(name, checkpoint, factor):
+    mc, lc = _case(1000, seed=2024, scale={(name, CP[checkpoint]): factor})
+    c = build_comparison(mc, lc, TIMES, CP)
+    assert c.verdict == "disagree"
+    assert c.checkpoints[checkpoint].status[name] == "outside"
+    assert not c.checkpoints[checkpoint].passed
+    assert any(name in r and checkpoint in r for r in c.reasons)
+    bad = c.failing[(c.failing["kind"] == "checkpoint")]
+    assert list(bad["output"]) == [name] and list(bad["where"]) == [checkpoint]
+    text = "\n".join(c.summary_lines())
+    ev = bad["evidence"].iloc[0]
+    assert ev in text
+    for word in (name, f"checkpoint {checkpoint}", "MC mean", "sigma_l", "excess kurtosis"):
+        assert word in ev
+    assert bad["ratio"].iloc[0] == pytest.approx(factor, rel=0.1)
+
+
+def test_inconclusive_below_minimum_runs():
+    mc, lc = _case(100, seed=7)
+    c = build_comparison(mc, lc, TIMES, CP)
+    assert c.verdict == "inconclusive"
+    assert any("167" in r and "N = 100" in r for r in c.reasons)
+    assert not c.table["decidable"].any()
+
+
+def test_undetermined_item_is_inconclusive_not_disagree():
+    # an 8 % mismatch at N = 500: neither shown within nor outside 10 %
+    mc, lc = _case(500, seed=3)
+    j = int(np.argmin(np.abs(TIMES - CP["landing"])))
+    e = mc["nav_pos_altitude"][:, j]
+    mc["nav_pos_altitude"][:, j] = (e - e.mean()) / e.std(ddof=1) * 1.08 * lc["nav_pos_altitude"][j]
+    c = build_comparison(mc, lc, TIMES, CP)
+    assert c.checkpoints["landing"].status["nav_pos_altitude"] == "undetermined"
+    assert c.verdict == "inconclusive", c.summary_lines()
+    row = c.failing[(c.failing["output"] == "nav_pos_altitude") & (c.failing["kind"] == "checkpoint")]
+    assert row["runs_needed"].iloc[0] > 500
+    assert "runs would decide" in row["evidence"].iloc[0]
+
+
+def test_too_many_equality_failures_is_disagree():
+    # a 6 % mismatch everywhere: inside 10 %, but far more equality failures than chance
+    mc, lc = _case(1000, seed=11)
+    mc = {n: a * (1.06 if n in HEAD else 1.0) for n, a in mc.items()}
+    c = build_comparison(mc, lc, TIMES, CP)
+    assert c.failures > c.allowed_failures
+    assert c.verdict == "disagree"
+    assert any("more than chance" in r for r in c.reasons)
+    eq = c.failing[c.failing["kind"] == "equality"]
+    assert eq["count"].sum() == c.failures
+    assert set(eq["where"]) <= set(compare.PHASES)
+
+
+def test_bonferroni_rule(agree):
+    _, mc, lc = agree
+    c = build_comparison(mc, lc, TIMES, CP, multiplicity="bonferroni")
+    assert c.allowed_failures == 0
+    assert c.failures == int((c.table["headline"] & (c.table["p_equal"] < 0.05 / c.comparisons)).sum())
+    assert c.failures == 0 and c.verdict == "agree"
+    with pytest.raises(ValueError, match="multiplicity"):
+        build_comparison(mc, lc, TIMES, CP, multiplicity="holm")
+
+
+def test_nees_with_wrong_covariance_flags_times():
+    mc, lc = _case(500, seed=5)
+    pv = np.stack([mc[n] for n in HEAD], axis=2)
+    cov = np.stack([1.5 * np.diag([lc[n][j] ** 2 for n in HEAD]) for j in range(TIMES.size)])
+    c = build_comparison(mc, lc, TIMES, CP, pv_errors=pv, pv_cov=cov)
+    assert c.nees_outside == TIMES.size
+    assert any("NEES" in n for n in c.notes)
+
+
+def test_comparison_input_errors():
+    mc, lc = _case(50, seed=1)
+    with pytest.raises(ValueError, match="only in lc"):
+        build_comparison({k: v for k, v in mc.items() if k != INFO[0]}, lc, TIMES, CP)
+    with pytest.raises(ValueError, match="headline outputs missing"):
+        build_comparison(mc, lc, TIMES, CP, headline={"nav_position": ("nav_pos_up",)})
+    bad = dict(mc, nav_pos_altitude=mc["nav_pos_altitude"][:, :-1])
+    with pytest.raises(ValueError, match=r"mc\['nav_pos_altitude'\] must have shape"):
+        build_comparison(bad, lc, TIMES, CP)
+    with pytest.raises(ValueError, match="lies outside"):
+        build_comparison(mc, lc, TIMES, dict(CP, landing=900.0))
+    with pytest.raises(ValueError, match="flight order"):
+        build_comparison(mc, lc, TIMES, dict(CP, pdi=500.0))
+    with pytest.raises(ValueError, match="missing"):
+        build_comparison(mc, lc, TIMES, {"pdi": 1.0, "landing": 2.0})
+    with pytest.raises(ValueError, match="give both"):
+        build_comparison(mc, lc, TIMES, CP, pv_errors=np.zeros((50, TIMES.size, 6)))
+    with pytest.raises(ValueError, match="strictly increasing"):
+        build_comparison(mc, lc, TIMES[::-1], CP)
+
+
+# --------------------------------------------------------------------------- report
+PROV = {"root_seed": 918273, "scenario": "high", "scenario_hash": "sha256:5f3a9c1e77",
+        "code_version": "0.1.0+gdeadbeef"}
+
+
+@pytest.fixture(scope="module")
+def written(agree, tmp_path_factory):
+    c, mc, _ = agree
+    out = tmp_path_factory.mktemp("report")
+    paths = write_report(c, out, PROV, mc_runs_for_plots={n: mc[n] for n in HEAD})
+    return c, out, paths
+
+
+def test_report_writes_all_files(written):
+    c, out, paths = written
+    names = {p.name for p in out.iterdir()}
+    expected = {"report.md", "report.html", "comparisons.csv", "summary.json", "sigma_ratio.png",
+                "nees.png"} | {f"errors_{n}.png" for n in HEAD}
+    assert names == expected  # and no temporary files left behind
+    assert set(paths) == expected
+    for n in names:
+        if n.endswith(".png"):
+            assert (out / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_html_is_self_contained(written):
+    c, out, _ = written
+    h = (out / "report.html").read_text()
+    assert 'src="http' not in h and "href=" not in h and "<script" not in h.lower()
+    assert "<link" not in h.lower() and "url(" not in h
+    srcs = re.findall(r'<img[^>]*\ssrc="([^"]*)"', h)
+    assert len(srcs) == len(HEAD) + 2
+    assert all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert len(re.findall(r"<img", h)) == len(srcs)
+
+
+def test_csv_has_one_row_per_output_and_time(written):
+    c, out, _ = written
+    d = pd.read_csv(out / "comparisons.csv")
+    assert len(d) == (len(HEAD) + len(INFO)) * TIMES.size
+    assert not d.duplicated(["output", "time"]).any()
+    assert {"output", "time", "sigma_mc", "sigma_mc_lo", "sigma_mc_hi", "sigma_lc", "ratio",
+            "equal", "equivalent", "mean_ok", "gamma2", "headline"} <= set(d.columns)
+    np.testing.assert_allclose(d["ratio"], c.table["ratio"], rtol=1e-12)
+
+
+def test_provenance_in_both_reports(written):
+    c, out, _ = written
+    for f in ("report.md", "report.html"):
+        text = (out / f).read_text()
+        for v in ("918273", "sha256:5f3a9c1e77", "0.1.0+gdeadbeef", "numpy=", "date"):
+            assert v in text, (f, v)
+        assert "1000" in text and c.verdict.upper() in text
+    s = json.loads((out / "summary.json").read_text())
+    assert s["provenance"]["root_seed"] == 918273 and s["provenance"]["runs"] == 1000
+
+
+def test_summary_json(agree):
+    c, _, _ = agree
+    s = summary_json(c)
+    json.dumps(s)  # plain Python types
+    assert {"verdict", "runs", "failures", "allowed_failures", "checkpoints"} <= set(s)
+    assert s["verdict"] == "agree" and s["runs"] == 1000
+    assert s["failures"] == c.failures and s["allowed_failures"] == c.allowed_failures
+    assert set(s["checkpoints"]) == set(CHECKPOINTS)
+    for cp in s["checkpoints"].values():
+        assert {"nav_position_ratio", "nav_velocity_ratio"} <= set(cp)
+        assert set(cp["items"]) == set(HEAD)
+
+
+def test_report_failing_items_are_named(tmp_path):
+    mc, lc = _case(1000, seed=2024, scale={("nav_pos_altitude", CP["landing"]): 1.2})
+    c = build_comparison(mc, lc, TIMES, CP)
+    write_report(c, tmp_path, PROV)  # no per-run data: envelopes only
+    md = (tmp_path / "report.md").read_text()
+    assert "DISAGREE" in md and "nav_pos_altitude at checkpoint landing" in md
+
+
+def test_writes_are_atomic(tmp_path, agree, monkeypatch):
+    c, _, _ = agree
+    (tmp_path / "report.md").write_text("previous report")
+
+    def fail(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(report.os, "replace", fail)
+    with pytest.raises(OSError, match="disk full"):
+        write_report(c, tmp_path, PROV)
+    assert [p.name for p in tmp_path.iterdir()] == ["report.md"]
+    assert (tmp_path / "report.md").read_text() == "previous report"
+
+
+def test_report_input_errors(tmp_path, agree):
+    c, mc, _ = agree
+    with pytest.raises(ValueError, match="provenance says 10 runs"):
+        write_report(c, tmp_path, dict(PROV, runs=10))
+    with pytest.raises(ValueError, match="unknown output"):
+        write_report(c, tmp_path, PROV, mc_runs_for_plots={"nope": mc[HEAD[0]]})
+    with pytest.raises(ValueError, match="must have shape"):
+        write_report(c, tmp_path, PROV, mc_runs_for_plots={HEAD[0]: mc[HEAD[0]][:, :3]})
+    assert not any(p.suffix == ".tmp" for p in tmp_path.iterdir())
+    assert os.listdir(tmp_path) == []

@@ -1,0 +1,32 @@
+"""Monte Carlo versus LinCov validation: statistics, comparison, reports.
+
+The core takes plain arrays, independent of the engines that produce them:
+
+* :mod:`validation.statistics` -- sigma-ratio equality and equivalence tests, NEES,
+  multiple-comparison allowance, campaign sizing, power of the tests;
+* :mod:`validation.compare` -- :func:`build_comparison` turns Monte Carlo samples and
+  LinCov sigmas into a :class:`Comparison` with a verdict (agree / disagree /
+  inconclusive);
+* :mod:`validation.report` -- :func:`write_report` (Markdown, self-contained HTML, CSV,
+  PNG plots) and :func:`summary_json`.
+
+See ``docs/validation.md`` for what each test means and how to read a report.
+"""
+
+from validation.compare import (CHECKPOINTS, HEADLINE, PHASES, CheckpointSummary,
+                                Comparison, build_comparison)
+from validation.report import summary_json, write_report
+from validation.statistics import (NeesResult, SigmaRatioResult, allowed_failures,
+                                   bonferroni_alpha, equality_band, equivalence_band,
+                                   mean_limit, min_runs_for_equivalence, nees, nees_series,
+                                   power_of_equality, power_of_equivalence, runs_for_success,
+                                   runs_to_resolve, sigma_ratio_table, sigma_ratio_test)
+
+__all__ = [
+    "CHECKPOINTS", "HEADLINE", "PHASES", "CheckpointSummary", "Comparison", "build_comparison",
+    "summary_json", "write_report",
+    "NeesResult", "SigmaRatioResult", "allowed_failures", "bonferroni_alpha", "equality_band",
+    "equivalence_band", "mean_limit", "min_runs_for_equivalence", "nees", "nees_series",
+    "power_of_equality", "power_of_equivalence", "runs_for_success", "runs_to_resolve",
+    "sigma_ratio_table", "sigma_ratio_test",
+]

@@ -1,0 +1,474 @@
+"""Monte Carlo versus LinCov comparison on plain arrays.
+
+:func:`build_comparison` takes Monte Carlo samples and LinCov sigmas of named scalar
+outputs at common output times and returns a :class:`Comparison`: the per-(output, time)
+sigma-ratio table, the NEES series, checkpoint summaries, the failing items with their
+evidence, and a verdict. It knows nothing of the engines that produced the arrays.
+
+Headline versus informative outputs
+-----------------------------------
+The **headline** outputs decide the verdict: the navigation error (estimate minus truth)
+in position and velocity along each LVLH axis (downrange, cross-track, altitude), named
+as in :data:`HEADLINE`. Every other output handed in is **informative**: it appears in the
+table, the CSV and the plots, but does not enter the verdict.
+
+Verdict
+-------
+* ``disagree`` -- some headline item at a checkpoint is demonstrably outside +-tol (the
+  one-sided ``1 - alpha`` bound on its true sigma ratio lies beyond ``1 +- tol``), or the
+  headline equality tests over all output times fail more often than the multiple-
+  comparison allowance.
+* ``agree`` -- every headline item at every checkpoint passes the equivalence test
+  (within +-tol shown) and the failures stay within the allowance.
+* ``inconclusive`` -- otherwise: either the run count is below the minimum at which
+  agreement within +-tol can be shown at all, or some checkpoint items are neither shown
+  within nor shown outside +-tol (more runs would decide; the failing items say how many).
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from validation import statistics as st
+
+__all__ = ["HEADLINE", "CHECKPOINTS", "PHASES", "CheckpointSummary", "Comparison",
+           "build_comparison"]
+
+#: headline groups -> output names (navigation error, LVLH axes; m and m/s)
+HEADLINE = {
+    "nav_position": ("nav_pos_downrange", "nav_pos_crosstrack", "nav_pos_altitude"),
+    "nav_velocity": ("nav_vel_downrange", "nav_vel_crosstrack", "nav_vel_altitude"),
+}
+
+#: checkpoint names, in flight order
+CHECKPOINTS = ("pdi", "braking_end", "landing")
+
+#: phase labels: before PDI, PDI to the end of braking, end of braking to landing
+PHASES = ("before_pdi", "braking", "final_descent")
+
+_MULTIPLICITY = ("binomial", "bonferroni")
+
+
+@dataclass(frozen=True)
+class CheckpointSummary:
+    """Headline comparison at one checkpoint.
+
+    Attributes
+    ----------
+    name : str
+        Checkpoint name (``pdi``, ``braking_end``, ``landing``).
+    time_requested, time : float
+        Checkpoint time asked for and the nearest output time used, s.
+    index : int
+        Index of ``time`` in the output times.
+    group_ratios : dict
+        ``"<group>_ratio"`` -> RSS sigma ratio of the group, ``sqrt(sum s^2) /
+        sqrt(sum sigma_l^2)`` over its LVLH axes (e.g. ``nav_position_ratio``).
+    ratios, intervals, status : dict
+        Per headline output: sigma ratio, its ``1 - alpha`` interval, and
+        ``"equivalent"``, ``"outside"`` or ``"undetermined"``.
+    passed : bool
+        Every headline output equivalent at this checkpoint.
+    """
+
+    name: str
+    time_requested: float
+    time: float
+    index: int
+    group_ratios: dict
+    ratios: dict
+    intervals: dict
+    status: dict
+    passed: bool
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Monte Carlo versus LinCov comparison (see the module docstring for the verdict).
+
+    Attributes
+    ----------
+    table : pandas.DataFrame
+        One row per (output, time): the columns of
+        :data:`validation.statistics.TABLE_COLUMNS` plus ``group`` (headline group or
+        ``"informative"``), ``headline``, ``phase``, ``checkpoint`` (name or ``""``) and
+        ``failed`` (counted as a failure under the multiplicity rule; headline rows only).
+    nees : pandas.DataFrame or None
+        ``time, nees, lo, hi, inside`` when position-velocity errors were given.
+    checkpoints : dict
+        Checkpoint name -> :class:`CheckpointSummary`.
+    failing : pandas.DataFrame
+        Failing headline items with their evidence (one row per checkpoint item not shown
+        equivalent, and one per (output, phase) with equality failures).
+    verdict : str
+        ``"agree"``, ``"disagree"`` or ``"inconclusive"``.
+    reasons : tuple of str
+        Why the verdict is what it is.
+    notes : tuple of str
+        Informative findings that do not enter the verdict (mean bias, NEES, kurtosis).
+    runs, comparisons, failures, allowed_failures, min_runs : int
+        Monte Carlo runs N, headline comparisons M (outputs x times), failed headline
+        comparisons, the allowance, and the run count needed to show agreement at all.
+    nees_outside, nees_allowed : int
+        Times with the NEES outside its band and the binomial allowance (-1 without NEES).
+    times : ndarray, shape (T,)
+        Output times, s.
+    headline : dict
+        Headline groups -> output names used.
+    settings : dict
+        alpha, tol, about_zero, multiplicity, failure_quantile, kurtosis_threshold,
+        bootstrap.
+    """
+
+    table: pd.DataFrame
+    nees: object
+    checkpoints: dict
+    failing: pd.DataFrame
+    verdict: str
+    reasons: tuple
+    notes: tuple
+    runs: int
+    comparisons: int
+    failures: int
+    allowed_failures: int
+    min_runs: int
+    nees_outside: int
+    nees_allowed: int
+    times: np.ndarray = field(repr=False)
+    headline: dict = field(repr=False)
+    settings: dict = field(repr=False)
+
+    @property
+    def headline_outputs(self):
+        """Headline output names, group by group."""
+        return tuple(n for names in self.headline.values() for n in names)
+
+    @property
+    def outputs(self):
+        """All compared output names, in table order."""
+        return tuple(pd.unique(self.table["output"]))
+
+    def series(self, output):
+        """Rows of ``table`` for one output, in time order."""
+        rows = self.table[self.table["output"] == output]
+        if rows.empty:
+            raise KeyError(f"no output named {output!r}; outputs are {self.outputs}")
+        return rows
+
+    def failing_groups(self):
+        """Failing headline items as ``(title, [evidence, ...])``, checkpoint items first."""
+        out = []
+        cp = self.failing[self.failing["kind"] == "checkpoint"]
+        if len(cp):
+            out.append((f"headline checkpoint items not shown within "
+                        f"+-{100 * self.settings['tol']:.0f} %", list(cp["evidence"])))
+        eq = self.failing[self.failing["kind"] == "equality"]
+        if len(eq):
+            verdict = ("more than" if self.failures > self.allowed_failures else "within")
+            out.append((f"headline equality failures over time ({self.failures} of "
+                        f"{self.comparisons}, {verdict} the allowance of "
+                        f"{self.allowed_failures})", list(eq["evidence"])))
+        return out
+
+    def summary_lines(self):
+        """Plain-text summary: verdict, reasons, failing items, notes."""
+        lines = [f"verdict: {self.verdict.upper()} (N = {self.runs} runs, "
+                 f"tolerance +-{100 * self.settings['tol']:.0f} %)"]
+        lines += [f"- {r}" for r in self.reasons]
+        for title, items in self.failing_groups():
+            lines.append(title + ":")
+            lines += [f"- {e}" for e in items]
+        if self.notes:
+            lines.append("notes:")
+            lines += [f"- {n}" for n in self.notes]
+        return lines
+
+
+# --------------------------------------------------------------------------- helpers
+def _check_times(times):
+    times = np.asarray(times, dtype=float)
+    if times.ndim != 1 or times.size < 1:
+        raise ValueError(f"times must be a non-empty 1-D array of output times, got shape {times.shape}")
+    if not np.all(np.isfinite(times)):
+        raise ValueError("times must be finite")
+    if times.size > 1 and not np.all(np.diff(times) > 0):
+        raise ValueError("times must be strictly increasing")
+    return times
+
+
+def _checkpoint_indices(checkpoints, times):
+    """Checkpoint name -> (requested time, index of the nearest output time)."""
+    if not isinstance(checkpoints, dict):
+        raise ValueError("checkpoints must be a dict name -> time in s")
+    missing = [c for c in CHECKPOINTS if c not in checkpoints]
+    extra = [c for c in checkpoints if c not in CHECKPOINTS]
+    if missing or extra:
+        raise ValueError(f"checkpoints must name exactly {CHECKPOINTS}; "
+                         f"missing {missing}, unknown {extra}")
+    half_step = 0.5 * float(np.median(np.diff(times))) if times.size > 1 else 0.0
+    out = {}
+    for name in CHECKPOINTS:
+        t = float(checkpoints[name])
+        if not np.isfinite(t):
+            raise ValueError(f"checkpoint {name!r} time must be finite, got {t}")
+        if t < times[0] - half_step or t > times[-1] + half_step:
+            raise ValueError(f"checkpoint {name!r} at {t} s lies outside the output times "
+                             f"[{times[0]}, {times[-1]}] s")
+        out[name] = (t, int(np.argmin(np.abs(times - t))))
+    order = [out[c][0] for c in CHECKPOINTS]
+    if not all(a < b for a, b in zip(order, order[1:])):
+        raise ValueError(f"checkpoints must be in flight order {CHECKPOINTS}: got {order} s")
+    return out
+
+
+def _phase(times, cp):
+    t_pdi, t_be = cp["pdi"][0], cp["braking_end"][0]
+    return np.where(times < t_pdi, PHASES[0], np.where(times < t_be, PHASES[1], PHASES[2]))
+
+
+def _fmt_interval(lo, hi):
+    return f"[{lo:.3f}, {hi:.3f}]"
+
+
+def _evidence(row, where, tol):
+    """One-line evidence for a failing headline row."""
+    bias = (f"MC mean {row.mean_over_sigma:+.3f} sigma_l "
+            f"({'within' if row.mean_ok else 'beyond'} +-{row.mean_limit:.3f})")
+    g2 = "n/a" if not np.isfinite(row.gamma2) else f"{row.gamma2:.2f}"
+    return (f"{row.output} at {where} (t = {row.time:g} s): ratio {row.ratio:.3f} "
+            f"{_fmt_interval(row.ratio_lo, row.ratio_hi)}, equivalence band "
+            f"{_fmt_interval(row.equiv_lo, row.equiv_hi)} for +-{100 * tol:.0f} %; {bias}; "
+            f"excess kurtosis {g2} ({row.method})")
+
+
+# ---------------------------------------------------------------------------- builder
+def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
+                     headline=None, alpha=0.05, tol=0.10, about_zero=False,
+                     multiplicity="binomial", failure_quantile=0.99,
+                     kurtosis_threshold=1.0, bootstrap=0, rng=None):
+    """Compare Monte Carlo samples with LinCov sigmas and reach a verdict.
+
+    Parameters
+    ----------
+    mc : dict of str -> array_like, shape (N, T)
+        Monte Carlo samples of each output over N runs at T output times (SI).
+    lc : dict of str -> array_like, shape (T,)
+        LinCov standard deviations of the same outputs (same names, same units).
+    times : array_like, shape (T,)
+        Output times, s, strictly increasing.
+    checkpoints : dict
+        ``{"pdi": t, "braking_end": t, "landing": t}`` in s; the nearest output time is used.
+    pv_errors : array_like, shape (N, T, n), optional
+        Position-velocity navigation errors for the NEES (e.g. n = 6, m and m/s).
+    pv_cov : array_like, shape (T, n, n), optional
+        LinCov covariances of the same errors.
+    headline : dict, optional
+        Headline groups -> output names; default :data:`HEADLINE`.
+    alpha, tol, about_zero, kurtosis_threshold, bootstrap, rng
+        See :func:`validation.statistics.sigma_ratio_test`.
+    multiplicity : {"binomial", "bonferroni"}
+        ``binomial``: headline equality failures at level alpha must not exceed the
+        binomial ``failure_quantile`` of Binomial(M, alpha) (assumes independent tests).
+        ``bonferroni``: none may fail at level alpha / M (valid under any correlation
+        between times, more conservative).
+    failure_quantile : float
+        Quantile for the binomial allowance (0.99).
+
+    Returns
+    -------
+    Comparison
+    """
+    headline = dict(HEADLINE if headline is None else headline)
+    if multiplicity not in _MULTIPLICITY:
+        raise ValueError(f"multiplicity must be one of {_MULTIPLICITY}, got {multiplicity!r}")
+    times = _check_times(times)
+    T = times.size
+    if not isinstance(mc, dict) or not isinstance(lc, dict) or not mc:
+        raise ValueError("mc and lc must be non-empty dicts output name -> array")
+    if set(mc) != set(lc):
+        raise ValueError(f"mc and lc must name the same outputs; only in mc: "
+                         f"{sorted(set(mc) - set(lc))}, only in lc: {sorted(set(lc) - set(mc))}")
+    head_names = [n for names in headline.values() for n in names]
+    if not head_names or len(set(head_names)) != len(head_names):
+        raise ValueError("headline must name at least one output, each once")
+    missing = [n for n in head_names if n not in mc]
+    if missing:
+        raise ValueError(f"headline outputs missing from the Monte Carlo data: {missing}")
+    names = head_names + [n for n in mc if n not in head_names]
+    arrays = []
+    for n in names:
+        a = np.asarray(mc[n], dtype=float)
+        if a.ndim != 2 or a.shape[1] != T:
+            raise ValueError(f"mc[{n!r}] must have shape (N, T) with T = {T}, got {a.shape}")
+        arrays.append(a)
+    N = arrays[0].shape[0]
+    for n, a in zip(names, arrays):
+        if a.shape[0] != N:
+            raise ValueError(f"mc[{n!r}] has {a.shape[0]} runs, {names[0]!r} has {N}")
+    sig = []
+    for n in names:
+        s = np.asarray(lc[n], dtype=float)
+        if s.shape != (T,):
+            raise ValueError(f"lc[{n!r}] must have shape (T,) = {(T,)}, got {s.shape}")
+        sig.append(s)
+    cp = _checkpoint_indices(checkpoints, times)
+
+    table = st.sigma_ratio_table(np.stack(arrays, axis=2), np.stack(sig, axis=1), names, times,
+                                 about_zero=about_zero, alpha=alpha, tol=tol,
+                                 kurtosis_threshold=kurtosis_threshold, bootstrap=bootstrap,
+                                 rng=rng)
+    group_of = {n: g for g, ns in headline.items() for n in ns}
+    table.insert(1, "group", [group_of.get(n, "informative") for n in table["output"]])
+    table.insert(2, "headline", table["group"] != "informative")
+    phase = np.tile(_phase(times, cp), len(names))
+    cp_label = np.full(T, "", dtype=object)
+    for name in CHECKPOINTS:
+        cp_label[cp[name][1]] = name if not cp_label[cp[name][1]] else cp_label[cp[name][1]] + "+" + name
+    table.insert(4, "phase", phase)
+    table.insert(5, "checkpoint", np.tile(cp_label, len(names)))
+
+    head = table["headline"].to_numpy()
+    M = int(np.count_nonzero(head))
+    if multiplicity == "binomial":
+        failed = head & ~table["equal"].to_numpy()
+        allowance = st.allowed_failures(M, alpha, failure_quantile)
+    else:
+        failed = head & (table["p_equal"].to_numpy() < st.bonferroni_alpha(alpha, M))
+        allowance = 0
+    table["failed"] = failed
+    n_failed = int(np.count_nonzero(failed))
+    min_runs = st.min_runs_for_equivalence(alpha, tol, about_zero)
+
+    # checkpoint summaries
+    summaries = {}
+    fail_rows = []
+    for name in CHECKPOINTS:
+        t_req, j = cp[name]
+        rows = table[head & (table["time"] == times[j])]
+        rows = rows.set_index("output", drop=False).loc[head_names]
+        status = {}
+        for out, r in rows.iterrows():
+            status[out] = ("equivalent" if r.equivalent else "outside" if r.outside
+                           else "undetermined")
+        group_ratios = {}
+        for g, ns in headline.items():
+            rr = rows.loc[list(ns)]
+            group_ratios[f"{g}_ratio"] = float(np.sqrt(np.sum(rr.sigma_mc**2) / np.sum(rr.sigma_lc**2)))
+        summaries[name] = CheckpointSummary(
+            name=name, time_requested=t_req, time=float(times[j]), index=j,
+            group_ratios=group_ratios,
+            ratios={o: float(r.ratio) for o, r in rows.iterrows()},
+            intervals={o: (float(r.ratio_lo), float(r.ratio_hi)) for o, r in rows.iterrows()},
+            status=status, passed=all(v == "equivalent" for v in status.values()))
+        for out, r in rows.iterrows():
+            if status[out] != "equivalent":
+                need = None
+                ev = _evidence(r, f"checkpoint {name}", tol)
+                if status[out] == "outside":
+                    ev += f"; outside +-{100 * tol:.0f} %"
+                else:
+                    need = st.runs_to_resolve(r.ratio, alpha, tol, about_zero)
+                    ev += "; neither within nor outside +-{:.0f} %{}".format(
+                        100 * tol, "" if need is None else f" (about {need} runs would decide)")
+                fail_rows.append(dict(kind="checkpoint", output=out, group=r.group, where=name,
+                                      time=float(r.time), status=status[out], count=1,
+                                      ratio=float(r.ratio), ratio_lo=float(r.ratio_lo),
+                                      ratio_hi=float(r.ratio_hi),
+                                      mean_over_sigma=float(r.mean_over_sigma),
+                                      mean_ok=bool(r.mean_ok), gamma2=float(r.gamma2),
+                                      runs_needed=need, evidence=ev))
+    # equality failures over all times, grouped by (output, phase)
+    ft = table[failed]
+    for (out, ph), grp in ft.groupby(["output", "phase"], sort=False):
+        worst = grp.iloc[int(np.argmax(np.abs(np.log(grp["ratio"].to_numpy()))))]
+        ev = _evidence(worst, f"phase {ph}", tol).replace(
+            f" at phase {ph} (t = ", f": {len(grp)} equality failure(s) in phase {ph}, worst (t = ", 1)
+        fail_rows.append(dict(kind="equality", output=out, group=worst.group, where=ph,
+                              time=float(worst.time), status="unequal", count=int(len(grp)),
+                              ratio=float(worst.ratio), ratio_lo=float(worst.ratio_lo),
+                              ratio_hi=float(worst.ratio_hi),
+                              mean_over_sigma=float(worst.mean_over_sigma),
+                              mean_ok=bool(worst.mean_ok), gamma2=float(worst.gamma2),
+                              runs_needed=None, evidence=ev))
+    failing = pd.DataFrame(fail_rows, columns=[
+        "kind", "output", "group", "where", "time", "status", "count", "ratio", "ratio_lo",
+        "ratio_hi", "mean_over_sigma", "mean_ok", "gamma2", "runs_needed", "evidence"])
+
+    # NEES
+    nees_df, nees_out, nees_allow = None, -1, -1
+    if (pv_errors is None) != (pv_cov is None):
+        raise ValueError("pv_errors and pv_cov go together: give both or neither")
+    if pv_errors is not None:
+        pv = np.asarray(pv_errors, dtype=float)
+        if pv.ndim != 3 or pv.shape[:2] != (N, T):
+            raise ValueError(f"pv_errors must have shape (N, T, n) = ({N}, {T}, n), got {pv.shape}")
+        nees_df = st.nees_series(pv, pv_cov, times, alpha)
+        nees_out = int(np.count_nonzero(~nees_df["inside"].to_numpy()))
+        nees_allow = st.allowed_failures(T, alpha, failure_quantile)
+
+    # verdict
+    outside = [s for c in summaries.values() for o, s in c.status.items() if s == "outside"]
+    undetermined = [(c.name, o) for c in summaries.values() for o, s in c.status.items()
+                    if s == "undetermined"]
+    too_many = n_failed > allowance
+    rule = (f"binomial {100 * failure_quantile:g} % allowance" if multiplicity == "binomial"
+            else f"Bonferroni, level {alpha:g}/{M}")
+    count_text = f"{n_failed} of {M} headline equality tests failed (allowed {allowance}, {rule})"
+    reasons = []
+    if outside or too_many:
+        verdict = "disagree"
+        if outside:
+            items = [f"{o} at {c.name}" for c in summaries.values()
+                     for o, s in c.status.items() if s == "outside"]
+            reasons.append(f"{len(items)} headline checkpoint item(s) demonstrably outside "
+                           f"+-{100 * tol:.0f} %: " + ", ".join(items))
+        if too_many:
+            reasons.append(count_text + ": more than chance explains")
+        else:
+            reasons.append(count_text)
+    elif N < min_runs:
+        verdict = "inconclusive"
+        reasons.append(f"N = {N} runs cannot demonstrate agreement within +-{100 * tol:.0f} % "
+                       f"at level {alpha:g}: at least {min_runs} runs are needed")
+        reasons.append(count_text)
+    elif undetermined:
+        verdict = "inconclusive"
+        reasons.append(f"{len(undetermined)} headline checkpoint item(s) neither shown within nor "
+                       f"outside +-{100 * tol:.0f} %: "
+                       + ", ".join(f"{o} at {c}" for c, o in undetermined))
+        reasons.append(count_text)
+    else:
+        verdict = "agree"
+        reasons.append(f"all {sum(len(c.status) for c in summaries.values())} headline checkpoint "
+                       f"items shown within +-{100 * tol:.0f} % (two one-sided tests at "
+                       f"{alpha:g})")
+        reasons.append(count_text)
+
+    notes = []
+    hb = table[head & ~table["mean_ok"].to_numpy()]
+    if len(hb):
+        notes.append(f"mean check failed at {len(hb)} of {M} headline comparisons "
+                     f"(expected about {alpha * M:.0f} by chance); worst |mean| = "
+                     f"{np.max(np.abs(hb['mean_over_sigma'])):.3f} sigma_l")
+    heavy = table[table["method"] != "chi2"]
+    if len(heavy):
+        notes.append(f"{len(heavy)} comparisons with excess kurtosis > {kurtosis_threshold:g} used "
+                     f"widened bands ({', '.join(sorted(set(heavy['method'])))}); outputs: "
+                     + ", ".join(pd.unique(heavy["output"])))
+    if nees_df is not None:
+        notes.append(f"NEES outside its {100 * (1 - alpha):g} % band at {nees_out} of {T} times "
+                     f"(binomial allowance {nees_allow}); informative, not part of the verdict")
+    info = table[~head & ~table["equal"].to_numpy()]
+    if len(info):
+        notes.append(f"informative outputs: {len(info)} of {int(np.count_nonzero(~head))} "
+                     "equality tests failed (not part of the verdict)")
+
+    return Comparison(
+        table=table, nees=nees_df, checkpoints=summaries, failing=failing, verdict=verdict,
+        reasons=tuple(reasons), notes=tuple(notes), runs=int(N), comparisons=M,
+        failures=n_failed, allowed_failures=int(allowance), min_runs=int(min_runs),
+        nees_outside=nees_out, nees_allowed=nees_allow, times=times, headline=headline,
+        settings=dict(alpha=float(alpha), tol=float(tol), about_zero=bool(about_zero),
+                      multiplicity=multiplicity, failure_quantile=float(failure_quantile),
+                      kurtosis_threshold=float(kurtosis_threshold), bootstrap=int(bootstrap)))
