@@ -11,26 +11,8 @@ gains times the identity in the usual case); units: ``K_r`` 1/s^2, ``K_v`` 1/s,
 import numpy as np
 from numba import njit
 
+from lunarnav.linalg import mm as _mm, mv as _mv
 from lunarnav.rotations import quat_conj, quat_mul, quat_to_dcm, skew
-
-
-@njit(cache=True)
-def _mv(a, x):
-    out = np.zeros(a.shape[0])
-    for i in range(a.shape[0]):
-        for k in range(a.shape[1]):
-            out[i] += a[i, k] * x[k]
-    return out
-
-
-@njit(cache=True)
-def _mm(a, b):
-    out = np.zeros((a.shape[0], b.shape[1]))
-    for i in range(a.shape[0]):
-        for j in range(b.shape[1]):
-            for k in range(a.shape[1]):
-                out[i, j] += a[i, k] * b[k, j]
-    return out
 
 
 @njit(cache=True)

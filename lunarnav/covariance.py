@@ -88,6 +88,41 @@ def phi_gamma(f, dt):
 
 
 @njit(cache=True)
+def process_noise(f_dd, s_dd, dt):
+    """``Q = int_0^dt expm(F u) S expm(F u)^T du`` for constant ``F`` (Van Loan's integral).
+
+    Series on ``dt / 2^k`` then ``k`` doublings ``Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T``.
+    Linear in ``S``: the noise of independent sources can be discretized one by one.
+    """
+    nd = f_dd.shape[0]
+    f = np.ascontiguousarray(f_dd)
+    ft = np.ascontiguousarray(f_dd.T)
+    norm = _inf_norm(f) * dt
+    k = 0
+    while norm > 0.25:
+        norm *= 0.5
+        k += 1
+    h = dt * 0.5 ** k
+    m = np.ascontiguousarray(s_dd).copy()
+    q = m * h
+    c = h
+    for n in range(1, 13):
+        m = f @ m + m @ ft
+        c *= h / (n + 1)
+        q += c * m
+    ph = np.eye(nd)
+    term = np.eye(nd)
+    a = f * h
+    for n in range(1, 13):
+        term = (term @ a) / n
+        ph += term
+    for _ in range(k):
+        q = q + ph @ q @ ph.T
+        ph = ph @ ph
+    return 0.5 * (q + q.T)
+
+
+@njit(cache=True)
 def discretize(f_dd, f_dp, lam, s_dd, dt):
     """Discrete transition and process noise of the ``[dynamic | Markov]`` model.
 
@@ -114,33 +149,9 @@ def discretize(f_dd, f_dp, lam, s_dd, dt):
     nd = f_dd.shape[0]
     npar = f_dp.shape[1]
     f = np.ascontiguousarray(f_dd)
-    ft = np.ascontiguousarray(f_dd.T)
     fdp = np.ascontiguousarray(f_dp)
     phi, gam = phi_gamma(f, dt)
-    # process noise: series on dt/2^k, then doubling
-    norm = _inf_norm(f) * dt
-    k = 0
-    while norm > 0.25:
-        norm *= 0.5
-        k += 1
-    h = dt * 0.5 ** k
-    m = np.ascontiguousarray(s_dd).copy()
-    q = m * h
-    c = h
-    for n in range(1, 13):
-        m = f @ m + m @ ft
-        c *= h / (n + 1)
-        q += c * m
-    ph = np.eye(nd)
-    term = np.eye(nd)
-    a = f * h
-    for n in range(1, 13):
-        term = (term @ a) / n
-        ph += term
-    for _ in range(k):
-        q = q + ph @ q @ ph.T
-        ph = ph @ ph
-    q_dd = 0.5 * (q + q.T)
+    q_dd = process_noise(f, s_dd, dt)
     # coupling block, exact per distinct decay rate
     phi_dp = np.zeros((nd, npar))
     seen = np.zeros(8)

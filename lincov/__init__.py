@@ -1,0 +1,12 @@
+"""LinCov: linear covariance analysis of the closed loop along the nominal.
+
+Public API::
+
+    from lincov import run_lincov, SOURCES, GROUPS
+    res = run_lincov(load_scenario("high"), budget=True)
+    res.event_values("nav_error", "r")      # 3-sigma RSS at PDI / end of braking / landing
+"""
+
+from lincov.engine import GROUPS, SOURCES, LinCovResult, run_lincov
+
+__all__ = ["run_lincov", "LinCovResult", "SOURCES", "GROUPS"]

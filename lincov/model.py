@@ -1,0 +1,490 @@
+"""The linearized closed loop of truth and flight software along the nominal.
+
+LinCov (Geller 2006 framework; spec.md "The LinCov engine") propagates the covariance of
+the augmented state ``[dx (84 truth dispersions); dx_hat (81 navigation dispersions)]``.
+Every matrix here is assembled from the analytic partials that sit beside the models
+the Monte Carlo runs (``truth_sim``, ``flight_sw``, ``lunarnav.models``), evaluated on
+the nominal, where all error parameters are zero and navigation equals truth.
+
+The augmented state is kept in *structured* order so that the Markov rows of the
+transition matrix are diagonal (:mod:`lunarnav.covariance`)::
+
+    [truth r_o r v theta omega (15) | nav r_o r v theta (12)
+     | truth params + env (69)       | nav params + env (69)]
+
+Closed loop (all deviations from the nominal; body axes ``l``, inertial ``i``):
+
+* truth translational: ``dv' = G dr + d a_thrust + d eps_grav + w_a`` with
+  ``d a_thrust`` from eq. 20 driven by the body command of eq. 63, which depends on the
+  navigation dispersions ``(dr_hat, dv_hat, dtheta_hat)``;
+* truth rotational: ``domega' = d/domega(Euler) domega + I^-1 d T_torque + w_alpha`` with
+  the torque of eqs. 21, 64-65 driven by ``dtheta_hat`` and the compensated gyro output,
+  which depends on the truth rate and gyro errors;
+* navigation: ``dx_hat_kin' = F_hat dx_hat + N d y~`` where ``d y~`` is the IMU output
+  dispersion (eqs. 26-27), itself a function of the truth dispersions and IMU noise.
+
+The onboard covariance ``P_hat`` (81, navigation layout, already ``[12 | 69]``) is
+propagated with the filter's own copy of the models (``which="filter"``).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flight_sw.control import attitude_command_partials, translational_command_partials
+from flight_sw.navigation import (compensate_gyro_partials, imu_noise_density, nav_input_jacobian,
+                                  nav_jacobian)
+from flight_sw.schedule import (ALTIMETER, STARCAM, TRN_ANGLES, TRN_POSITION, VELOCIMETER,
+                                SENSORS)
+from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
+from lunarnav.frames import lvlh_dcm, site_dcm
+from lunarnav.models import measurements as meas
+from lunarnav.models.gravity import gravity_gradient
+from lunarnav.rotations import quat_to_dcm, skew
+from lunarnav.states import NAV, NAV_FULL, NAV_IN_TRUTH, N_NAV_FULL, N_TRUTH_FULL, TRUTH, TRUTH_FULL
+from truth_sim.actuators import thrust_accel_partials, torque_partials
+from truth_sim.dynamics import rotational_accel_partials
+from truth_sim.imu import accel_output_partials, gyro_output_partials
+
+# ---------------------------------------------------------------- structured layout
+ND_T, ND_N = 15, 12                 # dynamic states: truth, navigation
+NP_T, NP_N = 69, 69                 # Markov states: truth, navigation
+ND = ND_T + ND_N                    # 27
+N_AUG = ND + NP_T + NP_N            # 165
+_T_RO, _T_R, _T_V, _T_TH, _T_W = 0, 3, 6, 9, 12
+_N_RO, _N_R, _N_V, _N_TH = 15, 18, 21, 24
+
+#: structured index -> natural augmented index (truth 0..83, navigation 84..164)
+PERM = np.concatenate([np.arange(0, ND_T), TRUTH.size + np.arange(0, ND_N),
+                       np.arange(ND_T, TRUTH.size), TRUTH.size + np.arange(ND_N, NAV.size)])
+#: structured indices of the truth states, in TRUTH order (84,)
+TRUTH_IN_STRUCT = np.concatenate([np.arange(0, ND_T), ND + np.arange(NP_T)])
+#: structured indices of the navigation states, in NAV order (81,)
+NAV_IN_STRUCT = np.concatenate([ND_T + np.arange(ND_N), ND + NP_T + np.arange(NP_N)])
+
+
+def _tp(block):
+    """Column (within the Markov block of F_dp) of a truth parameter/env block."""
+    s = TRUTH[block]
+    return slice(s.start - ND_T, s.stop - ND_T)
+
+
+def _np(block):
+    """Column (within the Markov block of F_dp) of a navigation parameter/env block."""
+    s = NAV[block]
+    return slice(NP_T + s.start - ND_N, NP_T + s.stop - ND_N)
+
+
+#: Noise inputs of the dense block: name -> column slice of the (27 x 18) input matrix.
+NOISE_INPUTS = {
+    "nongrav": slice(0, 3), "angular": slice(3, 6), "thrust": slice(6, 9),
+    "torque": slice(9, 12), "accel": slice(12, 15), "gyro": slice(15, 18),
+}
+
+
+@dataclass(frozen=True)
+class Step:
+    """Continuous model of one propagation interval (structured order)."""
+
+    f_dd: np.ndarray      # (27, 27)
+    f_dp: np.ndarray      # (27, 138)
+    lam: np.ndarray       # (138,) Markov rates
+    b_w: np.ndarray       # (27, 18) noise input matrix (columns NOISE_INPUTS)
+    s_w: np.ndarray       # (18,) noise spectral densities (truth)
+    var_p: np.ndarray     # (138,) steady-state variances of the Markov states (truth; nav 0)
+    # onboard model (navigation layout)
+    fh_dd: np.ndarray     # (12, 12)
+    fh_dp: np.ndarray     # (12, 69)
+    lam_h: np.ndarray     # (69,)
+    sh_dd: np.ndarray     # (12, 12)
+    var_h: np.ndarray     # (69,)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One measurement event linearized on the nominal."""
+
+    sensor: int
+    h_aug: np.ndarray     # (m, 165) structured: [H_truth, -H_hat] placed in their columns
+    h_truth: np.ndarray   # (m, 84)
+    h_nav: np.ndarray     # (m, 81)
+    r_truth: np.ndarray   # (m, m) true measurement-noise covariance
+    r_filter: np.ndarray  # (m, m) the filter's value
+
+
+@dataclass(frozen=True)
+class Reset:
+    """A state drawn afresh at one tick (map tier switch, near-site terrain)."""
+
+    owner: str                  # budget reset tag ("map", "terrain")
+    truth_struct: np.ndarray    # structured indices of the truth state
+    nav_struct: np.ndarray      # structured indices of its navigation dispersion
+    nav_index: np.ndarray       # its indices in the navigation (onboard) layout
+    var_truth: float            # new truth variance
+    var_filter: float           # the filter's new variance
+
+
+def _selectors():
+    """Selectors of (position, velocity, attitude, site-relative position) blocks.
+
+    Navigation error ``e = dx_hat - M dx``: +1 on the navigation state, -1 on the truth
+    state; relative error ``(r_hat - r_o_hat) - (r - r_o)``.
+    """
+    rows = [3 * k + np.arange(3) for k in range(4)]
+    err = np.zeros((12, N_AUG))
+    disp = np.zeros((12, N_AUG))
+    onb = np.zeros((12, NAV.size))
+    for k, blk in enumerate(("r", "v", "theta")):
+        err[rows[k], NAV_IN_STRUCT[NAV.index(blk)]] = 1.0
+        err[rows[k], TRUTH_IN_STRUCT[TRUTH.index(blk)]] = -1.0
+        disp[rows[k], TRUTH_IN_STRUCT[TRUTH.index(blk)]] = 1.0
+        onb[rows[k], NAV.index(blk)] = 1.0
+    err[rows[3], NAV_IN_STRUCT[NAV.index("r")]] = 1.0
+    err[rows[3], NAV_IN_STRUCT[NAV.index("r_o")]] = -1.0
+    err[rows[3], TRUTH_IN_STRUCT[TRUTH.index("r")]] = -1.0
+    err[rows[3], TRUTH_IN_STRUCT[TRUTH.index("r_o")]] = 1.0
+    disp[rows[3], TRUTH_IN_STRUCT[TRUTH.index("r")]] = 1.0
+    disp[rows[3], TRUTH_IN_STRUCT[TRUTH.index("r_o")]] = -1.0
+    onb[rows[3], NAV.index("r")] = 1.0
+    onb[rows[3], NAV.index("r_o")] = -1.0
+    m_err = np.zeros((NAV.size, N_AUG))
+    m_err[np.arange(NAV.size), NAV_IN_STRUCT] = 1.0
+    m_err[np.arange(NAV.size), TRUTH_IN_STRUCT[NAV_IN_TRUTH]] = -1.0
+    return err, disp, onb, m_err
+
+
+def _inv_rate(tau):
+    tau = np.asarray(tau, dtype=float)
+    out = np.zeros_like(tau)
+    fin = np.isfinite(tau)
+    out[fin] = 1.0 / tau[fin]
+    return out
+
+
+class LinearModel:
+    """Partials of the closed loop along one nominal, for one scenario.
+
+    Parameters
+    ----------
+    scenario : lunarnav.scenario.Scenario
+    nominal : lunarnav.nominal.NominalTrajectory
+    schedule : flight_sw.schedule.Schedule
+    """
+
+    nd = ND
+    nd_nav = ND_N
+    n_aug = N_AUG
+    truth_in_struct = TRUTH_IN_STRUCT
+    nav_in_struct = NAV_IN_STRUCT
+    nav_in_truth = NAV_IN_TRUTH
+    sel_err, sel_disp, sel_onb, m_err = _selectors()
+
+    def __init__(self, scenario, nominal, schedule):
+        self.scenario = scenario
+        self.nominal = nominal
+        self.schedule = schedule
+        sc = scenario
+        self.inertia = np.diag(np.asarray(sc.vehicle.inertia, dtype=float))
+        g = sc.control_gains()
+        self.K_r = np.eye(3) * g["K_r"]
+        self.K_v = np.eye(3) * g["K_v"]
+        self.K_theta = np.asarray(g["K_theta"], dtype=float)
+        self.K_omega = np.asarray(g["K_omega"], dtype=float)
+        self.mount = {s: {w: sc.mount_dcm(s, w) for w in ("truth", "filter")}
+                      for s in ("star_camera", "velocimeter", "trn_position", "trn_angles")}
+        self.sig_p = {}
+        self.tau_p = {}
+        self.sig_e = {}
+        self.d_e = {}
+        self.psd = {}
+        for w in ("truth", "filter"):
+            self.sig_p[w], self.tau_p[w] = sc.param_sigma_tau(w)
+            self.sig_e[w], self.d_e[w] = sc.env_sigma_distance(w)
+            self.psd[w] = sc.process_noise_psd(w)
+        self.terrain_k = TRUTH["alt_terrain"].start - TRUTH["params"].start
+        self.terrain_d = {w: sc.models(w).sensors.altimeter.terrain_correlation_distance
+                          for w in ("truth", "filter")}
+        self.map_near = {w: sc.map_sigma(0.0, w) for w in ("truth", "filter")}
+        self.terrain_near = {w: sc.terrain_sigma(0.0, w) for w in ("truth", "filter")}
+        self.terrain_far = {w: sc.terrain_sigma(np.inf, w) for w in ("truth", "filter")}
+        self._z3 = np.zeros(3)
+        self.s_w = np.concatenate([np.full(3, self.psd["truth"][k]) for k in NOISE_INPUTS])
+        self.resets = {}
+        if schedule.map_near_tick > 0:
+            blk = "eps_map"
+            self.resets.setdefault(schedule.map_near_tick, []).append(Reset(
+                "map", TRUTH_IN_STRUCT[TRUTH.index(blk)], NAV_IN_STRUCT[NAV.index(blk)],
+                NAV.index(blk), self.map_near["truth"] ** 2, self.map_near["filter"] ** 2))
+        if schedule.terrain_near_tick > 0:
+            blk = "alt_terrain"
+            self.resets.setdefault(schedule.terrain_near_tick, []).append(Reset(
+                "terrain", TRUTH_IN_STRUCT[TRUTH.index(blk)], NAV_IN_STRUCT[NAV.index(blk)],
+                NAV.index(blk), self.terrain_near["truth"] ** 2, self.terrain_near["filter"] ** 2))
+
+    def lvlh_at(self, t):
+        """LVLH DCM ``T_i^lvlh`` of the nominal at ``t`` (s)."""
+        st = self.nominal_at(t)
+        return lvlh_dcm(st.r_i, st.v_i)
+
+    # ------------------------------------------------------------ nominal states
+    def precompute(self, times):
+        """Interpolate the nominal once at every time the run will ask for (vectorized)."""
+        times = np.unique(np.asarray(times, dtype=float))
+        st = self.nominal.state_at(times)
+        fields = ("t", "r_i", "v_i", "a_thrust_i", "q_i_l", "omega_l", "mass", "throttle",
+                  "r_site_i")
+        arrays = {f: getattr(st, f) for f in fields}
+        self._cache = {float(t): type(st)(**{f: arrays[f][k] for f in fields})
+                       for k, t in enumerate(times)}
+
+    def nominal_at(self, t):
+        hit = getattr(self, "_cache", {}).get(float(t))
+        return hit if hit is not None else self.nominal.state_at(float(t))
+
+    def mean_thrust(self, t0, t1):
+        """Mean nominal thrust acceleration (inertial) over [t0, t1) from the ZOH record."""
+        nom = self.nominal
+        k0 = nom.index(t0 + 1e-9)
+        k1 = max(k0 + 1, nom.index(t1 - 1e-9) + 1)
+        return nom.a_thrust_i[k0:k1].mean(axis=0)
+
+    def _truth_full(self, st):
+        x = np.zeros(N_TRUTH_FULL)
+        x[TRUTH_FULL["r_o"]] = st.r_site_i
+        x[TRUTH_FULL["r"]] = st.r_i
+        x[TRUTH_FULL["v"]] = st.v_i
+        x[TRUTH_FULL["q"]] = st.q_i_l
+        x[TRUTH_FULL["omega"]] = st.omega_l
+        return x
+
+    def _nav_full(self, st):
+        x = np.zeros(N_NAV_FULL)
+        x[NAV_FULL["r_o"]] = st.r_site_i
+        x[NAV_FULL["r"]] = st.r_i
+        x[NAV_FULL["v"]] = st.v_i
+        x[NAV_FULL["q"]] = st.q_i_l
+        return x
+
+    def surface_speed(self, st):
+        r, v = st.r_i, st.v_i
+        vr = (v[0] + OMEGA_MOON * r[1], v[1] - OMEGA_MOON * r[0], v[2])
+        return float(np.sqrt(vr[0] ** 2 + vr[1] ** 2 + vr[2] ** 2))
+
+    def markov_rates(self, which, st):
+        """(lam (69,), var (69,)) of the parameter + environment states."""
+        tau = self.tau_p[which].copy()
+        speed = self.surface_speed(st)
+        k = self.terrain_k
+        tau[k] = self.terrain_d[which] / speed if speed > 0 else np.inf
+        lam_p = -_inv_rate(tau)
+        inv_d = _inv_rate(self.d_e[which])
+        vn = float(np.linalg.norm(st.v_i))
+        lam_e = -vn * inv_d
+        var = np.concatenate([self.sig_p[which] ** 2, self.sig_e[which] ** 2])
+        return np.concatenate([lam_p, lam_e]), var
+
+    # ------------------------------------------------------------ dynamics
+    def step(self, t0, t1, accel_on, thrusting):
+        """Continuous closed-loop model of the interval [t0, t1] (s), linearized at its midpoint."""
+        tm = 0.5 * (t0 + t1)
+        st = self.nominal_at(tm)
+        q, r, v, w = st.q_i_l, st.r_i, st.v_i, st.omega_l
+        z3 = self._z3
+        eye = np.eye(3)
+        t_i_l = quat_to_dcm(q)
+        a_i = self.mean_thrust(t0, t1) if thrusting else z3
+        a_l = t_i_l @ a_i
+
+        f = np.zeros((ND, ND))
+        fp = np.zeros((ND, NP_T + NP_N))
+        b = np.zeros((ND, 18))
+        # ---- truth translational
+        f[_T_RO:_T_RO + 3, _T_RO:_T_RO + 3] = skew(np.array([0.0, 0.0, OMEGA_MOON]))
+        f[_T_R:_T_R + 3, _T_V:_T_V + 3] = eye
+        f[_T_V:_T_V + 3, _T_R:_T_R + 3] = gravity_gradient(r, GM_MOON, J2_MOON, R_J2_MOON)
+        fp[_T_V:_T_V + 3, _tp("eps_grav")] = eye
+        b[_T_V:_T_V + 3, NOISE_INPUTS["nongrav"]] = eye
+        if thrusting:
+            d_th, d_acom, d_f, d_eps, d_b = thrust_accel_partials(q, a_l, z3, z3, z3, z3)
+            c_r, c_v, c_th = translational_command_partials(r, v, a_i, r, v, q, self.K_r,
+                                                             self.K_v, True)
+            f[_T_V:_T_V + 3, _T_TH:_T_TH + 3] += d_th
+            f[_T_V:_T_V + 3, _N_R:_N_R + 3] += d_acom @ c_r
+            f[_T_V:_T_V + 3, _N_V:_N_V + 3] += d_acom @ c_v
+            f[_T_V:_T_V + 3, _N_TH:_N_TH + 3] += d_acom @ c_th
+            fp[_T_V:_T_V + 3, _tp("thrust_f")] += d_f
+            fp[_T_V:_T_V + 3, _tp("thrust_eps")] += d_eps
+            fp[_T_V:_T_V + 3, _tp("thrust_b")] += d_b
+            b[_T_V:_T_V + 3, NOISE_INPUTS["thrust"]] = d_b
+        else:
+            d_th = d_acom = d_f = d_eps = d_b = np.zeros((3, 3))
+            c_r = c_v = c_th = np.zeros((3, 3))
+        # ---- truth rotational
+        f[_T_TH:_T_TH + 3, _T_TH:_T_TH + 3] = -skew(w)
+        f[_T_TH:_T_TH + 3, _T_W:_T_W + 3] = eye
+        w_w, w_t, w_alpha = rotational_accel_partials(w, z3, self.inertia, z3)
+        f[_T_W:_T_W + 3, _T_W:_T_W + 3] += w_w
+        b[_T_W:_T_W + 3, NOISE_INPUTS["angular"]] = w_alpha
+        q_tc, q_tf, q_te, q_tb = torque_partials(z3, z3, z3, z3, z3)
+        m_t = w_t @ q_tc
+        k_th, k_om = attitude_command_partials(q, w, q, w, self.K_theta, self.K_omega)
+        y_w, y_f, y_e, y_b = gyro_output_partials(w, z3, z3, z3, z3)
+        g_m, g_f, g_e, g_b = compensate_gyro_partials(w, z3, z3, z3)
+        mk = m_t @ k_om
+        f[_T_W:_T_W + 3, _N_TH:_N_TH + 3] += m_t @ k_th
+        f[_T_W:_T_W + 3, _T_W:_T_W + 3] += mk @ g_m @ y_w
+        fp[_T_W:_T_W + 3, _tp("gyro_f")] += mk @ g_m @ y_f
+        fp[_T_W:_T_W + 3, _tp("gyro_eps")] += mk @ g_m @ y_e
+        fp[_T_W:_T_W + 3, _tp("gyro_b")] += mk @ g_m @ y_b
+        fp[_T_W:_T_W + 3, _np("gyro_f")] += mk @ g_f
+        fp[_T_W:_T_W + 3, _np("gyro_eps")] += mk @ g_e
+        fp[_T_W:_T_W + 3, _np("gyro_b")] += mk @ g_b
+        fp[_T_W:_T_W + 3, _tp("torque_f")] += w_t @ q_tf
+        fp[_T_W:_T_W + 3, _tp("torque_eps")] += w_t @ q_te
+        fp[_T_W:_T_W + 3, _tp("torque_b")] += w_t @ q_tb
+        b[_T_W:_T_W + 3, NOISE_INPUTS["torque"]] = w_t @ q_tb
+        b[_T_W:_T_W + 3, NOISE_INPUTS["gyro"]] = mk @ g_m @ y_b
+
+        # ---- navigation (the filter's own models: which="filter" rates)
+        xn = self._nav_full(st)
+        lam_h, var_h = self.markov_rates("filter", st)
+        inv_tau_h = -lam_h[:63]
+        inv_d_h = _inv_rate(self.d_e["filter"])
+        d_d, d_p, d_e, _, _, _ = nav_jacobian(xn, a_l, w, inv_tau_h, inv_d_h, GM_MOON, J2_MOON,
+                                              R_J2_MOON, OMEGA_MOON, bool(accel_on))
+        n_in = nav_input_jacobian(xn, a_l, w, bool(accel_on))
+        n_a, n_w = n_in[:, 0:3], n_in[:, 3:6]
+        kin = slice(_N_RO, _N_RO + ND_N)
+        f[kin, kin] += d_d
+        fp[kin, NP_T:NP_T + 63] += d_p
+        fp[kin, NP_T + 63:NP_T + 69] += d_e
+        # IMU output dispersions
+        x_th, x_a, x_f, x_e, x_b = accel_output_partials(q, a_i, z3, z3, z3, z3)
+        if accel_on:
+            na_xa = n_a @ x_a
+            f[kin, _T_TH:_T_TH + 3] += n_a @ x_th + na_xa @ d_th
+            f[kin, _N_R:_N_R + 3] += na_xa @ d_acom @ c_r
+            f[kin, _N_V:_N_V + 3] += na_xa @ d_acom @ c_v
+            f[kin, _N_TH:_N_TH + 3] += na_xa @ d_acom @ c_th
+            fp[kin, _tp("thrust_f")] += na_xa @ d_f
+            fp[kin, _tp("thrust_eps")] += na_xa @ d_eps
+            fp[kin, _tp("thrust_b")] += na_xa @ d_b
+            fp[kin, _tp("accel_f")] += n_a @ x_f
+            fp[kin, _tp("accel_eps")] += n_a @ x_e
+            fp[kin, _tp("accel_b")] += n_a @ x_b
+            b[kin, NOISE_INPUTS["nongrav"]] = na_xa
+            b[kin, NOISE_INPUTS["thrust"]] = na_xa @ d_b
+            b[kin, NOISE_INPUTS["accel"]] = n_a
+        f[kin, _T_W:_T_W + 3] += n_w @ y_w
+        fp[kin, _tp("gyro_f")] += n_w @ y_f
+        fp[kin, _tp("gyro_eps")] += n_w @ y_e
+        fp[kin, _tp("gyro_b")] += n_w @ y_b
+        b[kin, NOISE_INPUTS["gyro"]] = n_w
+
+        lam_t, var_t = self.markov_rates("truth", st)
+        lam = np.concatenate([lam_t, lam_h])
+        var_p = np.concatenate([var_t, np.zeros(NP_N)])
+
+        # ---- onboard model (navigation layout)
+        fh_dp = np.concatenate([d_p, d_e], axis=1)
+        sh = self.filter_noise(xn, a_l, w, accel_on)
+        return Step(f_dd=f, f_dp=fp, lam=lam, b_w=b, s_w=self.s_w, var_p=var_p,
+                    fh_dd=d_d, fh_dp=fh_dp, lam_h=lam_h, sh_dd=sh, var_h=var_h)
+
+    def filter_noise(self, x_nav, a_meas_l, w_meas_l, accel_on):
+        """The filter's kinematic process-noise density (12 x 12, eq. 55).
+
+        IMU noise through the compensation (B2, B7); the random non-gravitational
+        acceleration only while the accelerometer is off (when it is on, the
+        accelerometer measures that acceleration, eq. 26).
+        """
+        psd = self.psd["filter"]
+        s = imu_noise_density(x_nav, a_meas_l, w_meas_l, np.full(3, psd["accel"]),
+                              np.full(3, psd["gyro"]), bool(accel_on))
+        if not accel_on:
+            v = NAV["v"]
+            s[v, v] += np.eye(3) * psd["nongrav"]
+        return s
+
+    # ------------------------------------------------------------ measurements
+    def measurement(self, tick, sensor):
+        """Linearized measurement ``sensor`` (code of flight_sw.schedule) at ``tick``."""
+        t = tick * self.schedule.step
+        st = self.nominal_at(t)
+        xt = self._truth_full(st)
+        xn = self._nav_full(st)
+        name = SENSORS[sensor]
+        sc = self.scenario
+        if sensor == STARCAM:
+            q_t = _dcm_quat(self.mount["star_camera"]["truth"])
+            q_f = _dcm_quat(self.mount["star_camera"]["filter"])
+            _, ht = meas.starcam_truth_rows(xt, q_t)
+            _, hn = meas.starcam_nav_rows(xn, q_f)
+        elif sensor == ALTIMETER:
+            _, ht = meas.altimeter_truth_rows(xt, 0.0, RHO_MOON)
+            _, hn = meas.altimeter_nav_rows(xn, 0.0, RHO_MOON)
+        elif sensor == VELOCIMETER:
+            _, ht = meas.velocimeter_truth_rows(xt, self.mount["velocimeter"]["truth"], OMEGA_MOON)
+            _, hn = meas.velocimeter_nav_rows(xn, self.mount["velocimeter"]["filter"], OMEGA_MOON)
+        elif sensor in (TRN_POSITION, TRN_ANGLES):
+            t_s_i = site_dcm(t, sc.trajectory.site_latitude, sc.trajectory.site_longitude,
+                             OMEGA_MOON).T.copy()
+            kind = meas.LANDMARK_BELOW if sensor == TRN_POSITION else meas.LANDMARK_BORESIGHT
+            m_t = self.mount[name]["truth"]
+            m_f = self.mount[name]["filter"]
+            dr = meas.trn_landmark(st.r_i, st.r_site_i, st.q_i_l, m_t, kind, RHO_MOON)
+            if not np.all(np.isfinite(dr)):
+                raise ValueError(f"{name}: the TRN boresight misses the surface at t = {t:.1f} s")
+            rows = (meas.trn_position_truth_rows, meas.trn_position_nav_rows) \
+                if sensor == TRN_POSITION else (meas.trn_angles_truth_rows, meas.trn_angles_nav_rows)
+            _, ht = rows[0](xt, dr, t_s_i, m_t)
+            _, hn = rows[1](xn, dr, t_s_i, m_f)
+        else:
+            raise ValueError(f"unknown sensor code {sensor}")
+        alt = float(np.linalg.norm(st.r_i) - RHO_MOON)
+        kw = {"altitude": alt} if sensor == ALTIMETER else {}
+        r_t = np.diag(sc.measurement_noise(name, "truth", **kw) ** 2)
+        r_f = np.diag(sc.measurement_noise(name, "filter", **kw) ** 2)
+        m = ht.shape[0]
+        h_aug = np.zeros((m, N_AUG))
+        h_aug[:, TRUTH_IN_STRUCT] = ht
+        h_aug[:, NAV_IN_STRUCT] = -hn
+        return Measurement(sensor=sensor, h_aug=h_aug, h_truth=ht, h_nav=hn, r_truth=r_t,
+                           r_filter=r_f)
+
+    # ------------------------------------------------------------ initial covariance
+    def initial_truth_covariance(self, which="truth"):
+        """84 x 84 covariance of the truth dispersions at deorbit (navigation starts on the nominal).
+
+        LVLH position/velocity errors (with their correlations) rotated to inertial axes,
+        map-tie error of the site, attitude and rate errors, every parameter at its
+        steady-state variance, the map error at its far tier and the gravity error.
+        """
+        sc = self.scenario
+        st = self.nominal_at(self.nominal.t[0])
+        p = np.zeros((TRUTH.size, TRUTH.size))
+        t_lvlh = lvlh_dcm(st.r_i, st.v_i)
+        rot = np.zeros((6, 6))
+        rot[:3, :3] = t_lvlh.T
+        rot[3:, 3:] = t_lvlh.T
+        p_rv = rot @ sc.initial_covariance_lvlh(which) @ rot.T
+        rv = np.concatenate([TRUTH.index("r"), TRUTH.index("v")])
+        p[np.ix_(rv, rv)] = p_rv
+        t_s_i = site_dcm(0.0, sc.trajectory.site_latitude, sc.trajectory.site_longitude,
+                         OMEGA_MOON).T
+        ro = TRUTH.index("r_o")
+        p[np.ix_(ro, ro)] = t_s_i @ sc.map_tie_covariance_site(which) @ t_s_i.T
+        th = TRUTH.index("theta")
+        p[np.ix_(th, th)] = sc.initial_attitude_covariance(which)
+        om = TRUTH.index("omega")
+        p[np.ix_(om, om)] = sc.initial_rate_covariance() if which == "truth" else 0.0
+        pm = np.arange(TRUTH["params"].start, TRUTH.size)
+        var = np.concatenate([self.sig_p[which] ** 2, self.sig_e[which] ** 2])
+        p[pm, pm] = var
+        return 0.5 * (p + p.T)
+
+
+def _dcm_quat(t):
+    from lunarnav.rotations import dcm_to_quat
+
+    return dcm_to_quat(np.ascontiguousarray(t))
