@@ -13,6 +13,9 @@ import sys
 COMMANDS = {
     "scenario": "lunarnav.commands.scenario",
     "trajectory": "lunarnav.commands.trajectory",
+    "lincov": "lunarnav.commands.lincov",
+    "budget": "lunarnav.commands.budget",
+    "study": "lunarnav.commands.study",
 }
 
 

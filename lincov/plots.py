@@ -1,0 +1,66 @@
+"""Plots of LinCov results (matplotlib, Agg backend)."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from lunarnav.io import save_figure  # noqa: E402
+
+_EVENTS = (("pdi", "PDI"), ("braking_end", "end of braking"), ("vertical_descent", "vertical descent"))
+
+
+def _mark_events(ax, nominal, t0=0.0):
+    for key, label in _EVENTS:
+        t = nominal.events.get(key)
+        if t is not None:
+            ax.axvline(t - t0, color="0.6", lw=0.8, ls="--")
+            ax.annotate(label, (t - t0, 1.0), xycoords=("data", "axes fraction"), rotation=90,
+                        va="top", ha="right", fontsize=7, color="0.4")
+
+
+def plot_histories(frame, nominal, path, title):
+    """3-sigma navigation error and dispersion (position, velocity, attitude) against time."""
+    fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
+    t = frame["t"].to_numpy()
+    for ax, (blk, unit, lab) in zip(axes, (("pos", "m", "position (m)"),
+                                           ("vel", "mps", "velocity (m/s)"),
+                                           ("att", "rad", "attitude (rad)"))):
+        ax.semilogy(t, frame[f"nav_{blk}_3sigma_{unit}"], label="navigation error")
+        ax.semilogy(t, frame[f"disp_{blk}_3sigma_{unit}"], label="dispersion", ls="--")
+        if blk == "pos":
+            ax.semilogy(t, frame["nav_rel_3sigma_m"], label="relative nav error", ls=":")
+        ax.set_ylabel(f"3-sigma {lab}")
+        ax.grid(True, which="both", alpha=0.3)
+        _mark_events(ax, nominal)
+    axes[0].legend(fontsize=8)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("time from deorbit (s)")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_budget(frame, groups, path, title, against="time", nominal=None):
+    """Contribution of each group and the total against time or altitude (log scale)."""
+    fig, ax = plt.subplots(figsize=(8, 5))
+    if against == "altitude":
+        x = frame["altitude_m"].to_numpy() / 1e3
+        ax.set_xlabel("altitude (km)")
+        ax.invert_xaxis()
+    else:
+        x = frame["t"].to_numpy()
+        ax.set_xlabel("time from deorbit (s)")
+        if nominal is not None:
+            _mark_events(ax, nominal)
+    ax.semilogy(x, frame["total"], color="k", lw=2, label="total")
+    for g in groups:
+        y = frame[g].to_numpy()
+        if np.any(y > 0):
+            ax.semilogy(x, np.maximum(y, 1e-3), label=g.replace("_", " "))
+    ax.set_ylabel("3-sigma position error (m)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    return save_figure(fig, path)

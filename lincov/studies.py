@@ -1,0 +1,227 @@
+"""Analyses built on the LinCov engine: time histories, error budgets, the paper's studies.
+
+Every function takes a :class:`lunarnav.scenario.Scenario` (load one, change fields with
+``with_overrides``), runs the engine and returns pandas DataFrames, for notebooks::
+
+    from lunarnav.scenario import load_scenario
+    from lincov import studies
+    sc = load_scenario("high").with_overrides({"sensors.altimeter.max_altitude_km": 2})
+    frame = studies.history_frame(studies.run(sc))          # 3-sigma histories
+    table = studies.error_sources_study(sc)                 # the "Table 5" design
+"""
+
+import numpy as np
+import pandas as pd
+
+from lincov.engine import GROUPS, SOURCES, run_lincov
+from lunarnav.constants import RHO_MOON
+
+#: Checkpoints reported everywhere: key -> nominal event.
+CHECKPOINTS = {"pdi": "pdi", "braking_end": "braking_end", "landing": "landing"}
+
+#: "Table 5" rows: source -> budget sources (inertial configuration, altimeter and velocimeter off).
+ERROR_SOURCE_ROWS = {
+    "imu_starcam": ("accel", "accel_noise", "gyro", "gyro_noise", "starcam", "starcam_noise"),
+    "gravity": ("gravity",),
+    "nongrav": ("nongrav",),
+    "initial_high": ("initial_state",),
+    "initial_low": ("initial_state",),
+}
+
+#: "Table 6" columns, cumulative.
+SENSOR_CONFIGS = ("inertial", "altimeter", "velocimeter", "gravity_compensation")
+MAX_ALTITUDES_KM = (120, 20, 2)
+
+
+def _nominal(scenario):
+    from truth_sim.reference import build_nominal
+
+    return build_nominal(scenario)
+
+
+def run(scenario, budget=None, check_consistency=False):
+    """Run LinCov on ``scenario`` (the nominal is built, and cached, from its trajectory)."""
+    return run_lincov(scenario, nominal=_nominal(scenario), budget=budget,
+                      check_consistency=check_consistency)
+
+
+def _event_index(res):
+    return {k: res.index_at(res.nominal.events[e]) for k, e in CHECKPOINTS.items()}
+
+
+def history_frame(res):
+    """Tidy 1-sigma and 3-sigma RSS histories of a run (one row per output time).
+
+    Columns: ``t`` (s), ``altitude_m``, ``range_m``, then for ``nav`` (true navigation
+    error), ``disp`` (truth dispersion), ``onboard`` (filter): per-axis 1-sigma in LVLH
+    (``*_pos_downrange_m`` ...), and 3-sigma RSS ``*_pos_3sigma_m``, ``*_vel_3sigma_mps``,
+    ``*_att_3sigma_rad``, ``*_rel_3sigma_m`` (lander relative to the landing site).
+    """
+    st = res.nominal.state_at(res.t)
+    alt = np.linalg.norm(st.r_i, axis=1) - RHO_MOON
+    c = np.linalg.norm(np.cross(st.r_i, st.r_site_i), axis=1)
+    d = np.sum(st.r_i * st.r_site_i, axis=1)
+    rng = RHO_MOON * np.arctan2(c, d)
+    cols = {"t": res.t, "altitude_m": alt, "range_m": rng}
+    axes = ("downrange", "crosstrack", "altitude")
+    for key, what in (("nav", "nav_error"), ("disp", "dispersion"), ("onboard", "onboard")):
+        sig = res.sigma_lvlh(what)
+        for k, blk in enumerate(("pos", "vel", "att", "rel")):
+            unit = {"pos": "m", "vel": "mps", "att": "rad", "rel": "m"}[blk]
+            names = axes if blk != "att" else ("x", "y", "z")
+            for a in range(3):
+                cols[f"{key}_{blk}_{names[a]}_{unit}"] = sig[:, 3 * k + a]
+        for blk, unit in (("r", "m"), ("v", "mps"), ("theta", "rad"), ("rel", "m")):
+            short = {"r": "pos", "v": "vel", "theta": "att", "rel": "rel"}[blk]
+            cols[f"{key}_{short}_3sigma_{unit}"] = res.rss3(what, blk)
+    return pd.DataFrame(cols)
+
+
+def summary(res):
+    """The JSON summary of ``lunarnav lincov``."""
+    ev = res.nominal.events
+    return {
+        "scenario": res.scenario.name,
+        "runtime_s": res.runtime_s,
+        "events": {k: float(ev[e]) for k, e in CHECKPOINTS.items()},
+        "nav_position_3sigma_m": res.event_values("nav_error", "r"),
+        "nav_velocity_3sigma_mps": res.event_values("nav_error", "v"),
+        "nav_attitude_3sigma_rad": res.event_values("nav_error", "theta"),
+        "relative_position_3sigma_m": res.event_values("nav_error", "rel"),
+        "dispersion_position_3sigma_m": res.event_values("dispersion", "r"),
+    }
+
+
+# ---------------------------------------------------------------- budgets
+def budget_frame(res, groups="inertial", block="r"):
+    """3-sigma contribution of each budget group to a navigation-error block over time.
+
+    ``groups``: a key of :data:`lincov.engine.GROUPS` or a dict {group: sources}. Columns
+    ``t``, ``altitude_m``, one column per group, ``total`` (from the full covariance) and
+    ``rss`` (root-sum-square of the groups; equals ``total``).
+    """
+    groups = GROUPS[groups] if isinstance(groups, str) else groups
+    missing = [s for g in groups.values() for s in g if s not in res.budget]
+    if missing:
+        raise ValueError(f"the run has no budget for sources {missing}; run with budget=True")
+    base = history_frame(res)[["t", "altitude_m", "range_m"]]
+    out = base.copy()
+    sq = np.zeros(res.t.size)
+    for g, srcs in groups.items():
+        cov = sum(res.budget[s] for s in srcs)
+        v = res.rss3(cov, block)
+        out[g] = v
+        sq += v ** 2
+    out["total"] = res.rss3("nav_error", block)
+    out["rss"] = np.sqrt(sq)
+    return out
+
+
+def check_groups_cover(groups):
+    """Raise unless the groups partition :data:`SOURCES` (so that their RSS is the total)."""
+    flat = [s for g in groups.values() for s in g]
+    dup = sorted({s for s in flat if flat.count(s) > 1})
+    miss = sorted(set(SOURCES) - set(flat))
+    if dup or miss:
+        raise ValueError(f"budget groups must partition the sources: duplicated {dup}, missing {miss}")
+
+
+for _g in GROUPS.values():
+    check_groups_cover(_g)
+
+
+def budget_scenario(scenario, initial=None, gravity_compensation=False):
+    """The scenario of ``lunarnav budget``: optional initial-error set and gravity compensation."""
+    ov = {}
+    if initial is not None:
+        ov["initial_error.set"] = initial
+    if gravity_compensation:
+        ov["environment.gravity.compensation"] = True
+    return scenario.with_overrides(ov) if ov else scenario
+
+
+# ---------------------------------------------------------------- "Table 5"
+def inertial_scenario(scenario):
+    """Inertial navigation only: altimeter, velocimeter and TRN sensors off."""
+    return scenario.with_overrides({
+        "sensors.altimeter.enabled": False, "sensors.velocimeter.enabled": False,
+        "sensors.trn_position.enabled": False, "sensors.trn_angles.enabled": False,
+        "trn.region": "none"})
+
+
+def error_sources_study(scenario):
+    """Navigation position error 3-sigma by error source (the paper's "Table 5" design).
+
+    One row per source with every other source and the altimeter and velocimeter off:
+    the inertial configuration is run once with its error budget (gains fixed by the full
+    model, so each row equals a run with only that source switched on); the HIGH and LOW
+    initial-error rows re-run with that initial-error set (the filter's initial covariance
+    follows it).
+
+    Returns a DataFrame with columns ``source, pdi_m, braking_end_m, landing_m``.
+    """
+    base = inertial_scenario(scenario)
+    srcs = sorted({s for k, v in ERROR_SOURCE_ROWS.items() if not k.startswith("initial")
+                   for s in v})
+    res = run(base, budget=srcs)
+    rows = []
+    for name, group in ERROR_SOURCE_ROWS.items():
+        if name.startswith("initial"):
+            sc = base.with_overrides({"initial_error.set": name.split("_")[1]})
+            r = run(sc, budget=group)
+        else:
+            r = res
+        cov = sum(r.budget[s] for s in group)
+        v = r.rss3(cov, "r")
+        idx = _event_index(r)
+        rows.append({"source": name, **{f"{k}_m": float(v[i]) for k, i in idx.items()}})
+    return pd.DataFrame(rows)
+
+
+# ---------------------------------------------------------------- "Table 6"
+def sensor_config_scenario(scenario, initial, max_altitude_km, config):
+    """Scenario of one "Table 6" cell: cumulative configuration up to ``config``."""
+    if config not in SENSOR_CONFIGS:
+        raise ValueError(f"config: unknown sensor configuration {config!r}; "
+                         f"known: {', '.join(SENSOR_CONFIGS)}")
+    k = SENSOR_CONFIGS.index(config)
+    ov = {"initial_error.set": initial,
+          "sensors.altimeter.enabled": k >= 1, "sensors.velocimeter.enabled": k >= 2,
+          "environment.gravity.compensation": k >= 3,
+          "sensors.trn_position.enabled": False, "sensors.trn_angles.enabled": False,
+          "trn.region": "none"}
+    if k >= 1:
+        ov["sensors.altimeter.max_altitude_km"] = float(max_altitude_km)
+    if k >= 2:
+        ov["sensors.velocimeter.max_altitude_km"] = float(max_altitude_km)
+    return scenario.with_overrides(ov)
+
+
+def sensor_config_study(scenario, initials=("high", "low"), max_altitudes_km=MAX_ALTITUDES_KM):
+    """Navigation position error (km, 3-sigma) by sensor configuration ("Table 6" design).
+
+    Rows: initial-error set x altimeter/velocimeter maximum operating altitude; columns,
+    cumulative: inertial; + altimeter; + velocimeter; + gravity-error compensation.
+    Identical configurations are run once (the inertial column does not depend on the
+    operating altitude). Returns a tidy DataFrame: ``initial, max_altitude_km, config,
+    pdi_km, braking_end_km, landing_km``.
+    """
+    cache = {}
+    rows = []
+    for initial in initials:
+        for alt in max_altitudes_km:
+            for config in SENSOR_CONFIGS:
+                sc = sensor_config_scenario(scenario, initial, alt, config)
+                key = sc.content_hash
+                if key not in cache:
+                    cache[key] = run(sc).event_values("nav_error", "r")
+                v = cache[key]
+                rows.append({"initial": initial, "max_altitude_km": alt, "config": config,
+                             **{f"{k}_km": v[k] / 1000.0 for k in CHECKPOINTS}})
+    return pd.DataFrame(rows)
+
+
+def sensor_config_table(frame, checkpoint="landing"):
+    """Pivot of :func:`sensor_config_study` for one checkpoint (rows initial x altitude)."""
+    return frame.pivot_table(index=["initial", "max_altitude_km"], columns="config",
+                             values=f"{checkpoint}_km", sort=False)[list(SENSOR_CONFIGS)]

@@ -1,0 +1,56 @@
+"""``lunarnav lincov``: navigation error and dispersion covariance along the nominal.
+
+Writes ``history.csv`` (1-sigma per LVLH axis and 3-sigma RSS over time), ``summary.md``
+(values at PDI, end of braking and landing) and ``histories.png`` to ``--out``;
+``--json`` prints the summary.
+"""
+
+import json
+import os
+
+from lunarnav.commands._common import add_scenario_args, load_from_args, out_dir
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "lincov", help="linear covariance analysis of the closed loop",
+        description="Propagate the truth-dispersion / navigation-dispersion covariance (84 + 81 "
+                    "states) and the onboard covariance along the nominal trajectory.")
+    add_scenario_args(p, "out/lincov-<scenario>")
+    p.set_defaults(func=run)
+    return p
+
+
+def summary_markdown(s):
+    lines = [f"# LinCov: {s['scenario']}", "", f"runtime {s['runtime_s']:.2f} s", "",
+             "| 3-sigma | PDI | end of braking | landing |", "| --- | --- | --- | --- |"]
+    for key, label in (("nav_position_3sigma_m", "navigation position (m)"),
+                       ("nav_velocity_3sigma_mps", "navigation velocity (m/s)"),
+                       ("nav_attitude_3sigma_rad", "navigation attitude (rad)"),
+                       ("relative_position_3sigma_m", "relative position (m)"),
+                       ("dispersion_position_3sigma_m", "position dispersion (m)")):
+        v = s[key]
+        lines.append(f"| {label} | {v['pdi']:.4g} | {v['braking_end']:.4g} | {v['landing']:.4g} |")
+    return "\n".join(lines) + "\n"
+
+
+def run(args):
+    from lincov import studies
+    from lincov.plots import plot_histories
+    from lunarnav.io import atomic_write_text, write_csv
+
+    sc = load_from_args(args)
+    res = studies.run(sc)
+    out = out_dir(args, os.path.join("out", f"lincov-{sc.name}"))
+    frame = studies.history_frame(res)
+    write_csv(frame, os.path.join(out, "history.csv"))
+    s = studies.summary(res)
+    atomic_write_text(os.path.join(out, "summary.md"), summary_markdown(s))
+    plot_histories(frame, res.nominal, os.path.join(out, "histories.png"),
+                   f"{sc.name}: 3-sigma navigation error and dispersion")
+    if args.json:
+        print(json.dumps(s, indent=2))
+    else:
+        print(summary_markdown(s), end="")
+        print(f"written to {out}/ (history.csv, summary.md, histories.png)")
+    return 0
