@@ -13,6 +13,10 @@ from flight_sw.navigation import (check_nav_state, compensate_accel, compensate_
                                   imu_noise_density, nav_derivative, nav_input_jacobian,
                                   nav_jacobian, process_noise_density, propagate_nav,
                                   reciprocal_rates)
+from flight_sw.ekf import (altimeter_update, apply_correction, covariance_ticks, ekf_update,
+                           initial_covariance, initial_estimate, nav_covariance_blocks,
+                           propagate_covariance, starcam_update, trn_angles_update,
+                           trn_position_update, velocimeter_update)
 from flight_sw.starcam import starcam_derived, starcam_prediction
 
 __all__ = [
@@ -23,4 +27,7 @@ __all__ = [
     "nav_input_jacobian", "nav_jacobian", "process_noise_density", "propagate_nav",
     "reciprocal_rates",
     "starcam_derived", "starcam_prediction",
+    "altimeter_update", "apply_correction", "covariance_ticks", "ekf_update",
+    "initial_covariance", "initial_estimate", "nav_covariance_blocks", "propagate_covariance",
+    "starcam_update", "trn_angles_update", "trn_position_update", "velocimeter_update",
 ]

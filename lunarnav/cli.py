@@ -13,9 +13,11 @@ import sys
 COMMANDS = {
     "scenario": "lunarnav.commands.scenario",
     "trajectory": "lunarnav.commands.trajectory",
+    "mc": "lunarnav.commands.mc",
     "lincov": "lunarnav.commands.lincov",
     "budget": "lunarnav.commands.budget",
     "study": "lunarnav.commands.study",
+    "validate": "lunarnav.commands.validate",
 }
 
 

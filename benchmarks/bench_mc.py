@@ -1,0 +1,160 @@
+"""Monte Carlo performance and integration-accuracy figures (prints; not a timed test).
+
+    python benchmarks/bench_mc.py                  # single-run timing, integration error
+    python benchmarks/bench_mc.py --campaign 1000  # plus a full CLI campaign on all cores
+    python benchmarks/bench_mc.py --memory         # peak memory, 20 vs 100 runs
+
+Figures printed:
+
+* one full high-trajectory run (deorbit to landing) after compilation, runs per second
+  on one core and the ratio to the measured floor of 0.19 s per run;
+* the integration error of the truth (dynamics step 0.02 s against 0.01 s; the
+  translational RK4 at the IMU step against ten sub-steps) against the navigation
+  error's onboard sigma;
+* with ``--campaign N``: the wall time of ``lunarnav mc`` on all cores, the time from
+  the command's start to its first finished run (numba cache warm), runs per second;
+* with ``--memory``: peak resident memory of the parent and of the workers for two
+  campaign sizes (streaming results keeps it flat).
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+# one BLAS thread, as in the campaign workers (must precede the numpy import)
+for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
+import numpy as np  # noqa: E402
+
+FLOOR_S_PER_RUN = 0.19
+
+
+def single_run(n=5):
+    from lunarnav.scenario import load_scenario
+    from truth_sim.simulator import prepare, simulate_run
+
+    t0 = time.perf_counter()
+    setup = prepare(load_scenario("high"))
+    t_prep = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    simulate_run(setup, 0, 1)
+    t_first = time.perf_counter() - t0
+    times = []
+    for k in range(n):
+        t0 = time.perf_counter()
+        r = simulate_run(setup, k, 1)
+        times.append(time.perf_counter() - t0)
+        assert r.ok, r.error
+    best = min(times)
+    print(f"prepare (nominal, schedule, arrays): {t_prep:.2f} s; first run (compile or cache "
+          f"load): {t_first:.2f} s")
+    print(f"one full run (deorbit to landing, {setup.n_run} ticks): best {best:.3f} s, median "
+          f"{np.median(times):.3f} s -> {1 / best:.2f} runs/s per core; ratio to the "
+          f"{FLOOR_S_PER_RUN} s floor: {best / FLOOR_S_PER_RUN:.2f}")
+    return best
+
+
+def integration_error():
+    """Truth differences between integration steps, deterministic runs (initial errors)."""
+    from lunarnav.constants import GM_MOON, J2_MOON, R_J2_MOON
+    from lunarnav.models.integrators import rk4_translational
+    from lunarnav.scenario import load_scenario
+    from truth_sim.reference import build_nominal
+    from truth_sim.simulator import OUTPUT_COLUMNS, prepare, simulate_run
+
+    col = {c: j for j, c in enumerate(OUTPUT_COLUMNS)}
+    base = load_scenario("high").with_sources(only=("initial_state", "map_tie"))
+    tabs = {}
+    for h in (0.01, 0.02, 0.05):
+        s = base.with_overrides({"simulation.dynamics_step_s": h})
+        tabs[h] = simulate_run(prepare(s), 0, 5).table
+    r = [col[c] for c in ("r_x", "r_y", "r_z")]
+    v = [col[c] for c in ("v_x", "v_y", "v_z")]
+    q = [col[c] for c in ("disp_att_x", "disp_att_y", "disp_att_z")]
+    sig = [col[c] for c in ("sig_dr", "sig_cr", "sig_alt")]
+    ref = tabs[0.01]
+    min_sig = np.min(ref[:, sig])
+    for h in (0.02, 0.05):
+        t = tabs[h]
+        print(f"dynamics step {h} s vs 0.01 s: max |dr| {np.max(np.abs(t[:, r] - ref[:, r])):.2e} m,"
+              f" |dv| {np.max(np.abs(t[:, v] - ref[:, v])):.2e} m/s, attitude "
+              f"{np.max(np.abs(t[:, q] - ref[:, q])):.2e} rad (smallest onboard position sigma "
+              f"{min_sig:.2f} m)")
+    # translational RK4 at the 0.1 s tick against 10 sub-steps, the nominal's ZOH thrust
+    nom = build_nominal(base)
+    x_r, x_v = nom.r_i[0].copy(), nom.v_i[0].copy()
+    y_r, y_v = x_r.copy(), x_v.copy()
+    err = 0.0
+    for k in range(nom.t.shape[0] - 1):
+        a = nom.a_thrust_i[k].copy()
+        x_r, x_v = rk4_translational(x_r, x_v, a, 0.1, GM_MOON, J2_MOON, R_J2_MOON)
+        for _ in range(10):
+            y_r, y_v = rk4_translational(y_r, y_v, a, 0.01, GM_MOON, J2_MOON, R_J2_MOON)
+        err = max(err, float(np.max(np.abs(x_r - y_r))))
+    print(f"translational RK4 0.1 s vs 0.01 s over the whole flight: max |dr| {err:.2e} m")
+
+
+def _cli(args, env=None):
+    cmd = [sys.executable, "-m", "lunarnav.cli", "mc"] + args
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
+
+
+def campaign(n_runs):
+    with tempfile.TemporaryDirectory(prefix="bench-mc-") as d:
+        out = os.path.join(d, "c")
+        t0 = time.perf_counter()
+        p = _cli(["--scenario", "high", "--runs", str(n_runs), "--seed", "7", "--out", out,
+                  "--json", "--no-progress"])
+        first = None
+        runs_dir = os.path.join(out, "runs")
+        while p.poll() is None:
+            if first is None and os.path.isdir(runs_dir) and any(
+                    f.endswith(".json") for f in os.listdir(runs_dir)):
+                first = time.perf_counter() - t0
+            time.sleep(0.05)
+        wall = time.perf_counter() - t0
+        res = json.loads(p.stdout.read().decode().strip().splitlines()[-1])
+    print(f"campaign of {n_runs} runs on {os.cpu_count()} cores: {wall:.1f} s wall "
+          f"({n_runs / wall:.2f} runs/s); first run finished {first:.2f} s after the command "
+          f"started; {res}")
+    print(f"  ratio to the floor ({FLOOR_S_PER_RUN} s/run over {os.cpu_count()} cores = "
+          f"{n_runs * FLOOR_S_PER_RUN / os.cpu_count():.0f} s): "
+          f"{wall / (n_runs * FLOOR_S_PER_RUN / os.cpu_count()):.2f}")
+
+
+def memory():
+    for n in (20, 100):
+        with tempfile.TemporaryDirectory(prefix="bench-mc-") as d:
+            code = ("import resource, sys; from lunarnav.cli import main; "
+                    f"rc = main(['mc', '--scenario', 'high', '--runs', '{n}', '--seed', '1', "
+                    f"'--out', '{d}/c', '--t-end', '1500', '--no-progress', '--json']); "
+                    "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, "
+                    "resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+            self_kb, child_kb = out.stdout.strip().splitlines()[-1].split()
+            print(f"{n:4d} runs (t_end 1500 s): peak RSS parent {int(self_kb) / 1024:.0f} MB, "
+                  f"largest worker {int(child_kb) / 1024:.0f} MB")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--campaign", type=int, default=0, help="also time a CLI campaign of N runs")
+    ap.add_argument("--memory", action="store_true", help="peak memory, 20 vs 100 runs")
+    ap.add_argument("--no-accuracy", action="store_true", help="skip the integration-error figures")
+    a = ap.parse_args()
+    single_run()
+    if not a.no_accuracy:
+        integration_error()
+    if a.campaign:
+        campaign(a.campaign)
+    if a.memory:
+        memory()
+
+
+if __name__ == "__main__":
+    main()

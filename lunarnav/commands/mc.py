@@ -1,0 +1,129 @@
+"""``lunarnav mc``: run (or resume) a seeded Monte Carlo campaign.
+
+``lunarnav mc --scenario high --runs 1000 --seed 7 --out DIR`` flies the runs on all
+cores (one BLAS/numba thread per worker), shows a progress bar on stderr and writes
+``DIR/results.parquet`` (one row per run and output time), ``DIR/manifest.json`` and
+``DIR/summary.json`` (see :mod:`validation.campaign`). The same command after an
+interruption completes the campaign without redoing finished runs. ``--only K[,K...]``
+rebuilds single runs (bit-identical to the same runs of the full campaign);
+``--sources gravity,initial_state`` keeps only those error sources on;
+``--json`` prints ``{"runs_completed", "runs_failed", "wall_s"}``.
+"""
+
+import json
+import os
+import sys
+
+
+def _nonneg_int(text, option):
+    try:
+        v = int(text)
+    except ValueError:
+        raise ValueError(f"{option}: expected an integer, got {text!r}") from None
+    if v < 0:
+        raise ValueError(f"{option} must be >= 0, got {v}")
+    return v
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "mc",
+        help="run a seeded, resumable Monte Carlo campaign",
+        description="Fly Monte Carlo runs of a scenario (truth, sensors, onboard EKF, control) "
+                    "and write tidy Parquet results; rerun the same command to resume.",
+    )
+    p.add_argument("--scenario", required=True,
+                   help="shipped scenario name (high, low) or path to a scenario TOML file")
+    p.add_argument("--runs", default=None, help="number of runs (indices 0 .. runs-1)")
+    p.add_argument("--only", default=None,
+                   help="comma-separated run indices to (re)build alone, e.g. 7 or 3,8")
+    p.add_argument("--seed", default="0", help="root seed (integer >= 0), default 0")
+    p.add_argument("--out", required=True, help="campaign directory")
+    p.add_argument("--workers", default=None,
+                   help="worker processes (default: all cores)")
+    p.add_argument("--sources", default=None,
+                   help="comma-separated error sources to keep on (others off), e.g. "
+                        "gravity,initial_state; default: the scenario's switches")
+    p.add_argument("--t-end", dest="t_end", default=None,
+                   help="stop every run at this time (s from deorbit start); default landing")
+    p.add_argument("--force", action="store_true",
+                   help="replace a directory holding a campaign of another scenario/seed")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true",
+                   help='print {"runs_completed", "runs_failed", "wall_s"} as JSON')
+    p.set_defaults(func=run)
+    return p
+
+
+def parse_options(args):
+    """Validate the options; returns a dict (raises ValueError naming the option)."""
+    if (args.runs is None) == (args.only is None):
+        raise ValueError("give exactly one of --runs N or --only K[,K...]")
+    opts = {"runs": None, "only": None}
+    if args.runs is not None:
+        opts["runs"] = _nonneg_int(args.runs, "--runs")
+    else:
+        parts = [x.strip() for x in str(args.only).split(",") if x.strip()]
+        if not parts:
+            raise ValueError("--only: give at least one run index")
+        opts["only"] = [_nonneg_int(x, "--only") for x in parts]
+    opts["seed"] = _nonneg_int(args.seed, "--seed")
+    if args.workers is None:
+        opts["workers"] = os.cpu_count() or 1
+    else:
+        opts["workers"] = _nonneg_int(args.workers, "--workers")
+        if opts["workers"] < 1:
+            raise ValueError("--workers must be >= 1")
+    opts["t_end"] = None
+    if args.t_end is not None:
+        try:
+            t = float(args.t_end)
+        except ValueError:
+            raise ValueError(f"--t-end: expected seconds, got {args.t_end!r}") from None
+        if not t > 0.0:
+            raise ValueError(f"--t-end must be > 0 s, got {args.t_end}")
+        opts["t_end"] = t
+    opts["sources"] = None
+    if args.sources is not None:
+        from lunarnav.scenario import SOURCE_NAMES
+
+        names = [x.strip() for x in args.sources.split(",") if x.strip()]
+        bad = [x for x in names if x not in SOURCE_NAMES]
+        if bad:
+            raise ValueError(f"--sources: unknown source(s) {', '.join(bad)}; known: "
+                             f"{', '.join(SOURCE_NAMES)}")
+        opts["sources"] = tuple(names)
+    return opts
+
+
+def run(args):
+    opts = parse_options(args)
+    from validation.executors import LocalProcessExecutor, limit_threads
+
+    limit_threads()
+    from lunarnav.scenario import available_scenarios, load_scenario
+    from validation.campaign import CampaignError, run_campaign
+
+    name = args.scenario
+    if not os.path.exists(name) and name not in available_scenarios():
+        raise ValueError(f"--scenario: {name!r} is neither a shipped scenario "
+                         f"({', '.join(available_scenarios())}) nor an existing file")
+    scenario = load_scenario(name)
+    if opts["sources"] is not None:
+        scenario = scenario.with_sources(only=opts["sources"])
+    try:
+        with LocalProcessExecutor(opts["workers"],
+                                  preload=("truth_sim.simulator", "validation.campaign")) as ex:
+            summary = run_campaign(scenario, args.out, opts["seed"], runs=opts["runs"],
+                                   only=opts["only"], executor=ex, t_end=opts["t_end"],
+                                   force=args.force, progress=not args.no_progress)
+    except CampaignError as exc:
+        print(f"lunarnav mc: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps({k: summary[k] for k in ("runs_completed", "runs_failed", "wall_s")}))
+    else:
+        print(f"{summary['runs_completed']} runs completed, {summary['runs_failed']} failed "
+              f"({summary['runs_reused']} found done) in {summary['wall_s']:.1f} s; "
+              f"results: {summary['results']}")
+    return 0

@@ -1,0 +1,69 @@
+"""``lunarnav validate``: does the Monte Carlo agree with LinCov, and how sure are we.
+
+``lunarnav validate --scenario high --runs 1000 --seed 1 --out DIR`` runs (or reuses, when
+``DIR/mc`` holds a matching campaign, resuming an unfinished one) the Monte Carlo campaign
+and the LinCov on the same scenario, compares sigma by sigma (95 % intervals, the 10 %
+equivalence test, mean check, kurtosis, NEES, the multiple-comparison allowance) and writes
+``report.md``, a self-contained ``report.html``, ``comparisons.csv`` and the plots.
+``--sources NAME`` validates one error source alone. ``--json`` prints the verdict summary.
+"""
+
+import json
+import sys
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "validate", help="compare Monte Carlo statistics with LinCov",
+        description="Run the Monte Carlo campaign and LinCov on one scenario and test, with "
+                    "statistical confidence, whether they agree within 10 %%.")
+    p.add_argument("--scenario", required=True,
+                   help="shipped scenario name (high, low) or path to a scenario TOML file")
+    p.add_argument("--runs", required=True, help="number of Monte Carlo runs")
+    p.add_argument("--seed", default="0", help="root seed (integer >= 0), default 0")
+    p.add_argument("--out", required=True, help="report directory (the campaign goes in OUT/mc)")
+    p.add_argument("--workers", default=None, help="worker processes (default: all cores)")
+    p.add_argument("--sources", default=None,
+                   help="comma-separated error sources to keep on (others off)")
+    p.add_argument("--t-end", dest="t_end", default=None,
+                   help="compare up to this time (s from deorbit start); default landing")
+    p.add_argument("--force", action="store_true",
+                   help="replace OUT/mc if it holds a campaign of another scenario/seed")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the verdict summary as JSON")
+    p.set_defaults(func=run, only=None)
+    return p
+
+
+def run(args):
+    from lunarnav.commands.mc import parse_options
+
+    opts = parse_options(args)
+    if opts["runs"] < 2:
+        raise ValueError(f"--runs must be >= 2 for a comparison, got {opts['runs']}")
+    from validation.executors import LocalProcessExecutor, limit_threads
+
+    limit_threads()
+    from lunarnav.scenario import load_scenario
+    from validation.campaign import CampaignError
+    from validation.harness import validate
+
+    scenario = load_scenario(args.scenario)
+    if opts["sources"] is not None:
+        scenario = scenario.with_sources(only=opts["sources"])
+    try:
+        with LocalProcessExecutor(opts["workers"],
+                                  preload=("truth_sim.simulator", "validation.campaign")) as ex:
+            comp, summary, paths = validate(scenario, args.out, opts["runs"], opts["seed"],
+                                            executor=ex, t_end=opts["t_end"], force=args.force,
+                                            progress=not args.no_progress)
+    except CampaignError as exc:
+        print(f"lunarnav validate: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"verdict: {summary['verdict']} ({summary['runs']} runs, "
+              f"{summary['failures']} failed comparisons, {summary['allowed_failures']} allowed)")
+        print(f"report: {paths.get('report.md', args.out)}")
+    return 0

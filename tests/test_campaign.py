@@ -1,0 +1,168 @@
+"""Campaigns: determinism across workers, --only, kill and resume, damaged files, CLI input."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from lunarnav.cli import main
+from lunarnav.scenario import load_scenario
+from validation import campaign as cp
+from validation.executors import LocalProcessExecutor, SerialExecutor
+
+T_END = 60.0
+
+
+@pytest.fixture(scope="module")
+def high():
+    return load_scenario("high")
+
+
+@pytest.fixture(scope="module")
+def serial_ref(high, tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("serial"))
+    summary = cp.run_campaign(high, out, 7, runs=6, executor=SerialExecutor(), t_end=T_END,
+                              progress=False)
+    return out, summary
+
+
+def _frame(out):
+    return pd.read_parquet(os.path.join(out, cp.RESULTS))
+
+
+def test_serial_campaign_layout(serial_ref):
+    out, summary = serial_ref
+    assert summary["runs_completed"] == 6 and summary["runs_failed"] == 0
+    df = _frame(out)
+    assert sorted(df["run"].unique()) == list(range(6))
+    man = cp.read_manifest(out)
+    assert man["root_seed"] == 7 and man["t_end"] == T_END and len(man["scenario_hash"]) == 64
+    assert "numpy" in man["versions"] and man["code_version"]
+    assert df.dtypes.drop("run").eq(np.float64).all()
+    assert len(df) == 6 * man["rows_per_run"]
+
+
+def test_two_workers_bit_identical(high, serial_ref, tmp_path):
+    ref, _ = serial_ref
+    out = str(tmp_path / "pool")
+    with LocalProcessExecutor(2, preload=("truth_sim.simulator",)) as ex:
+        s = cp.run_campaign(high, out, 7, runs=6, executor=ex, t_end=T_END, progress=False)
+    assert s["runs_completed"] == 6
+    pd.testing.assert_frame_equal(_frame(out), _frame(ref), check_exact=True)
+
+
+def test_only_k_equals_campaign_run(serial_ref, tmp_path):
+    ref, _ = serial_ref
+    out = str(tmp_path / "only")
+    rc = main(["mc", "--scenario", "high", "--only", "4", "--seed", "7", "--out", out,
+               "--t-end", str(T_END), "--workers", "1", "--no-progress"])
+    assert rc == 0
+    a = _frame(out)
+    b = _frame(ref)
+    b = b[b["run"] == 4].reset_index(drop=True)
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+
+
+def test_corrupted_run_file_is_detected_and_rerun(high, serial_ref, tmp_path):
+    ref, _ = serial_ref
+    out = str(tmp_path / "damaged")
+    cp.run_campaign(high, out, 7, runs=6, executor=SerialExecutor(), t_end=T_END, progress=False)
+    path, _ = cp.run_paths(out, 2)
+    data = bytearray(open(path, "rb").read())
+    data[len(data) // 2] ^= 0xFF
+    open(path, "wb").write(bytes(data))
+    os.unlink(cp.run_paths(out, 5)[0])  # a missing file too
+    mtime = os.stat(cp.run_paths(out, 0)[0]).st_mtime_ns
+    s = cp.run_campaign(high, out, 7, runs=6, executor=SerialExecutor(), t_end=T_END,
+                        progress=False)
+    assert s["runs_reused"] == 4 and s["runs_completed"] == 6
+    assert os.stat(cp.run_paths(out, 0)[0]).st_mtime_ns == mtime
+    pd.testing.assert_frame_equal(_frame(out), _frame(ref), check_exact=True)
+
+
+def test_kill_and_resume_bit_identical(high, tmp_path):
+    n_runs, t_end = 24, 400.0
+    ref = str(tmp_path / "ref")
+    cp.run_campaign(high, ref, 3, runs=n_runs, executor=SerialExecutor(), t_end=t_end,
+                    progress=False)
+    out = str(tmp_path / "killed")
+    cmd = [sys.executable, "-m", "lunarnav.cli", "mc", "--scenario", "high", "--runs",
+           str(n_runs), "--seed", "3", "--out", out, "--t-end", str(t_end), "--workers", "1",
+           "--no-progress", "--json"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    runs_dir = os.path.join(out, cp.RUNS_DIR)
+    deadline = time.time() + 120
+    done = 0
+    while time.time() < deadline and proc.poll() is None:
+        if os.path.isdir(runs_dir):
+            done = sum(1 for f in os.listdir(runs_dir) if f.endswith(".json"))
+            if done >= 3:
+                break
+        time.sleep(0.02)
+    assert proc.poll() is None, "campaign finished before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not os.path.exists(os.path.join(out, cp.RESULTS))
+    finished = sorted(f for f in os.listdir(runs_dir) if f.endswith(".json"))
+    assert 3 <= len(finished) < n_runs
+    stamps = {f: os.stat(os.path.join(runs_dir, f)).st_mtime_ns for f in finished}
+    res = subprocess.run(cmd[:-2] + ["--workers", "2", "--no-progress", "--json"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    summary = json.loads(res.stdout.strip().splitlines()[-1])
+    assert set(summary) == {"runs_completed", "runs_failed", "wall_s"}
+    assert summary["runs_completed"] == n_runs and summary["runs_failed"] == 0
+    # finished runs were not redone
+    for f, st in stamps.items():
+        assert os.stat(os.path.join(runs_dir, f)).st_mtime_ns == st
+    pd.testing.assert_frame_equal(_frame(out), _frame(ref), check_exact=True)
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--runs", "-3"], "--runs"),
+    (["--runs", "2", "--sources", "gravity,warp_drive"], "--sources"),
+    (["--runs", "2", "--seed", "-1"], "--seed"),
+    (["--runs", "2", "--workers", "0"], "--workers"),
+    (["--runs", "2", "--t-end", "-5"], "--t-end"),
+    (["--runs", "2", "--t-end", "1e7"], "--t-end"),
+    (["--runs", "2", "--only", "3"], "--only"),
+])
+def test_bad_cli_input_refused(argv, needle, tmp_path, capsys):
+    rc = main(["mc", "--scenario", "high", "--out", str(tmp_path / "x"), "--no-progress"] + argv)
+    assert rc == 2
+    assert needle in capsys.readouterr().err
+
+
+def test_missing_scenario_refused(tmp_path, capsys):
+    rc = main(["mc", "--scenario", str(tmp_path / "nope.toml"), "--runs", "1", "--out",
+               str(tmp_path / "x")])
+    assert rc == 2
+    assert "--scenario" in capsys.readouterr().err
+
+
+def test_other_campaign_in_out_dir_refused_unless_force(tmp_path, capsys):
+    out = str(tmp_path / "c")
+    base = ["mc", "--scenario", "high", "--runs", "1", "--out", out, "--t-end", "5",
+            "--workers", "1", "--no-progress"]
+    assert main(base + ["--seed", "1"]) == 0
+    capsys.readouterr()
+    assert main(base + ["--seed", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and "--force" in err and "root_seed" in err
+    assert main(base + ["--seed", "2", "--sources", "gravity"]) == 2
+    assert main(base + ["--seed", "2", "--force", "--json"]) == 0
+    assert cp.read_manifest(out)["root_seed"] == 2
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["runs_completed"] == 1
+
+
+def test_sources_selection_changes_scenario(high):
+    s = high.with_sources(only=("gravity", "initial_state"))
+    assert s.content_hash != high.content_hash
+    assert s.sources.gravity.enabled and not s.sources.gyro.enabled

@@ -1,0 +1,99 @@
+"""Validation harness end to end: seeded Monte Carlo against LinCov on short segments.
+
+Bounds come from the sample size (statistics.md): the equality band of the sigma ratio at
+a Bonferroni-corrected level over the compared items, so that the family of checks has a
+5 % false-alarm rate; the seeds are fixed, so each test is deterministic.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from lunarnav.cli import main
+from lunarnav.scenario import SOURCE_NAMES, load_scenario
+from validation.compare import CHECKPOINTS, HEADLINE
+from validation.executors import LocalProcessExecutor
+from validation.harness import validate
+from validation.statistics import equality_band
+
+HEAD = [n for g in HEADLINE.values() for n in g]
+
+
+@pytest.fixture(scope="module")
+def executor():
+    with LocalProcessExecutor(2, preload=("truth_sim.simulator", "validation.campaign")) as ex:
+        yield ex
+
+
+def _checkpoint_ratios(comp):
+    t = comp.table
+    out = {}
+    for cp in CHECKPOINTS:
+        tc = comp.checkpoints[cp].time
+        rows = t[np.isclose(t["time"], tc)]
+        out[cp] = dict(zip(rows["output"], rows["ratio"]))
+    return out
+
+
+def _assert_equal_within_band(comp, n_runs):
+    lo, hi = equality_band(n_runs, alpha=0.05 / (len(HEAD) * len(CHECKPOINTS)), about_zero=True)
+    bad = []
+    for cp, ratios in _checkpoint_ratios(comp).items():
+        for name in HEAD:
+            if not lo <= ratios[name] <= hi:
+                bad.append(f"{cp}:{name}={ratios[name]:.3f}")
+    assert not bad, f"outside the equality band [{lo:.3f}, {hi:.3f}]: {bad}"
+
+
+def test_ci_sized_comparison_agrees(tmp_path, executor):
+    """300 seeded runs over the deorbit burn and 600 s of coast."""
+    sc = load_scenario("high")
+    comp, summary, paths = validate(sc, tmp_path, 300, 11, executor=executor, t_end=600.0,
+                                   progress=False)
+    assert summary["runs"] == 300 and summary["runs_failed"] == 0
+    assert summary["verdict"] != "disagree"
+    assert summary["failures"] <= summary["allowed_failures"]
+    _assert_equal_within_band(comp, 300)
+    for f in ("report.md", "report.html", "comparisons.csv"):
+        assert (tmp_path / f).stat().st_size > 0
+    html = (tmp_path / "report.html").read_text()
+    assert "src=\"http" not in html and "11" in html  # self-contained, seed in provenance
+
+
+def test_linear_limit_every_source_scaled_down(tmp_path, executor):
+    """Every error source at 1/100: the closed loop is linear to high accuracy, so the
+    Monte Carlo must match LinCov inside the equality band (a failure is a modelling bug)."""
+    sc = load_scenario("high").with_overrides({f"sources.{s}.scale": 0.01 for s in SOURCE_NAMES})
+    comp, summary, _ = validate(sc, tmp_path, 300, 5, executor=executor, t_end=600.0,
+                                  progress=False)
+    assert summary["runs_failed"] == 0
+    _assert_equal_within_band(comp, 300)
+
+
+def test_harness_detects_a_modelling_error(tmp_path, executor):
+    """LinCov told the initial errors are 30 % larger than the Monte Carlo flies: the
+    harness must see the mismatch."""
+    sc = load_scenario("high")
+    comp, summary, _ = validate(sc, tmp_path, 200, 2, executor=executor, t_end=600.0, progress=False,
+                                _lincov_scenario=sc.with_overrides(
+                                    {"sources.initial_state.scale": 1.3}))
+    assert summary["failures"] > summary["allowed_failures"] or summary["verdict"] == "disagree"
+
+
+def test_validate_cli_refuses_bad_input(tmp_path, capsys):
+    assert main(["validate", "--scenario", "high", "--runs", "1", "--out", str(tmp_path)]) == 2
+    assert "--runs" in capsys.readouterr().err
+    assert main(["validate", "--scenario", "high", "--runs", "50", "--sources", "gravty",
+                 "--out", str(tmp_path)]) == 2
+    assert "unknown source" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["high", "low"])
+def test_full_validation_1000_runs(tmp_path, name):
+    rc = main(["validate", "--scenario", name, "--runs", "1000", "--seed", "1",
+               "--out", str(tmp_path), "--no-progress", "--json"])
+    assert rc == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["verdict"] in ("agree", "inconclusive", "disagree")

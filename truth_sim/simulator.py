@@ -1,0 +1,850 @@
+"""Nonlinear closed-loop Monte Carlo run: truth, sensors, onboard EKF and control.
+
+One run is a pure function of ``(scenario, run index, root seed)``:
+:func:`simulate_run` draws the initial truth dispersions and every noise stream from
+the run's own generator ``Generator(PCG64(SeedSequence(root, spawn_key=(index,))))``
+(the ``index``-th child of ``SeedSequence(root)``), then calls one numba kernel
+(:func:`_run_kernel`) that takes only arrays and scalars packed once per scenario by
+:func:`prepare`.
+
+Clock and rates (integer master clock, ``flight_sw.schedule``)
+--------------------------------------------------------------
+* tick = one IMU step (``simulation.imu_step``, 0.1 s, equal to the nominal's record
+  step); control, IMU sampling and navigation propagation run every tick;
+* the truth rotation (quaternion and Euler's equation, eqs. 10-11) is integrated by RK4
+  at ``simulation.dynamics_step`` (0.02 s, 50 steps per second against the 1 rad/s
+  attitude loop) with the torque held over the tick and a fresh random angular
+  acceleration sample (variance ``S_alpha / h``) per step;
+* the truth translation (eq. 9) is one RK4 step per tick of gravity plus the
+  non-gravitational acceleration held in *inertial* axes over the tick (the thrust of
+  eq. 20 evaluated with the attitude at the start of the tick: zero-order hold of the
+  control, the same sampling the nominal and the IMU model use), plus ``eps_grav``
+  and the random acceleration ``w_a`` (variance ``S_a / dt``);
+* the sensor and actuator parameters and the environment states step exactly
+  (``phi = exp(-dt/tau)``, ``q = sigma^2 (1 - phi^2)``; the gravity error with
+  ``tau = d/|v_i|``, the altimeter terrain with ``tau = d/|v_rel|``), the map tier is
+  redrawn at ``schedule.map_near_tick`` and the terrain sigma switches at
+  ``schedule.terrain_near_tick``;
+* IMU increments (eqs. 26-29): the gyro measures the rotation vector of the tick's
+  attitude change ``phi = rotvec(q(t+dt) (x) q(t)^*)`` (rate ``phi/dt``); the
+  accelerometer samples eq. 26 at the mid-tick attitude ``q(phi/2) (x) q(t)`` times
+  ``dt`` (it is not sampled while the navigation does not use it, in coast); the
+  white noises integrate to ``sqrt(S dt) z``;
+* measurements at their schedule ticks, after the propagation to that tick.
+
+Flight software per tick: control (eqs. 63-65) from the estimate at the start of the
+tick, with the nominal thrust acceleration and the nominal torque as feed-forward; the
+attitude loop's rate term compares the compensated gyro rate of the last tick with the
+nominal mean rate over the same tick; navigation propagation with the compensated IMU
+increments; covariance propagation and updates as in :mod:`flight_sw.ekf`.
+"""
+
+import math
+from collections import namedtuple
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from flight_sw.control import attitude_command, translational_command
+from flight_sw.ekf import (altimeter_update, band_sigma, covariance_ticks, initial_covariance,
+                           initial_estimate, lvlh_to_inertial_covariance, propagate_covariance,
+                           starcam_update, trn_angles_update, trn_position_update,
+                           velocimeter_update)
+from flight_sw.navigation import compensate_gyro, propagate_nav, reciprocal_rates
+from flight_sw.schedule import (ALTIMETER, STARCAM, TRN_ANGLES, TRN_POSITION, VELOCIMETER,
+                                build_schedule)
+from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
+from lunarnav.frames import lvlh_dcm, moon_rotation_dcm, site_dcm
+from lunarnav.models.integrators import rk4_translational
+from lunarnav.models.markov import markov_phi_q
+from lunarnav.models.measurements import (LANDMARK_BELOW, LANDMARK_BORESIGHT, altimeter,
+                                          starcam_quat, trn_angles, trn_landmark, trn_position,
+                                          velocimeter)
+from lunarnav.rotations import (attitude_error, dcm_to_quat, quat_conj, quat_from_rotvec,
+                                quat_mul, quat_to_dcm, rotvec_from_quat)
+from lunarnav.scenario import ScenarioError
+from lunarnav.states import NAV, NAV_FULL, TRUTH_FULL, param_offset
+from truth_sim.actuators import thrust_accel_l, torque_l
+from truth_sim.imu import accel_output, gyro_output
+
+# ---------------------------------------------------------------- layout constants
+_T_RO, _T_R, _T_V, _T_Q, _T_W = 0, 3, 6, 9, 13
+_T_P = TRUTH_FULL["params"].start
+_T_MAP = TRUTH_FULL["eps_map"].start
+_T_GRAV = TRUTH_FULL["eps_grav"].start
+_N_P = NAV_FULL["params"].start
+_N_MAP = NAV_FULL["eps_map"].start
+_E_MAP = NAV["eps_map"].start
+_P_ACC = param_offset("accel_f")
+_P_GYR = param_offset("gyro_f")
+_P_VEL = param_offset("vel_f")
+_P_TRNPOS = param_offset("trnpos_f")
+_P_TRNANG = param_offset("trnang_eps")
+_P_SC = param_offset("starcam_eps")
+_P_ALT_F = param_offset("alt_f")
+_P_ALT_B = param_offset("alt_b")
+_P_TERR = param_offset("alt_terrain")
+_P_THR = param_offset("thrust_f")
+_P_TRQ = param_offset("torque_f")
+assert (_T_P, _T_MAP, _T_GRAV, _N_P, _N_MAP, _E_MAP) == (16, 79, 82, 13, 76, 75)
+#: Per-tick standard normal draws, in order: thrust noise (3), torque noise (3), w_a (3),
+#: accelerometer (3), gyro (3), parameters (63), eps_map and eps_grav (6), then the
+#: random angular acceleration of each dynamics step (3 per step).
+_Z_ALPHA = 84
+
+#: Status codes of a run.
+STATUS_OK, STATUS_NONFINITE, STATUS_DIVERGED, STATUS_COVARIANCE, STATUS_EXCEPTION = 0, 1, 2, 3, 4
+STATUS_TEXT = {STATUS_OK: "ok", STATUS_NONFINITE: "non-finite state or covariance",
+               STATUS_DIVERGED: "navigation error above the divergence limit",
+               STATUS_COVARIANCE: "covariance lost positive diagonal",
+               STATUS_EXCEPTION: "exception"}
+#: Navigation position error (m) above which a run is declared diverged.
+DIVERGENCE_LIMIT_M = 1.0e6
+
+
+def _vec(prefix, comps):
+    return [f"{prefix}_{c}" for c in comps]
+
+
+_XYZ = ("x", "y", "z")
+_LV = ("dr", "cr", "alt")
+_LVV = ("vdr", "vcr", "valt")
+#: Columns of the per-run output table (one row per output time), all float64.
+#: Frames: inertial (``_x.._z``), LVLH of the nominal (``dr`` downrange, ``cr``
+#: cross-track, ``alt`` altitude; ``v..`` their rates), body (``att_``). Errors are
+#: estimate minus truth; dispersions truth minus nominal; ``sig_*`` onboard 1-sigma;
+#: ``cov_rv_ij`` the onboard position/velocity covariance (inertial, upper triangle).
+OUTPUT_COLUMNS = tuple(
+    ["t"] + _vec("r", _XYZ) + _vec("v", _XYZ) + _vec("q", ("x", "y", "z", "w"))
+    + _vec("r_hat", _XYZ) + _vec("v_hat", _XYZ) + _vec("q_hat", ("x", "y", "z", "w"))
+    + _vec("err_r", _XYZ) + _vec("err_v", _XYZ)
+    + _vec("err", _LV) + _vec("err", _LVV) + _vec("err_att", _XYZ) + _vec("err_rel", _LV)
+    + _vec("disp", _LV) + _vec("disp", _LVV) + _vec("disp_att", _XYZ)
+    + _vec("sig", _LV) + _vec("sig", _LVV) + _vec("sig_att", _XYZ) + _vec("sig_rel", _LV)
+    + [f"cov_rv_{i}{j}" for i in range(6) for j in range(i, 6)])
+N_OUTPUT_COLUMNS = len(OUTPUT_COLUMNS)
+assert N_OUTPUT_COLUMNS == 81
+
+# ---------------------------------------------------------------- kernel inputs
+#: Nominal arrays on the tick grid (n+1 rows): state, ZOH thrust, attitude, feed-forward.
+NominalArrays = namedtuple("NominalArrays", "r v a q w_prev tff site")
+#: Schedule arrays: per-interval flags (n,), events, outputs, covariance epochs (n+1,).
+ScheduleArrays = namedtuple("ScheduleArrays",
+                            "accel_on thrusting meas_tick meas_sensor out_tick cov_epoch "
+                            "map_near_tick terrain_near_tick")
+#: Truth models: Markov steps, noise densities, inertia, measurement noise, true mounts.
+TruthArrays = namedtuple("TruthArrays",
+                         "p_phi p_sq terrain_d terrain_far terrain_near env_sigma env_d "
+                         "map_near psd inertia inertia_inv sc_sig vel_sig trnpos_sig trnang_sig "
+                         "alt_edges alt_sig q_l_sc T_l_vel T_l_trnpos T_l_trnang")
+#: Flight-software models: rates, Markov variances, densities, measurement variances.
+FilterArrays = namedtuple("FilterArrays",
+                          "inv_tau inv_d var_m terrain_d terrain_near_var map_near_var s_a "
+                          "s_accel s_gyro sc_var vel_var trnpos_var trnang_var alt_edges alt_sig")
+#: Flight-software geometry (its copy of the mounts), gains and constants.
+GeometryArrays = namedtuple("GeometryArrays",
+                            "q_l_sc T_l_vel T_l_trnpos T_l_trnang K_r K_v K_th K_w site_lat "
+                            "site_lon moon_step dt n_sub")
+
+
+# ---------------------------------------------------------------- truth rotation
+@njit(cache=True)
+def _rot_deriv(q, w, tq, inertia, inertia_inv, w_alpha, dq, dw):
+    """Rates of the attitude quaternion (eq. 10) and body rate (eq. 11), into dq, dw."""
+    dq[0] = 0.5 * (q[3] * w[0] - (w[1] * q[2] - w[2] * q[1]))
+    dq[1] = 0.5 * (q[3] * w[1] - (w[2] * q[0] - w[0] * q[2]))
+    dq[2] = 0.5 * (q[3] * w[2] - (w[0] * q[1] - w[1] * q[0]))
+    dq[3] = -0.5 * (w[0] * q[0] + w[1] * q[1] + w[2] * q[2])
+    h0 = inertia[0, 0] * w[0] + inertia[0, 1] * w[1] + inertia[0, 2] * w[2]
+    h1 = inertia[1, 0] * w[0] + inertia[1, 1] * w[1] + inertia[1, 2] * w[2]
+    h2 = inertia[2, 0] * w[0] + inertia[2, 1] * w[1] + inertia[2, 2] * w[2]
+    c0 = tq[0] - (w[1] * h2 - w[2] * h1)
+    c1 = tq[1] - (w[2] * h0 - w[0] * h2)
+    c2 = tq[2] - (w[0] * h1 - w[1] * h0)
+    for i in range(3):
+        dw[i] = inertia_inv[i, 0] * c0 + inertia_inv[i, 1] * c1 + inertia_inv[i, 2] * c2 + w_alpha[i]
+
+
+@njit(cache=True)
+def rotational_rk4_step(q, w, tq, inertia, inertia_inv, w_alpha, dt, work):
+    """One RK4 step of the truth attitude and rate (eqs. 10-11), in place.
+
+    Parameters
+    ----------
+    q : (4,) ``q_i_l``; w : (3,) body rate (rad/s), both updated in place
+    tq : (3,) torque held over the step (N m); inertia, inertia_inv : (3, 3) kg m^2 and
+        its inverse; w_alpha : (3,) random angular acceleration sample (rad/s^2)
+    dt : step (s); work : (10, 4) scratch array
+
+    The same scheme as :func:`truth_sim.dynamics.truth_rk4_step` restricted to the
+    rotational states (quaternion renormalized at the end), without allocations.
+    """
+    q0 = work[0]
+    w0 = work[1]
+    qa = work[2]
+    wa = work[3]
+    for i in range(4):
+        q0[i] = q[i]
+    for i in range(3):
+        w0[i] = w[i]
+    # k1
+    _rot_deriv(q0, w0, tq, inertia, inertia_inv, w_alpha, work[4], work[5])
+    for i in range(4):
+        qa[i] = q0[i] + 0.5 * dt * work[4, i]
+    for i in range(3):
+        wa[i] = w0[i] + 0.5 * dt * work[5, i]
+    # k2
+    _rot_deriv(qa, wa, tq, inertia, inertia_inv, w_alpha, work[6], work[7])
+    for i in range(4):
+        qa[i] = q0[i] + 0.5 * dt * work[6, i]
+    for i in range(3):
+        wa[i] = w0[i] + 0.5 * dt * work[7, i]
+    # k3
+    _rot_deriv(qa, wa, tq, inertia, inertia_inv, w_alpha, work[8], work[9])
+    for i in range(4):
+        work[4, i] += 2.0 * work[6, i] + 2.0 * work[8, i]
+    for i in range(3):
+        work[5, i] += 2.0 * work[7, i] + 2.0 * work[9, i]
+    for i in range(4):
+        qa[i] = q0[i] + dt * work[8, i]
+    for i in range(3):
+        wa[i] = w0[i] + dt * work[9, i]
+    # k4
+    _rot_deriv(qa, wa, tq, inertia, inertia_inv, w_alpha, work[6], work[7])
+    s = 0.0
+    for i in range(4):
+        q[i] = q0[i] + dt / 6.0 * (work[4, i] + work[6, i])
+        s += q[i] * q[i]
+    s = 1.0 / math.sqrt(s)
+    for i in range(4):
+        q[i] *= s
+    for i in range(3):
+        w[i] = w0[i] + dt / 6.0 * (work[5, i] + work[7, i])
+
+
+# ---------------------------------------------------------------- kernel helpers
+@njit(cache=True)
+def _normals(rng, n):
+    z = np.empty(n)
+    for i in range(n):
+        z[i] = rng.standard_normal()
+    return z
+
+
+@njit(cache=True)
+def _mv3(a, x):
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = a[i, 0] * x[0] + a[i, 1] * x[1] + a[i, 2] * x[2]
+    return out
+
+
+@njit(cache=True)
+def _mtv3(a, x):
+    """``a^T x`` for a 3x3 ``a``."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = a[0, i] * x[0] + a[1, i] * x[1] + a[2, i] * x[2]
+    return out
+
+
+@njit(cache=True)
+def _norm3(x):
+    return math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+
+
+@njit(cache=True)
+def _lvlh_sigma(p, i0, T):
+    """1-sigma in LVLH of the 3x3 block of ``p`` at (i0, i0), inertial -> LVLH with T."""
+    out = np.empty(3)
+    for a in range(3):
+        s = 0.0
+        for i in range(3):
+            for j in range(3):
+                s += T[a, i] * p[i0 + i, i0 + j] * T[a, j]
+        out[a] = math.sqrt(max(s, 0.0))
+    return out
+
+
+@njit(cache=True)
+def _record(row, t, x, xh, p, r_nom, v_nom, q_nom):
+    """Fill one output row (OUTPUT_COLUMNS order)."""
+    T = lvlh_dcm(r_nom, v_nom)
+    row[0] = t
+    for i in range(3):
+        row[1 + i] = x[_T_R + i]
+        row[4 + i] = x[_T_V + i]
+        row[11 + i] = xh[3 + i]
+        row[14 + i] = xh[6 + i]
+    for i in range(4):
+        row[7 + i] = x[_T_Q + i]
+        row[17 + i] = xh[9 + i]
+    er = xh[3:6] - x[_T_R:_T_R + 3]
+    ev = xh[6:9] - x[_T_V:_T_V + 3]
+    erel = (xh[3:6] - xh[0:3]) - (x[_T_R:_T_R + 3] - x[_T_RO:_T_RO + 3])
+    ea = attitude_error(xh[9:13].copy(), x[_T_Q:_T_Q + 4].copy())
+    dr = x[_T_R:_T_R + 3] - r_nom
+    dv = x[_T_V:_T_V + 3] - v_nom
+    da = attitude_error(x[_T_Q:_T_Q + 4].copy(), q_nom)
+    er_l = _mv3(T, er)
+    ev_l = _mv3(T, ev)
+    erel_l = _mv3(T, erel)
+    dr_l = _mv3(T, dr)
+    dv_l = _mv3(T, dv)
+    sr = _lvlh_sigma(p, 3, T)
+    sv = _lvlh_sigma(p, 6, T)
+    # relative position covariance: P_rr + P_oo - P_ro - P_or
+    prel = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            prel[i, j] = p[3 + i, 3 + j] + p[i, j] - p[3 + i, j] - p[i, 3 + j]
+    srel = _lvlh_sigma(prel, 0, T)
+    for i in range(3):
+        row[21 + i] = er[i]
+        row[24 + i] = ev[i]
+        row[27 + i] = er_l[i]
+        row[30 + i] = ev_l[i]
+        row[33 + i] = ea[i]
+        row[36 + i] = erel_l[i]
+        row[39 + i] = dr_l[i]
+        row[42 + i] = dv_l[i]
+        row[45 + i] = da[i]
+        row[48 + i] = sr[i]
+        row[51 + i] = sv[i]
+        row[54 + i] = math.sqrt(max(p[9 + i, 9 + i], 0.0))
+        row[57 + i] = srel[i]
+    c = 60
+    for i in range(6):
+        for j in range(i, 6):
+            row[c] = p[3 + i, 3 + j]
+            c += 1
+
+
+@njit(cache=True)
+def _check(xh, x, p):
+    for i in range(xh.shape[0]):
+        if not np.isfinite(xh[i]):
+            return STATUS_NONFINITE
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            return STATUS_NONFINITE
+    for i in range(p.shape[0]):
+        if not np.isfinite(p[i, i]):
+            return STATUS_NONFINITE
+        if p[i, i] < 0.0:
+            return STATUS_COVARIANCE
+    e = 0.0
+    for i in range(3):
+        e += (xh[3 + i] - x[_T_R + i]) ** 2
+    if math.sqrt(e) > DIVERGENCE_LIMIT_M:
+        return STATUS_DIVERGED
+    return STATUS_OK
+
+
+# ---------------------------------------------------------------- the run kernel
+@njit(cache=True)
+def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
+    """Fly one closed-loop run over ticks ``0 .. n_run``; returns ``(status, tick)``.
+
+    ``out`` (n_out, 81) receives the OUTPUT_COLUMNS rows at ``sch.out_tick``;
+    ``counts`` (5, 2) the processed / skipped updates per sensor.
+    """
+    dt = geo.dt
+    n_sub = geo.n_sub
+    h = dt / n_sub
+    mu, j2, r_ref, om, rho = GM_MOON, J2_MOON, R_J2_MOON, OMEGA_MOON, RHO_MOON
+    x = x0.copy()
+    xh = xh0.copy()
+    p = p0.copy()
+    inv_tau = flt.inv_tau.copy()
+    var_m = flt.var_m.copy()
+    work = np.zeros((10, 4))
+    q_t = np.empty(4)
+    q0 = np.empty(4)
+    w_t = np.empty(3)
+    w_al = np.empty(3)
+    r0 = np.empty(3)
+    v0 = np.empty(3)
+    n_draw = _Z_ALPHA + 3 * n_sub
+    zb = np.empty(n_draw)
+    psd = tru.psd  # nongrav, angular, accel, gyro, thrust, torque
+    sq_a = np.sqrt(psd[0] / dt)
+    sq_alpha = np.sqrt(psd[1] / h)
+    sq_acc = np.sqrt(psd[2] / dt)
+    sq_gyr = np.sqrt(psd[3] / dt)
+    sq_thr = np.sqrt(psd[4] / dt)
+    sq_trq = np.sqrt(psd[5] / dt)
+    terrain_sig = tru.terrain_far
+    map_sig_t = tru.env_sigma[0:3].copy()
+    w_meas = nom.w_prev[0].copy()
+    seg_x = xh.copy()
+    seg_start = 0
+    acc_dv = np.zeros(3)
+    acc_dth = np.zeros(3)
+    n_meas = sch.meas_tick.shape[0]
+    n_out = sch.out_tick.shape[0]
+    imeas = 0
+    iout = 0
+    while imeas < n_meas and sch.meas_tick[imeas] < 1:
+        imeas += 1
+    if n_out > 0 and sch.out_tick[0] == 0:
+        _record(out[0], 0.0, x, xh, p, nom.r[0], nom.v[0], nom.q[0])
+        iout = 1
+    for k in range(n_run):
+        thr = sch.thrusting[k]
+        ua = sch.accel_on[k]
+        # ------------------------------------------------ flight software: control
+        if thr:
+            _, a_com_l = translational_command(nom.r[k], nom.v[k], nom.a[k], xh[3:6], xh[6:9],
+                                               xh[9:13], geo.K_r, geo.K_v, thr)
+        else:
+            a_com_l = np.zeros(3)
+        t_com = attitude_command(nom.q[k], nom.w_prev[k], xh[9:13], w_meas, geo.K_th, geo.K_w)
+        for i in range(3):
+            t_com[i] += nom.tff[k, i]
+        # ------------------------------------------------ truth: noise of this tick
+        for i in range(n_draw):
+            zb[i] = rng.standard_normal()
+        # ------------------------------------------------ truth: actuators (eqs. 18-23)
+        pt = x[_T_P:_T_P + 63]
+        if thr:
+            a_thr_l = thrust_accel_l(a_com_l, pt[_P_THR:_P_THR + 3], pt[_P_THR + 3:_P_THR + 6],
+                                     pt[_P_THR + 6:_P_THR + 9], sq_thr * zb[0:3])
+        else:
+            a_thr_l = np.zeros(3)
+        tq = torque_l(t_com, pt[_P_TRQ:_P_TRQ + 3], pt[_P_TRQ + 3:_P_TRQ + 6],
+                      pt[_P_TRQ + 6:_P_TRQ + 9], sq_trq * zb[3:6])
+        for i in range(4):
+            q0[i] = x[_T_Q + i]
+            q_t[i] = q0[i]
+        a_ng_i = _mtv3(quat_to_dcm(q0), a_thr_l)
+        for i in range(3):
+            a_ng_i[i] += sq_a * zb[6 + i]
+            w_t[i] = x[_T_W + i]
+        # ------------------------------------------------ truth: rotation substeps
+        for j in range(n_sub):
+            for i in range(3):
+                w_al[i] = sq_alpha * zb[_Z_ALPHA + 3 * j + i]
+            rotational_rk4_step(q_t, w_t, tq, tru.inertia, tru.inertia_inv, w_al, h, work)
+        # ------------------------------------------------ truth: IMU (eqs. 26-29)
+        phi_v = rotvec_from_quat(quat_mul(q_t, quat_conj(q0)))
+        q_mid = quat_mul(quat_from_rotvec(0.5 * phi_v), q0)
+        if ua:
+            dv_m = accel_output(q_mid, a_ng_i, pt[_P_ACC:_P_ACC + 3], pt[_P_ACC + 3:_P_ACC + 6],
+                                pt[_P_ACC + 6:_P_ACC + 9], sq_acc * zb[9:12]) * dt
+        else:  # not sampled: the navigation does not use the accelerometer now
+            dv_m = np.zeros(3)
+        dth_m = gyro_output(phi_v / dt, pt[_P_GYR:_P_GYR + 3], pt[_P_GYR + 3:_P_GYR + 6],
+                            pt[_P_GYR + 6:_P_GYR + 9], sq_gyr * zb[12:15]) * dt
+        # ------------------------------------------------ truth: translation, site, Markov
+        for i in range(3):
+            r0[i] = x[_T_R + i]
+            v0[i] = x[_T_V + i]
+            a_ng_i[i] += x[_T_GRAV + i]
+        speed = _norm3(v0)
+        v_rel = math.sqrt((v0[0] + om * r0[1]) ** 2 + (v0[1] - om * r0[0]) ** 2 + v0[2] ** 2)
+        r1, v1 = rk4_translational(r0, v0, a_ng_i, dt, mu, j2, r_ref)
+        ro1 = _mtv3(geo.moon_step, x[_T_RO:_T_RO + 3])
+        for i in range(3):
+            x[_T_RO + i] = ro1[i]
+            x[_T_R + i] = r1[i]
+            x[_T_V + i] = v1[i]
+            x[_T_W + i] = w_t[i]
+        for i in range(4):
+            x[_T_Q + i] = q_t[i]
+        for i in range(63):
+            x[_T_P + i] = tru.p_phi[i] * x[_T_P + i] + tru.p_sq[i] * zb[15 + i]
+        # terrain: tau = d / |v_rel|
+        xt = dt * v_rel / tru.terrain_d
+        x[_T_P + _P_TERR] = (math.exp(-xt) * x[_T_P + _P_TERR]
+                             + terrain_sig * math.sqrt(-math.expm1(-2.0 * xt)) * zb[15 + _P_TERR])
+        for i in range(6):
+            xe = dt * speed / tru.env_d[i]
+            sg = map_sig_t[i] if i < 3 else tru.env_sigma[i]
+            x[_T_MAP + i] = (math.exp(-xe) * x[_T_MAP + i]
+                             + sg * math.sqrt(-math.expm1(-2.0 * xe)) * zb[78 + i])
+        # ------------------------------------------------ flight software: navigation
+        vh_rel = math.sqrt((xh[6] + om * xh[4]) ** 2 + (xh[7] - om * xh[3]) ** 2 + xh[8] ** 2)
+        inv_tau[_P_TERR] = vh_rel / flt.terrain_d
+        xh = propagate_nav(xh, dv_m, dth_m, dt, inv_tau, flt.inv_d, mu, j2, r_ref, om, ua)
+        w_meas = compensate_gyro(dth_m / dt, xh[_N_P + _P_GYR:_N_P + _P_GYR + 3],
+                                 xh[_N_P + _P_GYR + 3:_N_P + _P_GYR + 6],
+                                 xh[_N_P + _P_GYR + 6:_N_P + _P_GYR + 9])
+        for i in range(3):
+            acc_dv[i] += dv_m[i]
+            acc_dth[i] += dth_m[i]
+        kk = k + 1
+        t = kk * dt
+        if sch.cov_epoch[kk]:
+            tseg = (kk - seg_start) * dt
+            propagate_covariance(p, seg_x, xh, acc_dv / tseg, acc_dth / tseg, tseg, inv_tau,
+                                 flt.inv_d, var_m, flt.s_a, flt.s_accel, flt.s_gyro, mu, j2,
+                                 r_ref, om, ua)
+            seg_x = xh.copy()
+            seg_start = kk
+            acc_dv[:] = 0.0
+            acc_dth[:] = 0.0
+        # ------------------------------------------------ tier changes
+        if kk == sch.map_near_tick:
+            z_m = _normals(rng, 3)
+            for i in range(3):
+                map_sig_t[i] = tru.map_near
+                x[_T_MAP + i] = tru.map_near * z_m[i]
+                xh[_N_MAP + i] = 0.0
+                var_m[63 + i] = flt.map_near_var
+                for j in range(p.shape[0]):
+                    p[_E_MAP + i, j] = 0.0
+                    p[j, _E_MAP + i] = 0.0
+                p[_E_MAP + i, _E_MAP + i] = flt.map_near_var
+            seg_x = xh.copy()
+        if kk == sch.terrain_near_tick:
+            terrain_sig = tru.terrain_near
+            var_m[_P_TERR] = flt.terrain_near_var
+        # ------------------------------------------------ measurements
+        while imeas < n_meas and sch.meas_tick[imeas] == kk:
+            code = sch.meas_sensor[imeas]
+            imeas += 1
+            pt = x[_T_P:_T_P + 63]
+            nis = 0.0
+            if code == STARCAM:
+                nu = tru.sc_sig * _normals(rng, 3)
+                q_m = starcam_quat(x[_T_Q:_T_Q + 4].copy(), tru.q_l_sc,
+                                   pt[_P_SC:_P_SC + 3].copy(), nu)
+                xh, p, nis = starcam_update(xh, p, q_m, geo.q_l_sc, flt.sc_var)
+            elif code == ALTIMETER:
+                zn = _normals(rng, 1)
+                alt_t = _norm3(x[_T_R:_T_R + 3]) - rho
+                z = np.empty(1)
+                z[0] = (altimeter(x[_T_R:_T_R + 3].copy(), pt[_P_ALT_F], pt[_P_ALT_B],
+                                  pt[_P_TERR], 0.0, rho)
+                        + band_sigma(alt_t, tru.alt_edges, tru.alt_sig) * zn[0])
+                alt_h = _norm3(xh[3:6]) - rho
+                var = np.empty(1)
+                var[0] = band_sigma(alt_h, flt.alt_edges, flt.alt_sig) ** 2
+                xh, p, nis = altimeter_update(xh, p, z, var, rho)
+            elif code == VELOCIMETER:
+                zn = _normals(rng, 3)
+                z = velocimeter(x[_T_R:_T_R + 3].copy(), x[_T_V:_T_V + 3].copy(),
+                                x[_T_Q:_T_Q + 4].copy(), tru.T_l_vel,
+                                pt[_P_VEL:_P_VEL + 3].copy(), pt[_P_VEL + 3:_P_VEL + 6].copy(),
+                                pt[_P_VEL + 6:_P_VEL + 9].copy(), om) + tru.vel_sig * zn
+                xh, p, nis = velocimeter_update(xh, p, z, geo.T_l_vel, flt.vel_var, om)
+            elif code == TRN_POSITION:
+                zn = _normals(rng, 3)
+                T_s_i = site_dcm(t, geo.site_lat, geo.site_lon, om).T.copy()
+                dr_l = trn_landmark(xh[3:6].copy(), xh[0:3].copy(), xh[9:13].copy(),
+                                    geo.T_l_trnpos, LANDMARK_BELOW, rho)
+                z = trn_position(x[_T_R:_T_R + 3].copy(), x[_T_RO:_T_RO + 3].copy(), dr_l, T_s_i,
+                                 x[_T_MAP:_T_MAP + 3].copy(), x[_T_Q:_T_Q + 4].copy(),
+                                 tru.T_l_trnpos, pt[_P_TRNPOS:_P_TRNPOS + 3].copy(),
+                                 pt[_P_TRNPOS + 3:_P_TRNPOS + 6].copy(),
+                                 pt[_P_TRNPOS + 6:_P_TRNPOS + 9].copy()) + tru.trnpos_sig * zn
+                xh, p, nis = trn_position_update(xh, p, z, dr_l, T_s_i, geo.T_l_trnpos,
+                                                 flt.trnpos_var)
+            elif code == TRN_ANGLES:
+                zn = _normals(rng, 2)
+                T_s_i = site_dcm(t, geo.site_lat, geo.site_lon, om).T.copy()
+                dr_l = trn_landmark(xh[3:6].copy(), xh[0:3].copy(), xh[9:13].copy(),
+                                    geo.T_l_trnang, LANDMARK_BORESIGHT, rho)
+                if np.all(np.isfinite(dr_l)):
+                    z = trn_angles(x[_T_R:_T_R + 3].copy(), x[_T_RO:_T_RO + 3].copy(), dr_l,
+                                   T_s_i, x[_T_MAP:_T_MAP + 3].copy(), x[_T_Q:_T_Q + 4].copy(),
+                                   tru.T_l_trnang, pt[_P_TRNANG:_P_TRNANG + 3].copy()) \
+                        + tru.trnang_sig * zn
+                    xh, p, nis = trn_angles_update(xh, p, z, dr_l, T_s_i, geo.T_l_trnang,
+                                                   flt.trnang_var)
+                else:
+                    nis = np.nan
+            if np.isfinite(nis):
+                counts[code, 0] += 1
+            else:
+                counts[code, 1] += 1
+            seg_x = xh.copy()
+        # ------------------------------------------------ outputs
+        if iout < n_out and sch.out_tick[iout] == kk:
+            _record(out[iout], t, x, xh, p, nom.r[kk], nom.v[kk], nom.q[kk])
+            iout += 1
+            st = _check(xh, x, p)
+            if st != STATUS_OK:
+                return st, kk
+    return STATUS_OK, n_run
+
+
+# ================================================================ Python layer
+@dataclass(frozen=True, eq=False)
+class SimulationSetup:
+    """Everything a run needs, packed once per scenario (arrays for the kernel).
+
+    Build it with :func:`prepare`. ``n_run`` is the last tick flown (``t_end``);
+    ``output_ticks`` the recorded ticks.
+    """
+
+    scenario: object
+    nominal: object
+    schedule: object
+    n_run: int
+    output_ticks: np.ndarray
+    nom: tuple
+    sch: tuple
+    tru: tuple
+    flt: tuple
+    geo: tuple
+    init: dict = field(default_factory=dict)
+
+    @property
+    def output_times(self):
+        """Output times (s from deorbit start)."""
+        return self.output_ticks * self.schedule.step
+
+
+def _zoh_torque(nominal, inertia):
+    """Nominal torque (N m, body) per tick: ``I dw/dt + w x I w`` from the nominal rates."""
+    w = nominal.omega_l
+    dt = nominal.dt
+    dw = np.zeros_like(w)
+    dw[:-1] = (w[1:] - w[:-1]) / dt
+    wm = w.copy()
+    wm[:-1] = 0.5 * (w[1:] + w[:-1])
+    return dw @ inertia.T + np.cross(wm, wm @ inertia.T)
+
+
+def _mean_rates(nominal):
+    """Nominal mean body rate over the tick ending at each tick (rad/s); tick 0: the rate."""
+    q = nominal.q_i_l
+    out = np.empty((q.shape[0], 3))
+    out[0] = nominal.omega_l[0]
+    for k in range(1, q.shape[0]):
+        out[k] = rotvec_from_quat(quat_mul(q[k], quat_conj(q[k - 1]))) / nominal.dt
+    return out
+
+
+def _cov_sqrt(c):
+    """A square root ``L`` with ``L L^T = c`` (Cholesky; eigen-decomposition if singular)."""
+    c = np.asarray(c, dtype=float)
+    if not np.any(c):
+        return np.zeros_like(c)
+    try:
+        return np.linalg.cholesky(c)
+    except np.linalg.LinAlgError:
+        w, v = np.linalg.eigh(0.5 * (c + c.T))
+        return v * np.sqrt(np.clip(w, 0.0, None))
+
+
+def prepare(scenario, t_end=None, coast_ticks=20, burn_ticks=10, nominal=None):
+    """Pack a scenario into the kernel's arrays (nominal, schedule, models, geometry).
+
+    Parameters
+    ----------
+    scenario : lunarnav.scenario.Scenario
+    t_end : float, optional, s from deorbit start: stop the runs there (short segments
+        for tests); default the landing
+    coast_ticks, burn_ticks : covariance-propagation segment limits
+        (:func:`flight_sw.ekf.covariance_ticks`)
+    nominal : optional NominalTrajectory of the scenario (default: built, cached)
+    """
+    if nominal is None:
+        from truth_sim.reference import build_nominal
+
+        nominal = build_nominal(scenario)
+    sim = scenario.simulation
+    dt = float(sim.imu_step)
+    if abs(dt - nominal.dt) > 1e-12:
+        raise ScenarioError(f"simulation.imu_step_s: the Monte Carlo runs on the nominal's "
+                            f"{nominal.dt} s grid, got {dt} s")
+    n_sub = int(round(dt / sim.dynamics_step))
+    schedule = build_schedule(scenario, nominal)
+    n = schedule.n_ticks
+    n_run = n if t_end is None else int(round(float(t_end) / dt))
+    if not 1 <= n_run <= n:
+        raise ValueError(f"t_end must lie in (0, {n * dt}] s, got {t_end}")
+    n_rows = n + 1
+    veh = scenario.vehicle
+    inertia = np.diag(np.asarray(veh.inertia, dtype=float))
+    nom = NominalArrays(
+        r=np.ascontiguousarray(nominal.r_i[:n_rows]), v=np.ascontiguousarray(nominal.v_i[:n_rows]),
+        a=np.ascontiguousarray(nominal.a_thrust_i[:n_rows]),
+        q=np.ascontiguousarray(nominal.q_i_l[:n_rows]),
+        w_prev=np.ascontiguousarray(_mean_rates(nominal)[:n_rows]),
+        tff=np.ascontiguousarray(_zoh_torque(nominal, inertia)[:n_rows]),
+        site=np.ascontiguousarray(nominal.r_site_i[:n_rows]))
+    cov_epoch = np.zeros(n + 1, dtype=np.bool_)
+    cov_epoch[covariance_ticks(schedule, n_run, coast_ticks, burn_ticks)] = True
+    out_ticks = schedule.output_ticks[schedule.output_ticks <= n_run].astype(np.int64)
+    if out_ticks[-1] != n_run:
+        out_ticks = np.append(out_ticks, n_run)
+        cov_epoch[n_run] = True
+    keep = schedule.meas_tick <= n_run
+    sch = ScheduleArrays(
+        accel_on=np.asarray(schedule.accel_on, dtype=np.bool_),
+        thrusting=np.asarray(schedule.thrusting, dtype=np.bool_),
+        meas_tick=np.ascontiguousarray(schedule.meas_tick[keep], dtype=np.int64),
+        meas_sensor=np.ascontiguousarray(schedule.meas_sensor[keep], dtype=np.int64),
+        out_tick=out_ticks, cov_epoch=cov_epoch,
+        map_near_tick=int(schedule.map_near_tick), terrain_near_tick=int(schedule.terrain_near_tick))
+
+    # ---------------------------------------------------------------- truth models
+    sig_t, tau_t = scenario.param_sigma_tau("truth")
+    tau_t = np.where(np.isnan(tau_t), np.inf, tau_t)
+    phi, qd = markov_phi_q(sig_t, tau_t, dt)
+    alt_t = scenario.sensors.altimeter
+    env_sig_t, env_d_t = scenario.env_sigma_distance("truth")
+    psd_t = scenario.process_noise_psd("truth")
+    edges_t, asig_t = scenario.altimeter_noise_table("truth")
+    tru = TruthArrays(
+        p_phi=phi, p_sq=np.sqrt(qd), terrain_d=float(alt_t.terrain_correlation_distance),
+        terrain_far=float(scenario.terrain_sigma(np.inf, "truth")),
+        terrain_near=float(scenario.terrain_sigma(0.0, "truth")),
+        env_sigma=env_sig_t, env_d=env_d_t, map_near=float(scenario.map_sigma(0.0, "truth")),
+        psd=np.array([psd_t[k] for k in ("nongrav", "angular", "accel", "gyro", "thrust",
+                                         "torque")]),
+        inertia=inertia, inertia_inv=np.linalg.solve(inertia, np.eye(3)),
+        sc_sig=scenario.measurement_noise("star_camera", "truth"),
+        vel_sig=scenario.measurement_noise("velocimeter", "truth"),
+        trnpos_sig=scenario.measurement_noise("trn_position", "truth"),
+        trnang_sig=scenario.measurement_noise("trn_angles", "truth"),
+        alt_edges=edges_t, alt_sig=asig_t,
+        q_l_sc=dcm_to_quat(scenario.mount_dcm("star_camera", "truth")),
+        T_l_vel=scenario.mount_dcm("velocimeter", "truth"),
+        T_l_trnpos=scenario.mount_dcm("trn_position", "truth"),
+        T_l_trnang=scenario.mount_dcm("trn_angles", "truth"))
+
+    # ---------------------------------------------------------------- filter models
+    sig_f, tau_f = scenario.param_sigma_tau("filter")
+    tau_f = np.where(np.isnan(tau_f), np.inf, tau_f)
+    env_sig_f, env_d_f = scenario.env_sigma_distance("filter")
+    psd_f = scenario.process_noise_psd("filter")
+    edges_f, asig_f = scenario.altimeter_noise_table("filter")
+    alt_f = scenario.models("filter").sensors.altimeter
+    flt = FilterArrays(
+        inv_tau=reciprocal_rates(tau_f), inv_d=reciprocal_rates(env_d_f, "correlation distance"),
+        var_m=np.concatenate([sig_f, env_sig_f]) ** 2,
+        terrain_d=float(alt_f.terrain_correlation_distance),
+        terrain_near_var=float(scenario.terrain_sigma(0.0, "filter")) ** 2,
+        map_near_var=float(scenario.map_sigma(0.0, "filter")) ** 2,
+        s_a=np.full(3, psd_f["nongrav"]), s_accel=np.full(3, psd_f["accel"]),
+        s_gyro=np.full(3, psd_f["gyro"]),
+        sc_var=scenario.measurement_noise("star_camera", "filter") ** 2,
+        vel_var=scenario.measurement_noise("velocimeter", "filter") ** 2,
+        trnpos_var=scenario.measurement_noise("trn_position", "filter") ** 2,
+        trnang_var=scenario.measurement_noise("trn_angles", "filter") ** 2,
+        alt_edges=edges_f, alt_sig=asig_f)
+
+    # ---------------------------------------------------------------- geometry, gains
+    gains = scenario.control_gains()
+    traj = scenario.trajectory
+    geo = GeometryArrays(
+        q_l_sc=dcm_to_quat(scenario.mount_dcm("star_camera", "filter")),
+        T_l_vel=scenario.mount_dcm("velocimeter", "filter"),
+        T_l_trnpos=scenario.mount_dcm("trn_position", "filter"),
+        T_l_trnang=scenario.mount_dcm("trn_angles", "filter"),
+        K_r=np.asarray(gains["K_r"], float) * np.eye(3) if np.ndim(gains["K_r"]) == 0
+        else np.asarray(gains["K_r"], float),
+        K_v=np.asarray(gains["K_v"], float) * np.eye(3) if np.ndim(gains["K_v"]) == 0
+        else np.asarray(gains["K_v"], float),
+        K_th=np.asarray(gains["K_theta"], float), K_w=np.asarray(gains["K_omega"], float),
+        site_lat=float(traj.site_latitude), site_lon=float(traj.site_longitude),
+        moon_step=moon_rotation_dcm(dt, OMEGA_MOON), dt=dt, n_sub=n_sub)
+
+    # ---------------------------------------------------------------- initial covariances
+    T_i_s = site_dcm(0.0, traj.site_latitude, traj.site_longitude, OMEGA_MOON)
+    init = {
+        "xh0": initial_estimate(nominal, 0),
+        "p0": initial_covariance(scenario, nominal, "filter"),
+        "L_rv": _cov_sqrt(lvlh_to_inertial_covariance(scenario.initial_covariance_lvlh("truth"),
+                                                      nominal.r_i[0], nominal.v_i[0])),
+        "L_att": _cov_sqrt(scenario.initial_attitude_covariance("truth")),
+        "L_rate": _cov_sqrt(scenario.initial_rate_covariance()),
+        "L_site": _cov_sqrt(T_i_s.T @ scenario.map_tie_covariance_site("truth") @ T_i_s),
+        "sig_p": np.where(np.arange(63) == _P_TERR, tru.terrain_far, sig_t),
+        "sig_e": env_sig_t,
+    }
+    return SimulationSetup(scenario=scenario, nominal=nominal, schedule=schedule, n_run=n_run,
+                           output_ticks=out_ticks, nom=nom, sch=sch, tru=tru, flt=flt, geo=geo,
+                           init=init)
+
+
+def run_seed_sequence(root_seed, run_index):
+    """``SeedSequence`` of run ``run_index``: child ``run_index`` of ``SeedSequence(root_seed)``."""
+    return np.random.SeedSequence(int(root_seed), spawn_key=(int(run_index),))
+
+
+def run_generator(root_seed, run_index):
+    """The run's own generator (PCG64 on :func:`run_seed_sequence`)."""
+    return np.random.Generator(np.random.PCG64(run_seed_sequence(root_seed, run_index)))
+
+
+def initial_truth(setup, rng):
+    """Draw the initial truth state (85,) from the scenario's truth covariances.
+
+    Order of the draws: position/velocity (6), attitude (3), rate (3), site (3),
+    parameters (63), environment (6).
+    """
+    nominal = setup.nominal
+    ini = setup.init
+    x = np.zeros(TRUTH_FULL["eps_grav"].stop)
+    d_rv = ini["L_rv"] @ rng.standard_normal(6)
+    d_att = ini["L_att"] @ rng.standard_normal(3)
+    d_w = ini["L_rate"] @ rng.standard_normal(3)
+    d_site = ini["L_site"] @ rng.standard_normal(3)
+    z_p = rng.standard_normal(63)
+    z_e = rng.standard_normal(6)
+    x[TRUTH_FULL["r_o"]] = nominal.r_site_i[0] + d_site
+    x[TRUTH_FULL["r"]] = nominal.r_i[0] + d_rv[:3]
+    x[TRUTH_FULL["v"]] = nominal.v_i[0] + d_rv[3:]
+    x[TRUTH_FULL["q"]] = quat_mul(quat_from_rotvec(d_att), nominal.q_i_l[0].copy())
+    x[TRUTH_FULL["omega"]] = nominal.omega_l[0] + d_w
+    x[TRUTH_FULL["params"]] = ini["sig_p"] * z_p
+    x[TRUTH_FULL["eps_map"].start:TRUTH_FULL["eps_grav"].stop] = ini["sig_e"] * z_e
+    return x
+
+
+@dataclass(frozen=True, eq=False)
+class RunResult:
+    """One run: its index, seed, status and the output table (rows x OUTPUT_COLUMNS).
+
+    ``table`` holds the rows recorded up to the failure for a failed run; ``counts``
+    (5, 2) processed / skipped updates per sensor (flight_sw.schedule order).
+    """
+
+    index: int
+    root_seed: int
+    status: int
+    tick: int
+    error: str
+    table: np.ndarray
+    counts: np.ndarray
+
+    @property
+    def ok(self):
+        return self.status == STATUS_OK
+
+    def frame(self):
+        """The table as a pandas DataFrame with a ``run`` column."""
+        import pandas as pd
+
+        df = pd.DataFrame(self.table, columns=list(OUTPUT_COLUMNS))
+        df.insert(0, "run", np.int64(self.index))
+        return df
+
+
+def simulate_run(setup, run_index, root_seed):
+    """Fly run ``run_index`` of the campaign with root seed ``root_seed``.
+
+    Returns a :class:`RunResult`; a NaN, a divergence or an exception inside is
+    reported through ``status`` / ``error``, never raised.
+    """
+    rng = run_generator(root_seed, run_index)
+    n_out = setup.output_ticks.shape[0]
+    out = np.full((n_out, N_OUTPUT_COLUMNS), np.nan)
+    counts = np.zeros((5, 2), dtype=np.int64)
+    try:
+        x0 = initial_truth(setup, rng)
+        status, tick = _run_kernel(setup.nom, setup.sch, setup.tru, setup.flt, setup.geo, x0,
+                                   setup.init["xh0"], setup.init["p0"], rng, setup.n_run, out,
+                                   counts)
+        error = "" if status == STATUS_OK else f"{STATUS_TEXT[status]} at t = {tick * setup.geo.dt:.1f} s"
+    except Exception as exc:  # a failed run is recorded, the campaign goes on
+        status, tick, error = STATUS_EXCEPTION, -1, f"{type(exc).__name__}: {exc}"
+    return RunResult(index=int(run_index), root_seed=int(root_seed), status=int(status),
+                     tick=int(tick), error=error, table=out, counts=counts)

@@ -1,0 +1,436 @@
+"""Seeded, resumable Monte Carlo campaigns with tidy Parquet results.
+
+Layout of a campaign directory ``DIR``::
+
+    manifest.json        root seed, scenario content hash, t_end, versions (written first)
+    scenario.toml        the effective scenario (sources applied), loaded by the workers
+    nominal.pkl          the nominal trajectory (pickle), shared by the workers
+    runs/run_000007.parquet   one file per successful run (tidy rows, float64)
+    runs/run_000007.json      its record: status, error, seed, rows, sha256 of the Parquet
+    results.parquet      all successful runs in index order (written at the end)
+    summary.json         counts and the failed runs (index, seed, error)
+
+Every file is written to a temporary name in the same directory and renamed into
+place, so a file that exists is complete; a run counts as done only when its JSON
+record exists and (for a successful run) its Parquet file is readable, has the
+expected row count and matches the recorded sha256. A campaign killed at any moment
+and started again with the same command therefore recomputes only the missing or
+damaged runs, and, each run being a pure function of (scenario, index, root seed),
+the results are bit-identical to an uninterrupted campaign, whatever the number of
+workers or the completion order.
+"""
+
+import hashlib
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+
+MANIFEST = "manifest.json"
+SCENARIO_FILE = "scenario.toml"
+NOMINAL_FILE = "nominal.pkl"
+RUNS_DIR = "runs"
+RESULTS = "results.parquet"
+SUMMARY = "summary.json"
+#: Keys of the manifest that identify a campaign (a resumed campaign must match them).
+IDENTITY_KEYS = ("scenario_hash", "root_seed", "t_end")
+
+
+class CampaignError(ValueError):
+    """A campaign cannot start (its message names the option to change)."""
+
+
+# ---------------------------------------------------------------- atomic files
+def _fsync_dir(folder):
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path, data):
+    """Write ``data`` to ``path`` through a temporary file and a rename."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(folder)
+
+
+def atomic_write_json(path, obj):
+    """Atomic JSON file (sorted keys, indented)."""
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+
+
+def _sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _write_parquet_atomic(table, path):
+    """Write a pyarrow table atomically; return the sha256 of the file written."""
+    import pyarrow.parquet as pq
+
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".parquet", dir=folder)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp)
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        digest = _sha256(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(folder)
+    return digest
+
+
+# ---------------------------------------------------------------- versions, manifest
+def package_versions():
+    """Versions of Python and the numerical packages (for the manifest)."""
+    import importlib.metadata as md
+    import platform
+
+    out = {"python": platform.python_version()}
+    for name in ("lunarnav", "numpy", "scipy", "numba", "pandas", "pyarrow", "tqdm"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def code_version():
+    """``git describe --always --dirty`` of the source tree, else the package version."""
+    import subprocess
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        res = subprocess.run(["git", "describe", "--always", "--dirty", "--tags"], cwd=here,
+                             capture_output=True, text=True, timeout=5)
+        if res.returncode == 0 and res.stdout.strip():
+            return res.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    from lunarnav import __version__
+
+    return f"lunarnav {__version__}"
+
+
+def read_manifest(out_dir):
+    """The manifest of a campaign directory, or None."""
+    path = os.path.join(out_dir, MANIFEST)
+    if not os.path.exists(path):
+        return None
+    with open(path) as fh:
+        return json.load(fh)
+
+
+def run_paths(out_dir, index):
+    """(Parquet path, JSON record path) of run ``index``."""
+    base = os.path.join(out_dir, RUNS_DIR, f"run_{int(index):06d}")
+    return base + ".parquet", base + ".json"
+
+
+# ---------------------------------------------------------------- one run (worker side)
+_SETUPS = {}
+
+
+def _setup_for(out_dir, scenario_hash, t_end):
+    key = (os.path.abspath(out_dir), scenario_hash, t_end)
+    setup = _SETUPS.get(key)
+    if setup is None:
+        import pickle
+
+        from lunarnav.scenario import load_scenario
+        from truth_sim.simulator import prepare
+
+        scenario = load_scenario(os.path.join(out_dir, SCENARIO_FILE))
+        if scenario.content_hash != scenario_hash:
+            raise CampaignError(f"{out_dir}/{SCENARIO_FILE} does not match the manifest's "
+                                "scenario hash")
+        with open(os.path.join(out_dir, NOMINAL_FILE), "rb") as fh:
+            nominal = pickle.load(fh)
+        setup = prepare(scenario, t_end=t_end, nominal=nominal)
+        _SETUPS.clear()
+        _SETUPS[key] = setup
+    return setup
+
+
+def result_table(result):
+    """pyarrow Table of a run's output rows: ``run`` (int64) then OUTPUT_COLUMNS (float64)."""
+    import numpy as np
+    import pyarrow as pa
+
+    from truth_sim.simulator import OUTPUT_COLUMNS
+
+    n = result.table.shape[0]
+    cols = {"run": pa.array(np.full(n, result.index, dtype=np.int64))}
+    for j, name in enumerate(OUTPUT_COLUMNS):
+        cols[name] = pa.array(np.ascontiguousarray(result.table[:, j]))
+    return pa.table(cols)
+
+
+class RunTask:
+    """Picklable ``fn(index)`` of a campaign: fly run ``index`` and write its files.
+
+    Returns the run's JSON record (a small dict); the output rows go to disk from the
+    worker, so nothing large travels between processes.
+    """
+
+    def __init__(self, out_dir, scenario_hash, root_seed, t_end):
+        self.out_dir = os.path.abspath(out_dir)
+        self.scenario_hash = scenario_hash
+        self.root_seed = int(root_seed)
+        self.t_end = t_end
+
+    def __call__(self, index):
+        from truth_sim.simulator import simulate_run
+
+        setup = _setup_for(self.out_dir, self.scenario_hash, self.t_end)
+        t0 = time.perf_counter()
+        res = simulate_run(setup, index, self.root_seed)
+        wall = time.perf_counter() - t0
+        pq_path, js_path = run_paths(self.out_dir, index)
+        record = {"index": int(index), "status": res.status, "error": res.error,
+                  "tick": res.tick, "seed": {"root": self.root_seed, "spawn_key": [int(index)]},
+                  "counts": res.counts.tolist(), "wall_s": round(wall, 4)}
+        if res.ok:
+            record["rows"] = int(res.table.shape[0])
+            record["sha256"] = _write_parquet_atomic(result_table(res), pq_path)
+        elif os.path.exists(pq_path):
+            os.unlink(pq_path)
+        atomic_write_json(js_path, record)
+        return record
+
+
+def verify_run(out_dir, index, expected_rows):
+    """The JSON record of a finished, intact run ``index``; None if it must be (re)run."""
+    pq_path, js_path = run_paths(out_dir, index)
+    try:
+        with open(js_path) as fh:
+            rec = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    if not isinstance(rec, dict) or rec.get("index") != int(index) or "status" not in rec:
+        return None
+    if rec["status"] != 0:
+        return rec
+    if rec.get("rows") != expected_rows or not os.path.exists(pq_path):
+        return None
+    try:
+        if _sha256(pq_path) != rec.get("sha256"):
+            return None
+        import pyarrow.parquet as pq
+
+        if pq.read_metadata(pq_path).num_rows != expected_rows:
+            return None
+    except Exception:  # unreadable file: run again
+        return None
+    return rec
+
+
+# ---------------------------------------------------------------- the campaign
+def _identity(scenario, root_seed, t_end):
+    return {"scenario_hash": scenario.content_hash, "root_seed": int(root_seed),
+            "t_end": None if t_end is None else float(t_end)}
+
+
+def _prepare_dir(out_dir, identity, force):
+    man = read_manifest(out_dir)
+    if man is not None:
+        same = all(man.get(k) == identity[k] for k in IDENTITY_KEYS)
+        if not same:
+            if not force:
+                diff = ", ".join(f"{k}: {man.get(k)!r} there, {identity[k]!r} here"
+                                 for k in IDENTITY_KEYS if man.get(k) != identity[k])
+                raise CampaignError(f"--out {out_dir} holds a campaign of another scenario/seed "
+                                    f"({diff}); use another --out or --force to replace it")
+            _wipe(out_dir)
+    elif os.path.isdir(out_dir) and os.listdir(out_dir):
+        if not force:
+            raise CampaignError(f"--out {out_dir} is not empty and holds no campaign manifest; "
+                                "use another --out or --force to write into it")
+        _wipe(out_dir)
+
+
+def _wipe(out_dir):
+    shutil.rmtree(os.path.join(out_dir, RUNS_DIR), ignore_errors=True)
+    for name in (RESULTS, SUMMARY, MANIFEST, SCENARIO_FILE, NOMINAL_FILE):
+        p = os.path.join(out_dir, name)
+        if os.path.exists(p):
+            os.unlink(p)
+
+
+def consolidate(out_dir, indices, records):
+    """Write ``results.parquet`` (successful runs in index order), streaming run files."""
+    import pyarrow.parquet as pq
+
+    ok = [k for k in sorted(indices) if records[k]["status"] == 0]
+    path = os.path.join(out_dir, RESULTS)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".parquet", dir=out_dir)
+    os.close(fd)
+    try:
+        writer = None
+        for k in ok:
+            t = pq.read_table(run_paths(out_dir, k)[0])
+            if writer is None:
+                writer = pq.ParquetWriter(tmp, t.schema)
+            writer.write_table(t)
+        if writer is None:
+            from truth_sim.simulator import N_OUTPUT_COLUMNS, RunResult
+
+            import numpy as np
+
+            empty = RunResult(0, 0, 0, 0, "", np.zeros((0, N_OUTPUT_COLUMNS)),
+                              np.zeros((5, 2), dtype=np.int64))
+            pq.write_table(result_table(empty), tmp)
+        else:
+            writer.close()
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(out_dir)
+    return path
+
+
+def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=None, t_end=None,
+                 force=False, progress=True):
+    """Run (or resume) a campaign and write its directory.
+
+    Parameters
+    ----------
+    scenario : the effective Scenario (sources already selected)
+    out_dir : campaign directory (created)
+    root_seed : int >= 0; run k uses child k of ``SeedSequence(root_seed)``
+    runs : number of runs (indices 0 .. runs-1), or ``only``: explicit run indices
+    executor : a :class:`validation.executors.Executor` (default serial)
+    t_end : optional end time of every run (s from deorbit start)
+    force : replace a directory holding another campaign
+    progress : show a tqdm progress bar (rate, ETA) on stderr
+
+    Returns
+    -------
+    dict with ``runs_completed``, ``runs_failed``, ``runs_reused`` (found done on disk),
+    ``wall_s`` and ``results`` (path of results.parquet).
+    """
+    from validation.executors import SerialExecutor
+
+    t_start = time.perf_counter()
+    if (runs is None) == (only is None):
+        raise CampaignError("give exactly one of --runs or --only")
+    if only is not None:
+        indices = sorted({int(k) for k in only})
+        if any(k < 0 for k in indices):
+            raise CampaignError("--only: run indices must be >= 0")
+    else:
+        if int(runs) < 0:
+            raise CampaignError(f"--runs must be >= 0, got {runs}")
+        indices = list(range(int(runs)))
+    if int(root_seed) < 0:
+        raise CampaignError(f"--seed must be >= 0, got {root_seed}")
+    identity = _identity(scenario, root_seed, t_end)
+    os.makedirs(out_dir, exist_ok=True)
+    _prepare_dir(out_dir, identity, force)
+
+    nom_path = os.path.join(out_dir, NOMINAL_FILE)
+    man = read_manifest(out_dir)
+    if man is not None and os.path.exists(nom_path) and os.path.exists(
+            os.path.join(out_dir, SCENARIO_FILE)):
+        expected_rows = int(man["rows_per_run"])
+    else:
+        from truth_sim.reference import build_nominal
+        from truth_sim.simulator import prepare
+
+        import pickle
+
+        nominal = build_nominal(scenario)
+        try:
+            setup = prepare(scenario, t_end=t_end, nominal=nominal)
+        except ValueError as exc:
+            raise CampaignError(f"--t-end: {exc}") from None
+        expected_rows = int(setup.output_ticks.shape[0])
+        atomic_write_bytes(os.path.join(out_dir, SCENARIO_FILE), scenario.to_toml().encode())
+        atomic_write_bytes(nom_path, pickle.dumps(nominal, protocol=pickle.HIGHEST_PROTOCOL))
+        man = dict(identity)
+        man.update({"scenario_name": scenario.name, "rows_per_run": expected_rows,
+                    "versions": package_versions(), "code_version": code_version(),
+                    "seeding": "run k: numpy.random.SeedSequence(root_seed, spawn_key=(k,)), "
+                               "PCG64", "layout": "one row per run and output time"})
+        atomic_write_json(os.path.join(out_dir, MANIFEST), man)
+    os.makedirs(os.path.join(out_dir, RUNS_DIR), exist_ok=True)
+
+    records = {}
+    todo = []
+    for k in indices:
+        rec = verify_run(out_dir, k, expected_rows)
+        if rec is None:
+            todo.append(k)
+        else:
+            records[k] = rec
+    reused = len(records)
+    executor = executor if executor is not None else SerialExecutor()
+    task = RunTask(out_dir, identity["scenario_hash"], root_seed, t_end)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(indices), initial=reused, unit="run", file=sys.stderr,
+                   dynamic_ncols=True, smoothing=0.1, desc="mc")
+    n_fail = sum(1 for r in records.values() if r["status"] != 0)
+    try:
+        for k, rec in executor.map_runs(task, todo):
+            records[k] = rec
+            if rec["status"] != 0:
+                n_fail += 1
+            if bar is not None:
+                bar.update(1)
+                if n_fail:
+                    bar.set_postfix(failed=n_fail)
+    finally:
+        if bar is not None:
+            bar.close()
+    results = consolidate(out_dir, indices, records)
+    failures = [{"index": k, "seed": records[k]["seed"], "error": records[k]["error"],
+                 "status": records[k]["status"]} for k in indices if records[k]["status"] != 0]
+    summary = {"runs_completed": len(indices) - len(failures), "runs_failed": len(failures),
+               "runs_reused": reused, "wall_s": round(time.perf_counter() - t_start, 3),
+               "results": results}
+    atomic_write_json(os.path.join(out_dir, SUMMARY),
+                      dict(summary, failures=failures, indices=[indices[0], indices[-1]]
+                           if indices else [], n_runs=len(indices)))
+    return summary
+
+
+def load_results(out_dir):
+    """The consolidated results of a campaign as a pandas DataFrame."""
+    import pandas as pd
+
+    return pd.read_parquet(os.path.join(out_dir, RESULTS))
