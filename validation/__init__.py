@@ -13,15 +13,6 @@ The core takes plain arrays, independent of the engines that produce them:
 See ``docs/validation.md`` for what each test means and how to read a report.
 """
 
-from validation.compare import (CHECKPOINTS, HEADLINE, PHASES, CheckpointSummary,
-                                Comparison, build_comparison)
-from validation.report import summary_json, write_report
-from validation.statistics import (NeesResult, SigmaRatioResult, allowed_failures,
-                                   bonferroni_alpha, equality_band, equivalence_band,
-                                   mean_limit, min_runs_for_equivalence, nees, nees_series,
-                                   power_of_equality, power_of_equivalence, runs_for_success,
-                                   runs_to_resolve, sigma_ratio_table, sigma_ratio_test)
-
 __all__ = [
     "CHECKPOINTS", "HEADLINE", "PHASES", "CheckpointSummary", "Comparison", "build_comparison",
     "summary_json", "write_report",
@@ -30,3 +21,17 @@ __all__ = [
     "power_of_equality", "power_of_equivalence", "runs_for_success", "runs_to_resolve",
     "sigma_ratio_table", "sigma_ratio_test",
 ]
+
+_HOME = {name: "validation.compare" for name in __all__[:6]}
+_HOME.update({name: "validation.report" for name in ("summary_json", "write_report")})
+_HOME.update({name: "validation.statistics" for name in __all__[8:]})
+
+
+def __getattr__(name):
+    """Import on first use, so that ``import validation.campaign`` (the command line, the
+    worker processes) does not pay for scipy and pandas."""
+    if name in _HOME:
+        import importlib
+
+        return getattr(importlib.import_module(_HOME[name]), name)
+    raise AttributeError(f"module 'validation' has no attribute {name!r}")

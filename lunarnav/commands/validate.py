@@ -31,6 +31,9 @@ def add_parser(subparsers):
                    help="replace OUT/mc if it holds a campaign of another scenario/seed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the verdict summary as JSON")
+    from validation.dask_executor import add_cli_options
+
+    add_cli_options(p)
     p.set_defaults(func=run, only=None)
     return p
 
@@ -41,25 +44,29 @@ def run(args):
     opts = parse_options(args)
     if opts["runs"] < 2:
         raise ValueError(f"--runs must be >= 2 for a comparison, got {opts['runs']}")
-    from validation.executors import LocalProcessExecutor, limit_threads
+    from validation.executors import limit_threads
 
     limit_threads()
     from lunarnav.scenario import load_scenario
     from validation.campaign import CampaignError
+    from validation.dask_executor import WorkersLostError, executor_from_options
     from validation.harness import validate
 
     scenario = load_scenario(args.scenario)
     if opts["sources"] is not None:
         scenario = scenario.with_sources(only=opts["sources"])
     try:
-        with LocalProcessExecutor(opts["workers"],
-                                  preload=("truth_sim.simulator", "validation.campaign")) as ex:
+        with executor_from_options(args, opts["workers"]) as ex:
             comp, summary, paths = validate(scenario, args.out, opts["runs"], opts["seed"],
                                             executor=ex, t_end=opts["t_end"], force=args.force,
                                             progress=not args.no_progress)
     except CampaignError as exc:
         print(f"lunarnav validate: error: {exc}", file=sys.stderr)
         return 2
+    except WorkersLostError as exc:
+        print(f"lunarnav validate: error: {exc}; run the same command again to resume",
+              file=sys.stderr)
+        return 3
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

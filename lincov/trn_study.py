@@ -1,0 +1,1144 @@
+"""Terrain-relative navigation requirements (paper Section VI, Tables 7-8, Figs. 9-12, A1-A10).
+
+For each trajectory x TRN type (position, angles) x operating region (I-V) x schedule
+(one measurement at the region start, every 30 s, every 10 s), find the TRN instrument
+accuracy ``sigma`` (``sigma_pos`` in m, ``sigma_ang`` in rad; Table 7 error models) for
+which the LinCov relative navigation position error at landing (lander relative to the
+landing site, :meth:`lincov.engine.LinCovResult.rss3` ``("nav_error", "rel")``) is exactly
+the requirement, 100 m 3-sigma. The filter is re-designed for every trial: its TRN bias
+and noise sigmas equal the trial's (the scenario's filter copy follows the truth).
+
+Method
+------
+* The TRN parameter states couple to nothing before the first TRN measurement, so the
+  augmented covariance ``C``, the onboard ``P_hat`` and the budget covariances at a
+  region's start do not depend on the trial sigma except through the TRN parameter
+  blocks, which sit at their steady-state variances, uncorrelated. One LinCov pass per
+  trajectory (TRN off, from deorbit) is stopped at every region start; each trial copies
+  that state, overwrites the TRN blocks with the trial's steady-state variances and
+  continues to landing. The result equals a full run of the cell's scenario with
+  :func:`lincov.engine.run_lincov` (tested to 1e-9).
+* The passes run the covariance loop of :func:`lincov.engine.propagate_covariances`
+  (same kernels of :mod:`lunarnav.covariance`, same order of operations, same budget
+  bookkeeping) with caches shared by every cell and trial: the discretized transition
+  and process noise of every interval and the measurement partials of every event do
+  not depend on sigma and are computed once per trajectory; a trial only redoes the
+  covariance arithmetic with its own TRN Markov variances and TRN noise covariance.
+* Landing error ``L(sigma)`` increases with sigma. ``L`` of a perfect instrument (sigma
+  -> 0; a zero noise is singular, so sigma = :data:`PERFECT_FRACTION` times the
+  scenario's working value is used) decides feasibility. Otherwise the root of
+  ``y(sigma) = ln((L^2 - L0^2) / (req^2 - L0^2))`` is found in ``x = ln sigma``: ``y`` is
+  close to linear with slope 2 (a contribution proportional to sigma, the paper's
+  linear extrapolation of the budget), so the first guess is the paper's extrapolation
+  and the next steps are secant steps kept inside the bracket (false position, then
+  bisection, when a step would leave it), stopped when the sigma is
+  converged to ``rtol`` (0.5 %) and ``L`` is within ``rtol`` of the requirement.
+
+Public API::
+
+    Cell(trajectory, type, region, schedule)
+    TrajectoryStudy(scenario, regions=REGIONS, budget=True)
+        .landing_error(type, region, schedule, sigma) -> m, 3-sigma
+        .solve(type, region, schedule, requirement_m=100, rtol=0.005) -> CellResult
+        .budget(result) -> pandas.DataFrame (relative-error budget against altitude)
+        .scenario_for(type, region, schedule, sigma) -> Scenario
+    run_study(trajectories, types, regions, schedules, ...) -> StudyResult
+    cell_scenario(cell_or_result, sigma=None) -> Scenario
+    write_outputs(study, out_dir) -> [paths]
+    add_parser(study_subparsers); run(args)     # ``lunarnav study trn-requirements``
+"""
+
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flight_sw.schedule import TRN_ANGLES, TRN_POSITION, build_schedule
+from lincov.engine import GROUPS, SOURCES, event_ticks, source_masks
+from lincov.model import ND_N, ND_T, LinearModel
+from lunarnav.constants import RHO_MOON, UNIT_TO_SI
+from lunarnav.covariance import (discretize, joseph_update, kalman_gain, markov_q,
+                                 process_noise, propagate)
+from lunarnav.scenario import TRN_REGIONS, Scenario, load_scenario
+from lunarnav.states import PARAM_GROUPS, TRUTH, param_offset
+
+#: Landing relative navigation error requirement (m, 3-sigma), Section VI.
+REQUIREMENT_M = 100.0
+TRAJECTORIES = ("high", "low")
+TRN_TYPES = ("position", "angles")
+REGIONS = TRN_REGIONS                       # ("I", "II", "III", "IV", "V")
+SCHEDULES = ("start", "30s", "10s")
+SCHEDULE_LABELS = {"start": "one at start", "30s": "every 30 s", "10s": "every 10 s"}
+#: Unit of the required sigma per TRN type (SI).
+SIGMA_UNITS = {"position": "m", "angles": "rad"}
+#: A perfect instrument: sigma = PERFECT_FRACTION x the scenario's working sigma.
+PERFECT_FRACTION = 1e-6
+#: Budget groups of the relative navigation error (Figs. A1-A10), engine names.
+BUDGET_GROUPS = GROUPS["trn"]
+#: Default relative convergence of the root finding (sigma and landing error).
+RTOL = 0.005
+
+_SENSOR = {"position": "trn_position", "angles": "trn_angles"}
+_CODE = {"position": TRN_POSITION, "angles": TRN_ANGLES}
+_PARAMS = {"position": PARAM_GROUPS["trnpos"], "angles": PARAM_GROUPS["trnang"]}
+_ARCSEC = UNIT_TO_SI["arcsec"]
+_MAX_EVALS = 40
+
+
+class TrnStudyError(ValueError):
+    """A TRN-requirement request is invalid (unknown region, type, negative sigma, ...)."""
+
+
+def _check_choice(what, value, choices):
+    if value not in choices:
+        raise TrnStudyError(f"{what}: unknown value {value!r}; expected one of "
+                            f"{', '.join(map(str, choices))}")
+
+
+def _check_sigma(sigma, what="sigma"):
+    try:
+        s = float(sigma)
+    except (TypeError, ValueError):
+        raise TrnStudyError(f"{what}: expected a number, got {sigma!r}") from None
+    if not math.isfinite(s) or s <= 0.0:
+        raise TrnStudyError(f"{what}: the TRN instrument accuracy must be a finite positive "
+                            f"number (SI: m or rad), got {sigma!r}")
+    return s
+
+
+# ===================================================================== cells and results
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One cell of the study: trajectory (scenario name), TRN type, region, schedule."""
+
+    trajectory: str
+    type: str
+    region: str
+    schedule: str
+
+    def __post_init__(self):
+        if not isinstance(self.trajectory, str) or not self.trajectory:
+            raise TrnStudyError(f"trajectory: expected a scenario name, got {self.trajectory!r}")
+        _check_choice("type", self.type, TRN_TYPES)
+        _check_choice("region", self.region, REGIONS)
+        _check_choice("schedule", self.schedule, SCHEDULES)
+
+
+@dataclass(frozen=True)
+class CellResult:
+    """Required TRN accuracy of one cell.
+
+    ``required_sigma`` (m or rad, :data:`SIGMA_UNITS`) gives a landing relative error of
+    ``requirement_m`` 3-sigma; None when the cell is infeasible ("cannot meet"), in which
+    case ``landing_error_perfect_m`` is what a perfect instrument achieves.
+    ``landing_error_m`` is the landing error at ``required_sigma`` (or the perfect one).
+    ``evaluations``: the (sigma, landing error) pairs the solver tried, in order.
+    """
+
+    cell: Cell
+    feasible: bool
+    required_sigma: float
+    landing_error_perfect_m: float
+    landing_error_m: float
+    sigma_perfect: float
+    requirement_m: float
+    evaluations: tuple = ()
+    runtime_s: float = 0.0
+
+    @property
+    def unit(self):
+        return SIGMA_UNITS[self.cell.type]
+
+    def to_json(self):
+        """The cell as the ``--json`` record."""
+        return {"trajectory": self.cell.trajectory, "type": self.cell.type,
+                "region": self.cell.region, "schedule": self.cell.schedule,
+                "feasible": bool(self.feasible),
+                "required_sigma": None if self.required_sigma is None
+                or not math.isfinite(self.required_sigma) else float(self.required_sigma),
+                "landing_error_perfect_m": float(self.landing_error_perfect_m)}
+
+    def label(self):
+        """Grid text: ``3.2 m`` / ``1.2e-04 rad`` or ``cannot meet (123 m)``."""
+        if not self.feasible:
+            return f"cannot meet ({self.landing_error_perfect_m:.0f} m)"
+        if not math.isfinite(self.required_sigma):
+            return "any accuracy"
+        if self.cell.type == "position":
+            return f"{self.required_sigma:.3g} m"
+        return f"{self.required_sigma:.3g} rad ({self.required_sigma / _ARCSEC:.3g} arcsec)"
+
+
+# ===================================================================== scenario of a cell
+
+
+def _trn_overrides(type_, region, schedule, sigma):
+    """Dotted overrides turning one TRN sensor on with region, schedule and accuracy."""
+    other = "angles" if type_ == "position" else "position"
+    ov = {f"sensors.{_SENSOR[type_]}.enabled": True,
+          f"sensors.{_SENSOR[other]}.enabled": False,
+          "trn.region": region, "trn.schedule": schedule}
+    if sigma is not None:
+        if type_ == "position":
+            ov["sensors.trn_position.sigma_pos_m"] = float(sigma)
+        else:
+            ov["sensors.trn_angles.sigma_ang_arcsec"] = float(sigma) / _ARCSEC
+    return ov
+
+
+def _base_scenario(scenario):
+    if isinstance(scenario, Scenario):
+        return scenario
+    if isinstance(scenario, str):
+        return load_scenario(scenario)
+    raise TrnStudyError(f"scenario: expected a Scenario or a scenario name, got {scenario!r}")
+
+
+def cell_scenario(cell, sigma=None, scenario=None):
+    """The scenario of one cell with the TRN accuracy ``sigma`` (SI).
+
+    Parameters
+    ----------
+    cell : :class:`Cell` or :class:`CellResult` (then ``sigma`` defaults to its
+        ``required_sigma``)
+    sigma : m (position) or rad (angles); required for a :class:`Cell` or an infeasible result
+    scenario : the base Scenario (default: ``load_scenario(cell.trajectory)``)
+
+    Returns
+    -------
+    Scenario with the cell's TRN sensor enabled, its region and schedule selected, the
+    other TRN sensor off, and the accuracy set for the truth and the filter alike.
+    """
+    if isinstance(cell, CellResult):
+        if sigma is None:
+            if not cell.feasible:
+                raise TrnStudyError(f"{cell.cell}: cannot meet the requirement; pass sigma= "
+                                    "to build its scenario at another accuracy")
+            sigma = cell.required_sigma
+        cell = cell.cell
+    if not isinstance(cell, Cell):
+        raise TrnStudyError(f"cell: expected a Cell or CellResult, got {cell!r}")
+    if sigma is None:
+        raise TrnStudyError("sigma: a Cell has no accuracy of its own; pass sigma= (m or rad)")
+    s = _check_sigma(sigma)
+    base = _base_scenario(scenario if scenario is not None else cell.trajectory)
+    return base.with_overrides(_trn_overrides(cell.type, cell.region, cell.schedule, s))
+
+
+def _working_sigma(scenario, type_):
+    """The scenario's own TRN accuracy (SI), the scale of the search."""
+    s = scenario.sensors
+    v = s.trn_position.sigma_pos if type_ == "position" else s.trn_angles.sigma_ang
+    if v > 0.0:
+        return float(v)
+    return 10.0 if type_ == "position" else 100.0 * _ARCSEC
+
+
+# ===================================================================== group masks
+
+
+def group_masks(model, groups=None):
+    """Engine budget masks (:func:`lincov.engine.source_masks`) merged per group.
+
+    A group's initial covariance, Markov noise, noise inputs, measurement noises and
+    resets are the union of its sources' (the sources own disjoint states), so each
+    group's contribution is the sum of its sources' contributions.
+    """
+    groups = BUDGET_GROUPS if groups is None else groups
+    per = source_masks(model, tuple(SOURCES))
+    out = {}
+    for g, names in groups.items():
+        ms = [per[n] for n in names]
+        out[g] = dict(c0=sum(m["c0"] for m in ms),
+                      markov=np.maximum.reduce([m["markov"] for m in ms]),
+                      cols=np.unique(np.concatenate([m["cols"] for m in ms])).astype(int),
+                      sensors=tuple(sorted({s for m in ms for s in m["sensors"]})),
+                      resets=tuple(sorted({r for m in ms for r in m["resets"]})))
+    return out
+
+
+# ===================================================================== one trajectory
+
+
+@dataclass
+class _CellPlan:
+    """Sigma-independent data of one cell: schedule, grid, start tick, events."""
+
+    schedule: object
+    grid: np.ndarray              # full propagation grid of the cell (engine event_ticks)
+    t0: int                       # tick of the shared state the tail starts from
+    first_trn_tick: int
+    meas: tuple                   # ((tick, (sensor, ...)), ...) for ticks after t0
+
+
+def _reset(c, idx, var):
+    """Fresh independent draw of the states ``idx`` (as the engine's tier resets)."""
+    c[idx, :] = 0.0
+    c[:, idx] = 0.0
+    if var is not None:
+        c[idx, idx] = var
+
+
+class TrajectoryStudy:
+    """The TRN requirement study on one trajectory (one base scenario).
+
+    Parameters
+    ----------
+    scenario : Scenario or shipped name; its TRN sensors and region are ignored (each cell
+        sets its own)
+    regions : regions whose start states are kept (the shared pass stops at each)
+    budget : also propagate the budget groups of :data:`BUDGET_GROUPS` (needed by
+        :meth:`budget`)
+    nominal : optional NominalTrajectory
+    max_step_coast, max_step_powered : longest propagation interval (s), as the engine
+    """
+
+    def __init__(self, scenario, regions=REGIONS, budget=True, nominal=None,
+                 max_step_coast=2.0, max_step_powered=1.0):
+        t_start = time.perf_counter()
+        base = _base_scenario(scenario)
+        regions = tuple(regions)
+        for r in regions:
+            _check_choice("region", r, REGIONS)
+        if not regions:
+            raise TrnStudyError("regions: at least one region is needed")
+        self.base = base
+        self.name = base.name
+        self.regions = regions
+        self.max_step = (float(max_step_coast), float(max_step_powered))
+        self.prefix_scenario = base.with_overrides({
+            "sensors.trn_position.enabled": False, "sensors.trn_angles.enabled": False,
+            "trn.region": "none"})
+        if nominal is None:
+            from truth_sim.reference import build_nominal
+
+            nominal = build_nominal(base)
+        self.nominal = nominal
+        self.schedule = build_schedule(self.prefix_scenario, nominal)
+        self.model = LinearModel(self.prefix_scenario, nominal, self.schedule)
+        self.grid = event_ticks(self.schedule, *self.max_step, extra=tuple(self.model.resets))
+        self.working_sigma = {t: _working_sigma(base, t) for t in TRN_TYPES}
+        self._check_filter_follows()
+        # plans of every cell (sigma-independent), then one nominal cache for all of them
+        self._plans = {}
+        self._grids = {}
+        times = [self.grid]
+        for reg in regions:
+            for typ in TRN_TYPES:
+                for sch in SCHEDULES:
+                    p = self._make_plan(typ, reg, sch)
+                    self._plans[(typ, reg, sch)] = p
+                    times.append(p.grid[p.grid >= p.t0])
+        allt = np.unique(np.concatenate(times))
+        step = self.schedule.step
+        self.model.precompute(np.concatenate([0.5 * (allt[1:] + allt[:-1]) * step, allt * step,
+                                              [nominal.t[0]]]))
+        self._steps = {}
+        self._qsrc = {}
+        self._meas = {}
+        self._out_ticks = frozenset(int(k) for k in self.schedule.output_ticks)
+        self._cache_from = min(p.t0 for p in self._plans.values())
+        self._prefix(budget)
+        self.setup_s = time.perf_counter() - t_start
+
+    # ------------------------------------------------------------ setup
+    def _check_filter_follows(self):
+        """The study re-designs the filter per trial: its TRN sigmas must follow the truth."""
+        for typ in TRN_TYPES:
+            sc = self.scenario_for(typ, self.regions[0], "10s", 2.0 * self.working_sigma[typ])
+            sig_t, _ = sc.param_sigma_tau("truth")
+            sig_f, _ = sc.param_sigma_tau("filter")
+            idx = self._param_index(typ)
+            r_t = sc.measurement_noise(_SENSOR[typ], "truth")
+            r_f = sc.measurement_noise(_SENSOR[typ], "filter")
+            scale = math.sqrt(getattr(sc.filter.noise_scale, _SENSOR[typ]))
+            if not (np.allclose(sig_t[idx], sig_f[idx], rtol=1e-12, atol=0.0)
+                    and np.allclose(r_t * scale, r_f, rtol=1e-12, atol=0.0)):
+                raise TrnStudyError(
+                    f"{self.name}: the filter's {_SENSOR[typ]} accuracy does not follow the "
+                    "truth (filter.overrides or source switches fix it); the requirement "
+                    "study re-designs the filter for every trial accuracy")
+
+    @staticmethod
+    def _param_index(type_):
+        """Indices of the TRN type's parameter states within the 63 parameters."""
+        out = []
+        for blk in _PARAMS[type_]:
+            k = param_offset(blk)
+            n = TRUTH[blk].stop - TRUTH[blk].start
+            out.extend(range(k, k + n))
+        return np.array(out, dtype=int)
+
+    def _cell_schedule(self, scenario, type_):
+        """The cell's schedule: the shared one plus its TRN events (as build_schedule)."""
+        sched = self.schedule
+        step = sched.step
+        cfg = getattr(scenario.sensors, _SENSOR[type_])
+        rel = scenario.trn.measurement_times(rate=cfg.rate)
+        t_pdi = float(self.nominal.events["pdi"])
+        t = np.array([int(round(float(t_pdi + x) / step)) for x in rel], dtype=np.int64)
+        t = t[(t >= 1) & (t <= sched.n_ticks)]
+        tick = np.concatenate([sched.meas_tick, t])
+        code = np.concatenate([sched.meas_sensor, np.full(t.size, _CODE[type_])]).astype(np.int64)
+        order = np.lexsort((code, tick))
+        return dataclasses.replace(sched, meas_tick=tick[order], meas_sensor=code[order])
+
+    def _make_plan(self, type_, region, schedule):
+        sc = self.scenario_for(type_, region, schedule, self.working_sigma[type_])
+        sched = self._cell_schedule(sc, type_)
+        trn = sched.meas_tick[sched.meas_sensor == _CODE[type_]]
+        gkey = tuple(int(x) for x in trn)
+        grid = self._grids.get(gkey)
+        if grid is None:
+            grid = event_ticks(sched, *self.max_step, extra=tuple(self.model.resets))
+            self._grids[gkey] = grid
+        if trn.size == 0:
+            raise TrnStudyError(f"{self.name} {type_} region {region} schedule {schedule}: no "
+                                "TRN measurement falls between deorbit and landing")
+        first = int(trn[0])
+        gb = self.grid[self.grid < first]
+        gc = grid[grid < first]
+        n = min(gb.size, gc.size)
+        diff = np.nonzero(gb[:n] != gc[:n])[0]
+        k = int(diff[0]) if diff.size else n
+        if k == 0:
+            raise TrnStudyError(f"{self.name}: region {region} starts at deorbit; nothing to share")
+        t0 = int(gb[k - 1])
+        after = sched.meas_tick > t0
+        meas = {}
+        for tk, sc_code in zip(sched.meas_tick[after], sched.meas_sensor[after]):
+            meas.setdefault(int(tk), []).append(int(sc_code))
+        return _CellPlan(schedule=sched, grid=grid, t0=t0, first_trn_tick=first,
+                         meas=tuple((k_, tuple(v)) for k_, v in sorted(meas.items())))
+
+    def _prefix(self, budget):
+        """One shared pass (TRN off) from deorbit, stopped at every cell's start tick."""
+        self.masks = group_masks(self.model) if budget else {}
+        m = self.model
+        c = np.zeros((m.n_aug, m.n_aug))
+        ti = m.truth_in_struct
+        c[np.ix_(ti, ti)] = m.initial_truth_covariance("truth")
+        p0f = m.initial_truth_covariance("filter")
+        p_hat = p0f[np.ix_(m.nav_in_truth, m.nav_in_truth)].copy()
+        c_src = {g: mk["c0"].copy() for g, mk in self.masks.items()}
+        meas = {}
+        for tk, code in zip(self.schedule.meas_tick, self.schedule.meas_sensor):
+            meas.setdefault(int(tk), []).append(int(code))
+        stops = sorted({p.t0 for p in self._plans.values()})
+        self._states = {}
+        self._prefix_hist = _History(self.masks)
+        tick = 0
+        self._prefix_hist.add(self, 0, c, c_src)
+        for t0 in stops:
+            ticks = self.grid[(self.grid >= tick) & (self.grid <= t0)]
+            if ticks[-1] != t0:
+                raise RuntimeError(f"shared pass: tick {t0} is not on the propagation grid")
+            c, p_hat, c_src = self._loop(ticks, meas, c, p_hat, c_src, self.masks,
+                                         history=self._prefix_hist)
+            self._states[t0] = (t0, c.copy(), p_hat.copy(), {g: v.copy() for g, v in c_src.items()})
+            tick = t0
+
+    def _loop(self, ticks, meas, c, p_hat, c_src, masks, trial=None, history=None):
+        """The covariance loop of :func:`lincov.engine.propagate_covariances` over ``ticks``.
+
+        Same kernels, same order of operations; the discretized intervals and measurement
+        partials come from caches shared by every cell. ``trial``: None (the shared
+        scenario's values) or ``(sensor code, idx, var_t, var_f, r_t, r_f)`` replacing the
+        TRN Markov variances (truth, filter) and the TRN noise covariances. Updates and
+        returns ``(c, p_hat, c_src)``.
+        """
+        m = self.model
+        nd, nd_nav = m.nd, m.nd_nav
+        resets = m.resets
+        out_ticks = self._out_ticks
+        vp_cache = {}
+        for j in range(1, ticks.size):
+            a, b = int(ticks[j - 1]), int(ticks[j])
+            st, q_src = self._step(a, b, masks)
+            phi_dd, phi_dp, phi_p, q_dd, var_p, ph_dd, ph_dp, ph_p, qh_dd, var_h = st
+            if trial is not None:
+                key = (id(var_p), id(var_h))
+                vv = vp_cache.get(key)
+                if vv is None:
+                    vp = var_p.copy()
+                    vp[trial[1]] = trial[2]
+                    vh = var_h.copy()
+                    vh[trial[1]] = trial[3]
+                    vv = vp_cache[key] = (vp, vh)
+                var_p, var_h = vv
+            q_p = markov_q(phi_p, var_p)
+            propagate(c, nd, phi_dd, phi_dp, phi_p, q_dd, q_p)
+            propagate(p_hat, nd_nav, ph_dd, ph_dp, ph_p, qh_dd, markov_q(ph_p, var_h))
+            if masks:
+                for g, mk in masks.items():
+                    propagate(c_src[g], nd, phi_dd, phi_dp, phi_p, q_src[g], q_p * mk["markov"])
+            for rs in resets.get(b, ()):
+                _reset(c, rs.truth_struct, rs.var_truth)
+                _reset(c, rs.nav_struct, None)
+                for g, mk in masks.items():
+                    own = rs.owner in mk["resets"]
+                    _reset(c_src[g], rs.truth_struct, rs.var_truth if own else None)
+                    _reset(c_src[g], rs.nav_struct, None)
+                _reset(p_hat, rs.nav_index, rs.var_filter)
+            for sensor in meas.get(b, ()):
+                mm = self._measurement(b, sensor)
+                if trial is not None and sensor == trial[0]:
+                    r_truth, r_filter = trial[4], trial[5]
+                else:
+                    r_truth, r_filter = mm.r_truth, mm.r_filter
+                k_hat, _, _ = kalman_gain(p_hat, mm.h_nav, r_filter)
+                p_hat = joseph_update(p_hat, k_hat, mm.h_nav, r_filter)
+                ell = np.zeros((m.n_aug, k_hat.shape[1]))
+                ell[m.nav_in_struct] = k_hat
+                c = joseph_update(c, -ell, mm.h_aug, r_truth)
+                if masks:
+                    zero_r = np.zeros_like(r_truth)
+                    for g, mk in masks.items():
+                        r_s = r_truth if sensor in mk["sensors"] else zero_r
+                        c_src[g] = joseph_update(c_src[g], -ell, mm.h_aug, r_s)
+            if history is not None and b in out_ticks:
+                history.add(self, b, c, c_src)
+        return c, p_hat, c_src
+
+    # ------------------------------------------------------------ scenarios
+    def scenario_for(self, type_, region, schedule, sigma):
+        """The cell's scenario at accuracy ``sigma`` (SI), from this study's base."""
+        _check_choice("type", type_, TRN_TYPES)
+        _check_choice("region", region, REGIONS)
+        _check_choice("schedule", schedule, SCHEDULES)
+        s = _check_sigma(sigma)
+        return self.base.with_overrides(_trn_overrides(type_, region, schedule, s))
+
+    def plan(self, type_, region, schedule):
+        _check_choice("type", type_, TRN_TYPES)
+        _check_choice("region", region, REGIONS)
+        _check_choice("schedule", schedule, SCHEDULES)
+        key = (type_, region, schedule)
+        if key not in self._plans:
+            raise TrnStudyError(f"region {region} was not prepared by this study (regions: "
+                                f"{', '.join(self.regions)})")
+        return self._plans[key]
+
+    # ------------------------------------------------------------ cached model pieces
+    def _step(self, a, b, masks=None):
+        """Discretized interval [a, b] (and the budget groups' noise when ``masks``).
+
+        Cached from the earliest cell start on (every cell and trial shares them).
+        """
+        key = (a, b)
+        hit = self._steps.get(key)
+        if hit is not None and (not masks or key in self._qsrc):
+            return hit, (self._qsrc[key] if masks else None)
+        m, sch = self.model, self.schedule
+        dt = (b - a) * sch.step
+        s = m.step(a * sch.step, b * sch.step, bool(sch.accel_on[a]), bool(sch.thrusting[a]))
+        if hit is None:
+            s_dd = (s.b_w * s.s_w) @ s.b_w.T
+            phi_dd, phi_dp, phi_p, q_dd = discretize(s.f_dd, s.f_dp, s.lam, s_dd, dt)
+            ph_dd, ph_dp, ph_p, qh_dd = discretize(s.fh_dd, s.fh_dp, s.lam_h, s.sh_dd, dt)
+            hit = (phi_dd, phi_dp, phi_p, q_dd, s.var_p, ph_dd, ph_dp, ph_p, qh_dd, s.var_h)
+        q_src = None
+        if masks:
+            q_src = {}
+            for g, mk in masks.items():
+                cols = mk["cols"]
+                if cols.size:
+                    bw = s.b_w[:, cols]
+                    q_src[g] = process_noise(s.f_dd, (bw * s.s_w[cols]) @ bw.T, dt)
+                else:
+                    q_src[g] = np.zeros((m.nd, m.nd))
+        if a >= self._cache_from:
+            self._steps[key] = hit
+            if masks:
+                self._qsrc[key] = q_src
+        return hit, q_src
+
+    def _measurement(self, tick, sensor):
+        key = (tick, sensor)
+        hit = self._meas.get(key)
+        if hit is None:
+            hit = self.model.measurement(tick, sensor)
+            self._meas[key] = hit
+        return hit
+
+    def _trial_arrays(self, sc, type_):
+        """Sigma-dependent pieces: TRN Markov variances (truth, filter) and TRN noise R."""
+        idx = self._param_index(type_)
+        sig_t, _ = sc.param_sigma_tau("truth")
+        sig_f, _ = sc.param_sigma_tau("filter")
+        name = _SENSOR[type_]
+        r_t = np.diag(sc.measurement_noise(name, "truth") ** 2)
+        r_f = np.diag(sc.measurement_noise(name, "filter") ** 2)
+        return idx, sig_t[idx] ** 2, sig_f[idx] ** 2, r_t, r_f
+
+    def _start_state(self, plan, type_, var_t, var_f, masks=None):
+        """Copy of the shared state at the cell's start with the trial's TRN blocks."""
+        tick, c, p_hat, c_src = self._states[plan.t0]
+        c = c.copy()
+        p_hat = p_hat.copy()
+        idx = self._param_index(type_)
+        t_struct = self.model.truth_in_struct[ND_T + idx]
+        n_struct = self.model.nav_in_struct[ND_N + idx]
+        n_index = ND_N + idx
+        _reset(c, t_struct, None)
+        c[t_struct, t_struct] = var_t
+        _reset(c, n_struct, None)
+        _reset(p_hat, n_index, None)
+        p_hat[n_index, n_index] = var_f
+        src = {}
+        if masks:
+            for g, cs in c_src.items():
+                cs = cs.copy()
+                _reset(cs, t_struct, None)
+                _reset(cs, n_struct, None)
+                if masks[g]["markov"][idx].any():
+                    cs[t_struct, t_struct] = var_t
+                src[g] = cs
+        return (tick, c, p_hat, src)
+
+    # ------------------------------------------------------------ one trial
+    def landing_error(self, type_, region, schedule, sigma):
+        """LinCov relative navigation position error at landing (m, 3-sigma) at ``sigma``.
+
+        ``sigma``: m (position TRN) or rad (angles TRN), > 0. The truth and the filter
+        carry the same TRN accuracy (the filter is re-designed for the trial).
+        """
+        c, _ = self._continue(type_, region, schedule, sigma)
+        rel = self.model.sel_err[9:12]
+        return float(3.0 * math.sqrt(max(float(np.trace(rel @ c @ rel.T)), 0.0)))
+
+    def _continue(self, type_, region, schedule, sigma, masks=None, history=None):
+        """From the shared state at the cell's start to landing at accuracy ``sigma``."""
+        plan = self.plan(type_, region, schedule)
+        sc = self.scenario_for(type_, region, schedule, sigma)
+        idx, var_t, var_f, r_t, r_f = self._trial_arrays(sc, type_)
+        _, c, p_hat, c_src = self._start_state(plan, type_, var_t, var_f, masks=masks)
+        ticks = plan.grid[plan.grid >= plan.t0]
+        trial = (_CODE[type_], idx, var_t, var_f, r_t, r_f)
+        if history is not None:
+            history.add(self, plan.t0, c, c_src)
+        c, p_hat, c_src = self._loop(ticks, dict(plan.meas), c, p_hat, c_src, masks or {},
+                                     trial=trial, history=history)
+        if int(ticks[-1]) != self.schedule.n_ticks:
+            raise RuntimeError("the continuation did not reach landing")
+        return c, c_src
+
+    # ------------------------------------------------------------ root finding
+    def solve(self, type_, region, schedule, requirement_m=REQUIREMENT_M, rtol=RTOL):
+        """Required accuracy of one cell (see the module docstring for the method).
+
+        Returns
+        -------
+        CellResult; ``feasible`` False ("cannot meet") when a perfect instrument leaves a
+        landing error at or above ``requirement_m``.
+        """
+        t_start = time.perf_counter()
+        self.plan(type_, region, schedule)
+        req = float(requirement_m)
+        if not math.isfinite(req) or req <= 0.0:
+            raise TrnStudyError(f"requirement_m: expected a positive number of metres, got "
+                                f"{requirement_m!r}")
+        rtol = float(rtol)
+        if not 0.0 < rtol < 0.5:
+            raise TrnStudyError(f"rtol: expected a relative tolerance in (0, 0.5), got {rtol!r}")
+        cell = Cell(self.name, type_, region, schedule)
+        scale = self.working_sigma[type_]
+        evals = []
+
+        def f(sigma):
+            val = self.landing_error(type_, region, schedule, sigma)
+            evals.append((float(sigma), val))
+            return val
+
+        s0 = PERFECT_FRACTION * scale
+        l0 = f(s0)
+
+        def result(feasible, sigma, l_at):
+            return CellResult(cell=cell, feasible=feasible, required_sigma=sigma,
+                              landing_error_perfect_m=l0, landing_error_m=l_at,
+                              sigma_perfect=s0, requirement_m=req, evaluations=tuple(evals),
+                              runtime_s=time.perf_counter() - t_start)
+
+        if l0 >= req:
+            return result(False, None, l0)
+        d_req = req * req - l0 * l0
+        xtol = math.log1p(rtol)
+
+        def y_of(val):
+            d = val * val - l0 * l0
+            return math.log(d / d_req) if d > 0.0 else -math.inf
+
+        # first point: the working sigma, scaled until the TRN contribution is resolved
+        x = math.log(scale)
+        y = y_of(f(scale))
+        while not math.isfinite(y) and len(evals) < _MAX_EVALS:
+            x += math.log(1e3)
+            y = y_of(f(math.exp(x)))
+        lo = hi = None                       # (x, y) with y < 0, y > 0
+        slope = 2.0                          # the paper's linear extrapolation
+        prev = None
+        while len(evals) < _MAX_EVALS:
+            if y < 0.0:
+                lo = (x, y)
+            else:
+                hi = (x, y)
+            if prev is not None and x != prev[0] and math.isfinite(prev[1]):
+                s = (y - prev[1]) / (x - prev[0])
+                if s > 0.0 and math.isfinite(s):
+                    slope = s
+            step = -y / slope
+            l_here = evals[-1][1]
+            if (abs(l_here / req - 1.0) <= rtol and abs(step) <= 0.5 * xtol) or \
+                    (lo is not None and hi is not None and hi[0] - lo[0] <= xtol
+                     and abs(l_here / req - 1.0) <= rtol):
+                return result(True, math.exp(x), l_here)
+            x_new = x + step
+            if lo is not None and hi is not None:
+                if not (lo[0] < x_new < hi[0]):
+                    # Illinois-style false position inside the bracket
+                    x_new = lo[0] - lo[1] * (hi[0] - lo[0]) / (hi[1] - lo[1])
+                    if not (lo[0] < x_new < hi[0]):
+                        x_new = 0.5 * (lo[0] + hi[0])
+            else:
+                if hi is None and x > math.log(scale) + math.log(1e8):
+                    return result(True, math.inf, l_here)   # met even without a useful TRN
+                x_new = x + max(min(step, math.log(1e3)), -math.log(1e3))
+            prev = (x, y)
+            x = x_new
+            y = y_of(f(math.exp(x)))
+            if not math.isfinite(y):
+                y = -1e3                      # below the resolution: certainly under
+        raise RuntimeError(f"{cell}: the root finding did not converge in {_MAX_EVALS} "
+                           f"evaluations: {evals}")
+
+    # ------------------------------------------------------------ budgets
+    def budget(self, result, t_from=None):
+        """Relative-navigation error budget of a cell at its required accuracy (Figs. A1-A10).
+
+        The gains are those of the cell at that accuracy; every group of
+        :data:`BUDGET_GROUPS` propagates linearly from deorbit (shared pass, then the
+        cell's continuation), so the group covariances add up to the total.
+
+        Returns
+        -------
+        pandas.DataFrame: t (s from deorbit), altitude_m, range_m, trn_window (True from
+        the first to the last TRN measurement), total (m, 3-sigma relative navigation
+        position error), one column per group (m, 3-sigma), rss (of the groups). Rows from
+        ``t_from`` (s from deorbit; default: the start of region V, 60 s before PDI) to
+        landing. An infeasible result is budgeted with its perfect instrument.
+        """
+        import pandas as pd
+
+        if not self.masks:
+            raise TrnStudyError("budget: this study was built with budget=False")
+        if not isinstance(result, CellResult):
+            raise TrnStudyError("budget: pass a CellResult (with its required sigma)")
+        cell = result.cell
+        if cell.trajectory != self.name:
+            raise TrnStudyError(f"budget: {cell} is not a cell of the {self.name} study")
+        sigma = result.required_sigma if result.feasible else result.sigma_perfect
+        if not math.isfinite(sigma):
+            raise TrnStudyError(f"budget: {cell} has no finite required accuracy")
+        plan = self.plan(cell.type, cell.region, cell.schedule)
+        hist = _History(self.masks)
+        self._continue(cell.type, cell.region, cell.schedule, sigma, masks=self.masks,
+                       history=hist)
+        pre = self._prefix_hist.arrays(before=plan.t0)
+        tail = hist.arrays()
+        ticks = np.concatenate([pre["ticks"], tail["ticks"]])
+        if np.any(np.diff(ticks) <= 0):
+            raise RuntimeError("budget history is not in time order")
+        step = self.schedule.step
+        t = ticks * step
+        if t_from is None:
+            t_from = float(self.nominal.events["pdi"]) + self.base.trn.window("V")[0]
+        sel = t >= t_from - 1e-9
+        st = self.nominal.state_at(t[sel])
+        alt = np.linalg.norm(st.r_i, axis=1) - RHO_MOON
+        c_ = np.linalg.norm(np.cross(st.r_i, st.r_site_i), axis=1)
+        d_ = np.sum(st.r_i * st.r_site_i, axis=1)
+        rng = RHO_MOON * np.arctan2(c_, d_)
+        trn_t = plan.schedule.meas_tick[plan.schedule.meas_sensor == _CODE[cell.type]] * step
+        w_end = float(self.nominal.events["pdi"]) + self.base.trn.window(cell.region)[1]
+        t_end = max(trn_t[-1], min(w_end, t[-1]))
+        frame = {"t": t[sel], "altitude_m": alt, "range_m": rng,
+                 "trn_window": (t[sel] >= trn_t[0] - 1e-9) & (t[sel] <= t_end + 1e-9)}
+        frame["total"] = np.concatenate([pre["total"], tail["total"]])[sel]
+        for g in self.masks:
+            frame[g] = np.concatenate([pre[g], tail[g]])[sel]
+        frame["rss"] = np.sqrt(sum(frame[g] ** 2 for g in self.masks))
+        return pd.DataFrame(frame)
+
+
+class _History:
+    """3-sigma relative navigation error (total and per group) at output ticks."""
+
+    def __init__(self, masks):
+        self.names = tuple(masks)
+        self.ticks = []
+        self.rows = []
+
+    def add(self, study, tick, c, c_src):
+        rel = study.model.sel_err[9:12]
+        vals = [3.0 * math.sqrt(max(float(np.trace(rel @ c @ rel.T)), 0.0))]
+        for g in self.names:
+            vals.append(3.0 * math.sqrt(max(float(np.trace(rel @ c_src[g] @ rel.T)), 0.0)))
+        if self.ticks and self.ticks[-1] == tick:
+            self.rows[-1] = vals
+        else:
+            self.ticks.append(int(tick))
+            self.rows.append(vals)
+
+    def arrays(self, before=None):
+        ticks = np.array(self.ticks, dtype=np.int64)
+        rows = np.array(self.rows, dtype=float).reshape(len(self.rows), 1 + len(self.names))
+        keep = ticks < before if before is not None else np.ones(ticks.size, bool)
+        out = {"ticks": ticks[keep], "total": rows[keep, 0]}
+        for k, g in enumerate(self.names):
+            out[g] = rows[keep, 1 + k]
+        return out
+
+
+# ===================================================================== the study
+
+
+@dataclass
+class StudyResult:
+    """All cells of a study, with the budgets of the feasible every-10-s cells."""
+
+    results: list
+    requirement_m: float
+    budgets: dict = field(default_factory=dict)   # {(trajectory, type, region): DataFrame}
+    wall_s: float = 0.0
+    solve_s: float = 0.0
+    setup_s: float = 0.0
+    budget_s: float = 0.0
+
+    def to_json(self):
+        return {"cells": [r.to_json() for r in self.results]}
+
+    def cell(self, trajectory, type_, region, schedule):
+        for r in self.results:
+            c = r.cell
+            if (c.trajectory, c.type, c.region, c.schedule) == \
+                    (trajectory, type_, region, schedule):
+                return r
+        raise KeyError((trajectory, type_, region, schedule))
+
+    def grid(self, trajectory, type_, text=False):
+        """pandas DataFrame, rows: schedule, columns: region; required sigma (SI) or NaN,
+        or the grid's text (``text=True``: ``cannot meet (X m)`` for infeasible cells)."""
+        import pandas as pd
+
+        rows = []
+        regions = [r for r in REGIONS if any(x.cell.region == r for x in self.results)]
+        schedules = [s for s in SCHEDULES if any(x.cell.schedule == s for x in self.results)]
+        for sch in schedules:
+            row = {"schedule": sch}
+            for reg in regions:
+                try:
+                    res = self.cell(trajectory, type_, reg, sch)
+                except KeyError:
+                    row[reg] = "" if text else math.nan
+                    continue
+                if text:
+                    row[reg] = res.label()
+                else:
+                    row[reg] = res.required_sigma if res.feasible else math.nan
+            rows.append(row)
+        return pd.DataFrame(rows)
+
+
+def _solve_trajectory(name, types, regions, schedules, requirement_m, rtol, budgets,
+                      progress=None):
+    """Solve every cell of one trajectory (and the budgets of its feasible 10 s cells)."""
+    t0 = time.perf_counter()
+    ts = TrajectoryStudy(name, regions=regions, budget=budgets)
+    setup = time.perf_counter() - t0
+    out = []
+    for typ in types:
+        for reg in regions:
+            for sch in schedules:
+                res = ts.solve(typ, reg, sch, requirement_m=requirement_m, rtol=rtol)
+                out.append(res)
+                if progress is not None:
+                    progress(res)
+    solve = time.perf_counter() - t0 - setup
+    t1 = time.perf_counter()
+    bud = {}
+    if budgets:
+        for res in out:
+            if res.feasible and res.cell.schedule == "10s":
+                bud[(res.cell.trajectory, res.cell.type, res.cell.region)] = ts.budget(res)
+    return out, bud, setup, solve, time.perf_counter() - t1
+
+
+def _as_tuple(value, choices, what):
+    vals = (value,) if isinstance(value, str) else tuple(value)
+    if not vals:
+        raise TrnStudyError(f"{what}: at least one value is needed")
+    if choices is not None:
+        for v in vals:
+            _check_choice(what, v, choices)
+    return vals
+
+
+def run_study(trajectories=TRAJECTORIES, types=TRN_TYPES, regions=REGIONS, schedules=SCHEDULES,
+              requirement_m=REQUIREMENT_M, rtol=RTOL, budgets=True, workers=1, progress=None):
+    """The TRN requirement study: every trajectory x type x region x schedule.
+
+    Parameters
+    ----------
+    trajectories : scenario names (shipped ``high``, ``low`` or TOML paths)
+    types, regions, schedules : subsets of :data:`TRN_TYPES`, :data:`REGIONS`, :data:`SCHEDULES`
+    requirement_m : landing relative navigation error requirement (m, 3-sigma)
+    rtol : relative convergence of the root finding
+    budgets : compute the budgets of the feasible every-10-s cells
+    workers : processes (one trajectory each); 1 runs in this process
+    progress : optional callback ``f(CellResult)`` (in-process runs only)
+
+    Returns
+    -------
+    StudyResult
+    """
+    t_start = time.perf_counter()
+    trajectories = _as_tuple(trajectories, None, "trajectories")
+    types = _as_tuple(types, TRN_TYPES, "type")
+    regions = _as_tuple(regions, REGIONS, "region")
+    schedules = _as_tuple(schedules, SCHEDULES, "schedule")
+    regions = tuple(r for r in REGIONS if r in regions)
+    schedules = tuple(s for s in SCHEDULES if s in schedules)
+    args = [(n, types, regions, schedules, requirement_m, rtol, budgets) for n in trajectories]
+    workers = max(1, min(int(workers), len(args)))
+    if workers == 1:
+        parts = [_solve_trajectory(*a, progress=progress) for a in args]
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            parts = list(ex.map(_solve_trajectory, *zip(*args)))
+    results, bud = [], {}
+    setup = solve = bsec = 0.0
+    for res, b, s_, v_, w_ in parts:
+        results.extend(res)
+        bud.update(b)
+        setup += s_
+        solve += v_
+        bsec += w_
+    return StudyResult(results=results, requirement_m=float(requirement_m), budgets=bud,
+                       wall_s=time.perf_counter() - t_start, solve_s=solve, setup_s=setup,
+                       budget_s=bsec)
+
+
+# ===================================================================== outputs
+
+
+def _grid_markdown(study, trajectory, type_):
+    import pandas as pd
+
+    from lunarnav.io import markdown_table
+
+    text = study.grid(trajectory, type_, text=True)
+    text = text.assign(schedule=[SCHEDULE_LABELS[s] for s in text["schedule"]])
+    unit = "sigma_pos (m)" if type_ == "position" else "sigma_ang (rad, arcsec in brackets)"
+    head = (f"## {type_.capitalize()} TRN, {trajectory} trajectory\n\nRequired instrument "
+            f"accuracy {unit} for a landing relative navigation error of "
+            f"{study.requirement_m:g} m 3-sigma. Rows: schedule; columns: region. "
+            "\"cannot meet (X m)\": even a perfect instrument leaves X m 3-sigma.\n\n")
+    return head + markdown_table(pd.DataFrame(text))
+
+
+def plot_grids(study, path):
+    """The four grids as one PNG of tables; infeasible cells shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lunarnav.io import save_figure
+
+    trajs = []
+    for r in study.results:
+        if r.cell.trajectory not in trajs:
+            trajs.append(r.cell.trajectory)
+    types = [t for t in TRN_TYPES if any(r.cell.type == t for r in study.results)]
+    fig, axes = plt.subplots(len(types), len(trajs), figsize=(7.5 * len(trajs), 2.4 * len(types)),
+                             squeeze=False)
+    for i, typ in enumerate(types):
+        for j, tr in enumerate(trajs):
+            ax = axes[i][j]
+            ax.axis("off")
+            text = study.grid(tr, typ, text=True)
+            cols = [c for c in text.columns if c != "schedule"]
+            cells, colours = [], []
+            for _, row in text.iterrows():
+                cells.append([row[c].replace(" (", "\n(") for c in cols])
+                colours.append(["0.78" if row[c].startswith("cannot") else "white" for c in cols])
+            tab = ax.table(cellText=cells, cellColours=colours, colLabels=cols,
+                           rowLabels=[SCHEDULE_LABELS[s] for s in text["schedule"]],
+                           loc="center", cellLoc="center")
+            tab.auto_set_font_size(False)
+            tab.set_fontsize(7.5)
+            tab.scale(1.0, 2.0)
+            unit = "sigma_pos" if typ == "position" else "sigma_ang"
+            ax.set_title(f"{typ} TRN, {tr} trajectory: required {unit} "
+                         f"({study.requirement_m:g} m 3-sigma at landing)", fontsize=9)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_budget(frame, result, path, window=None):
+    """Relative navigation error budget against altitude (Figs. A1-A10 design)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lunarnav.io import save_figure
+
+    fig, ax = plt.subplots(figsize=(8, 5))
+    x = np.maximum(frame["altitude_m"].to_numpy(), 10.0) / 1e3     # clip at 10 m (log axis)
+    ax.loglog(x, frame["total"], color="k", lw=2, label="total")
+    labels = {"map": "map error", "map_tie": "map-tie", "inertial_instruments":
+              "baseline inertial instruments", "trn_instrument": "TRN instrument",
+              "other": "other (initial state, gravity, disturbances, actuators)"}
+    for g in BUDGET_GROUPS:
+        y = frame[g].to_numpy()
+        if np.any(y > 0):
+            ax.loglog(x, np.where(y > 0, y, np.nan), label=labels.get(g, g))
+    if window is not None:
+        ax.axvspan(max(min(window), 10.0) / 1e3, max(window) / 1e3, color="0.9", zorder=0,
+                   label="TRN operating region")
+    top = float(np.nanmax(frame["total"].to_numpy()))
+    ax.set_ylim(1.0, 2.0 * top)
+    ax.axhline(result.requirement_m, color="r", ls=":", lw=1)
+    ax.invert_xaxis()
+    ax.set_xlabel("altitude (km)")
+    ax.set_ylabel("3-sigma relative position error (m)")
+    c = result.cell
+    ax.set_title(f"{c.trajectory} trajectory, {c.type} TRN, region {c.region}, every 10 s: "
+                 f"sigma = {result.required_sigma:.3g} {result.unit}", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def write_outputs(study, out_dir, plots=True):
+    """Write the grids (CSV, Markdown, PNG), the cells (CSV, JSON) and the budgets.
+
+    Returns the list of written paths.
+    """
+    import pandas as pd
+
+    from lunarnav.io import atomic_write_json, atomic_write_text, write_csv
+
+    os.makedirs(out_dir, exist_ok=True)
+    paths = []
+    trajs = []
+    for r in study.results:
+        if r.cell.trajectory not in trajs:
+            trajs.append(r.cell.trajectory)
+    types = [t for t in TRN_TYPES if any(r.cell.type == t for r in study.results)]
+    md = [f"# TRN instrument requirements\n\nLanding relative navigation error requirement "
+          f"{study.requirement_m:g} m 3-sigma; sigma in SI ({SIGMA_UNITS['position']} for "
+          f"position, {SIGMA_UNITS['angles']} for angles).\n"]
+    for typ in types:
+        for tr in trajs:
+            stem = f"trn_{typ}_{tr}"
+            paths.append(write_csv(study.grid(tr, typ, text=True),
+                                   os.path.join(out_dir, stem + ".csv")))
+            md.append(_grid_markdown(study, tr, typ))
+    paths.append(atomic_write_text(os.path.join(out_dir, "trn_requirements.md"), "\n".join(md)))
+    rows = []
+    for r in study.results:
+        rec = r.to_json()
+        rec.update(unit=r.unit, landing_error_m=r.landing_error_m, sigma_perfect=r.sigma_perfect,
+                   evaluations=len(r.evaluations), requirement_m=r.requirement_m)
+        rows.append(rec)
+    paths.append(write_csv(pd.DataFrame(rows), os.path.join(out_dir, "trn_cells.csv")))
+    paths.append(atomic_write_json(os.path.join(out_dir, "trn_cells.json"), study.to_json()))
+    if plots:
+        paths.append(plot_grids(study, os.path.join(out_dir, "trn_requirements.png")))
+    for (tr, typ, reg), frame in study.budgets.items():
+        stem = f"budget_{tr}_{typ}_{reg}_10s"
+        paths.append(write_csv(frame, os.path.join(out_dir, stem + ".csv")))
+        if plots:
+            res = study.cell(tr, typ, reg, "10s")
+            alt = frame["altitude_m"].to_numpy()
+            inside = frame["trn_window"].to_numpy(dtype=bool)
+            window = (alt[inside].min(), alt[inside].max()) if inside.any() else None
+            paths.append(plot_budget(frame, res, os.path.join(out_dir, stem + ".png"), window))
+    return [str(p) for p in paths]
+
+
+# ===================================================================== command line
+
+
+def add_parser(study_subparsers):
+    """Register ``trn-requirements`` under ``lunarnav study``."""
+    p = study_subparsers.add_parser(
+        "trn-requirements", help="required TRN instrument accuracy (Section VI, Figs. 9-12)",
+        description="For each trajectory, TRN type (position, angles), operating region I-V "
+                    "and schedule (one measurement at the region start, every 30 s, every "
+                    "10 s), the TRN accuracy giving a landing relative navigation error of "
+                    "100 m 3-sigma, or 'cannot meet' with the landing error of a perfect "
+                    "instrument. Writes the grids (CSV, Markdown, PNG) and the budgets of the "
+                    "feasible every-10-s cells.")
+    p.add_argument("--out", default=None, help="output directory (default: out/study-trn)")
+    p.add_argument("--json", action="store_true", help="print the cells as JSON on stdout")
+    p.add_argument("--trajectories", default=",".join(TRAJECTORIES),
+                   help="comma-separated scenario names or paths (default: high,low)")
+    p.add_argument("--types", default=",".join(TRN_TYPES),
+                   help="comma-separated TRN types (default: position,angles)")
+    p.add_argument("--regions", default=",".join(REGIONS),
+                   help="comma-separated regions (default: I,II,III,IV,V)")
+    p.add_argument("--schedules", default=",".join(SCHEDULES),
+                   help="comma-separated schedules (default: start,30s,10s)")
+    p.add_argument("--requirement-m", type=float, default=REQUIREMENT_M,
+                   help="landing relative navigation error requirement, m 3-sigma (default 100)")
+    p.add_argument("--rtol", type=float, default=RTOL,
+                   help="relative convergence of the root finding (default 0.005)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes, one trajectory each (default 1)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG files")
+    p.set_defaults(func=run)
+    return p
+
+
+def _split(text):
+    return tuple(x.strip() for x in str(text).split(",") if x.strip())
+
+
+def run(args):
+    out = args.out or os.path.join("out", "study-trn")
+    study = run_study(trajectories=_split(args.trajectories), types=_split(args.types),
+                      regions=_split(args.regions), schedules=_split(args.schedules),
+                      requirement_m=args.requirement_m, rtol=args.rtol, budgets=True,
+                      workers=args.workers)
+    write_outputs(study, out, plots=not args.no_plots)
+    if args.json:
+        print(json.dumps(study.to_json(), indent=2))
+    else:
+        trajs = []
+        for r in study.results:
+            if r.cell.trajectory not in trajs:
+                trajs.append(r.cell.trajectory)
+        for typ in TRN_TYPES:
+            for tr in trajs:
+                if any(r.cell.type == typ and r.cell.trajectory == tr for r in study.results):
+                    print(_grid_markdown(study, tr, typ))
+        print(f"{len(study.results)} cells in {study.wall_s:.1f} s; written to {out}/")
+    return 0
+
+
+__all__ = ["REQUIREMENT_M", "TRAJECTORIES", "TRN_TYPES", "REGIONS", "SCHEDULES", "SIGMA_UNITS",
+           "PERFECT_FRACTION", "BUDGET_GROUPS", "TrnStudyError", "Cell", "CellResult",
+           "TrajectoryStudy", "StudyResult", "run_study", "cell_scenario", "group_masks",
+           "write_outputs", "plot_grids", "plot_budget", "add_parser", "run"]
