@@ -16,6 +16,14 @@ Joseph-form update ``(I + L H_aug) C (I + L H_aug)^T + L R L^T`` with ``L = [0; 
 
 Only the blocks that are asked for are kept at the output times (position, velocity,
 attitude and site-relative position; never the 165 x 165 history).
+
+Cost (high baseline: 2108 steps, 2289 updates): one Taylor pass per step discretizes the
+model and every noise group at once (:func:`lunarnav.covariance.discretize_multi`); the
+updates only touch the rows of the gain and the columns of ``H_aug``
+(:func:`lunarnav.covariance.joseph_update_sparse`). In a budget, sources of random
+constants only are carried as sensitivity matrices and the others as covariances on the
+states they can reach (:class:`_Budget`); results equal the plain full-matrix loop to
+round-off (``tests/test_lincov_fast.py`` keeps that loop as the reference).
 """
 
 import time
@@ -25,8 +33,11 @@ import numpy as np
 
 from flight_sw.schedule import SENSORS, build_schedule
 from lincov.model import NOISE_INPUTS, LinearModel
-from lunarnav.covariance import (discretize, joseph_update, kalman_gain, markov_q, process_noise,
-                                 propagate)
+from lunarnav.covariance import (csr_rows, density_stack, discretize_multi, joseph_stack,
+                                 joseph_update_sparse, kalman_gain, markov_q, propagate,
+                                 propagate_stack, select_blocks, select_sparse, select_stack)
+from lunarnav.covariance import psi_propagate as cv_psi_propagate
+from lunarnav.covariance import psi_update as cv_psi_update
 from lunarnav.states import TRUTH
 
 #: Error sources of the budget: initial-covariance blocks (truth layout), Markov blocks with
@@ -176,6 +187,255 @@ def _reset_state(c, idx, var):
         c[idx, idx] = var
 
 
+class _Budget:
+    """The per-source contributions of an error budget, each in its cheapest exact form.
+
+    A source whose only input is an initial covariance of random constants (no dense
+    noise columns, no measurement noise, and Markov states that receive no driving noise)
+    is carried as a sensitivity matrix: ``C_s = Psi_s C0_s Psi_s^T`` with ``Psi_s``
+    (n_aug, k_s) propagated like a state (``Phi Psi``, ``(I - K H) Psi``). An owned reset
+    appends fresh columns; the first nonzero Markov driving noise turns it into a covariance.
+    Every other source is a covariance restricted to its active set
+    (:func:`lunarnav.covariance.propagate_stack`), all of them in one kernel call; a
+    source that never receives anything (a sensor that is never used) costs nothing.
+    """
+
+    def __init__(self, model, masks, c_src):
+        self.names = list(masks)
+        self.masks = masks
+        n, nd = model.n_aug, model.nd
+        self.n, self.nd = n, nd
+        npar = n - nd
+        psi_names = [b for b in self.names if not masks[b]["cols"].size and not masks[b]["sensors"]]
+        # ---- sensitivities
+        self.psi_names = []
+        self._psi_blocks = {}
+        self._pack()
+        for b in psi_names:
+            self._add_psi(b, c_src[b])
+        # ---- covariances on active sets (one slot per source that may need one)
+        n_src = len(self.names)
+        self.cs = np.zeros((n_src, n, n))
+        self.idx = np.zeros((n_src, n), dtype=np.int64)
+        self.na = np.zeros(n_src, dtype=np.int64)
+        self.pos = -np.ones((n_src, n), dtype=np.int64)
+        self.pmask = np.zeros((n_src, npar))
+        self.qsel = -np.ones(n_src, dtype=np.int64)
+        self.sensors = np.zeros((n_src, max(8, len(SENSORS))), dtype=np.bool_)
+        self.slot = {}
+        self.full_order = np.zeros(0, dtype=np.int64)
+        self.noise_cols = []
+        for b in self.names:
+            if b not in self._psi_blocks:
+                self._add_full(b, c_src[b])
+        self.flags = np.zeros(n_src, dtype=np.int8)
+        self.noise_group = None
+
+    # ------------------------------------------------------------ representation
+    def _add_psi(self, name, cov):
+        a = np.flatnonzero(np.any(cov != 0.0, axis=1))
+        blk = np.zeros((self.n, a.size))
+        blk[a, np.arange(a.size)] = 1.0
+        self._psi_blocks[name] = (blk, cov[np.ix_(a, a)].copy())
+        self.psi_names.append(name)
+        self._pack()
+
+    def _pack(self):
+        """Rebuild ``psi`` from the per-source blocks (contiguous columns per source)."""
+        blocks = [self._psi_blocks[b][0] for b in self.psi_names]
+        self.psi = np.ascontiguousarray(np.hstack(blocks)) if blocks else np.zeros((self.n, 0))
+        k = [blk.shape[1] for blk in blocks]
+        stops = np.cumsum(k).astype(np.int64)
+        self.psi_ranges = np.stack([stops - k, stops], axis=1).reshape(-1, 2).astype(np.int64)
+        kt = int(stops[-1]) if len(k) else 0
+        self.psi_c0 = np.zeros((kt, kt))
+        for (a0, a1), b in zip(self.psi_ranges, self.psi_names):
+            self.psi_c0[a0:a1, a0:a1] = self._psi_blocks[b][1]
+        self.pmask_psi = np.array([self.masks[b]["markov"] for b in self.psi_names]).reshape(
+            len(self.psi_names), self.n - self.nd)
+        self.psi_order = np.array([self.names.index(b) for b in self.psi_names], dtype=np.int64)
+
+    def _unpack(self):
+        """Store the current ``psi`` columns back into the per-source blocks."""
+        for (a0, a1), b in zip(self.psi_ranges, self.psi_names):
+            self._psi_blocks[b] = (self.psi[:, a0:a1].copy(), self._psi_blocks[b][1])
+
+    def _psi_cov(self, name):
+        k = self.psi_names.index(name)
+        a0, a1 = self.psi_ranges[k]
+        p = self.psi[:, a0:a1]
+        c = p @ self.psi_c0[a0:a1, a0:a1] @ p.T
+        return 0.5 * (c + c.T)
+
+    def _add_full(self, name, cov):
+        s = len(self.slot)
+        self.slot[name] = s
+        self.full_order = np.append(self.full_order, self.names.index(name))
+        mk = self.masks[name]
+        self.pmask[s] = mk["markov"]
+        for sensor in mk["sensors"]:
+            self.sensors[s, sensor] = True
+        if mk["cols"].size:
+            self.qsel[s] = len(self.noise_cols)
+            self.noise_cols.append(mk["cols"])
+        a = np.flatnonzero(np.any(cov != 0.0, axis=1))
+        self._grow(s, a)
+        m = self.na[s]
+        self.cs[s, :m, :m] = cov[np.ix_(self.idx[s, :m], self.idx[s, :m])]
+
+    def _to_full(self, name):
+        cov = self._psi_cov(name)
+        self._unpack()
+        self.psi_names.remove(name)
+        del self._psi_blocks[name]
+        self._pack()
+        self._add_full(name, cov)
+
+    def _grow(self, s, add):
+        """Widen the active set of slot ``s`` by the states ``add`` (all dynamic ones or none)."""
+        old = self.idx[s, :self.na[s]].copy()
+        new = np.union1d(old, np.asarray(add, dtype=np.int64))
+        if new.size and new[0] < self.nd:
+            new = np.union1d(new, np.arange(self.nd))
+        if new.size == old.size:
+            return
+        m = new.size
+        block = np.zeros((m, m))
+        p_old = np.searchsorted(new, old)
+        block[np.ix_(p_old, p_old)] = self.cs[s, :old.size, :old.size]
+        self.cs[s, :m, :m] = block
+        self.idx[s, :m] = new
+        self.na[s] = m
+        self.pos[s] = -1
+        self.pos[s, new] = np.arange(m)
+
+    @property
+    def n_full(self):
+        return len(self.slot)
+
+    # ------------------------------------------------------------ operations
+    def noise_densities(self, b_w, s_w):
+        """Dense-block noise densities (n_groups, nd, nd) of the sources with noise inputs
+        (in slot order), then of the inputs no source owns (if any)."""
+        if self.noise_group is None or self.noise_group.size != b_w.shape[1]:
+            self.noise_group = -np.ones(b_w.shape[1], dtype=np.int64)
+            for g, cols in enumerate(self.noise_cols):
+                self.noise_group[cols] = g
+            self.n_groups = len(self.noise_cols)
+            if np.any(self.noise_group < 0) or not self.n_groups:
+                self.noise_group[self.noise_group < 0] = self.n_groups   # inputs no source owns
+                self.n_groups += 1
+        return density_stack(b_w, s_w, self.noise_group, self.n_groups)
+
+    def propagate(self, phi_dd, phi_dp, phi_p, q_src, q_p):
+        if self.psi_names:
+            hit = np.any(self.pmask_psi * q_p != 0.0, axis=1)
+            for b in [b for b, h in zip(self.psi_names, hit) if h]:
+                self._to_full(b)
+            if self.psi.shape[1]:
+                cv_psi_propagate(self.psi, self.nd, phi_dd, phi_dp, phi_p)
+        nf = self.n_full
+        if not nf:
+            return
+        q_stack = np.ascontiguousarray(q_src) if len(q_src) else np.zeros((1, self.nd, self.nd))
+        todo = np.ones(nf, dtype=np.bool_)
+        args = (phi_dd, phi_dp, phi_p, q_stack, self.qsel[:nf], q_p, self.pmask[:nf])
+        flags = self.flags[:nf]
+        for _ in range(3):
+            propagate_stack(self.cs[:nf], self.idx[:nf], self.na[:nf], self.pos[:nf], todo,
+                            self.nd, *args, flags)
+            if not flags.any():
+                return
+            todo = flags.astype(np.bool_)
+            for s in np.flatnonzero(todo):
+                add = list(self.nd + np.flatnonzero(q_p * self.pmask[s] != 0.0))
+                qs = self.qsel[s]
+                act_p = self.idx[s, :self.na[s]] - self.nd
+                if ((qs >= 0 and np.any(q_stack[qs] != 0.0))
+                        or np.any(phi_dp[:, act_p[act_p >= 0]] != 0.0)):
+                    add.extend(range(self.nd))
+                self._grow(s, add)
+        raise RuntimeError("budget: active sets did not converge")  # pragma: no cover
+
+    def update(self, k, h, r, sensor):
+        if self.psi.shape[1]:
+            cv_psi_update(self.psi, k, h)
+        nf = self.n_full
+        if not nf:
+            return
+        todo = np.ones(nf, dtype=np.bool_)
+        r_on = np.ascontiguousarray(self.sensors[:nf, sensor])
+        flags = self.flags[:nf]
+        for _ in range(2):
+            joseph_stack(self.cs[:nf], self.idx[:nf], self.na[:nf], self.pos[:nf], todo, k, h, r,
+                         r_on, flags)
+            if not flags.any():
+                return
+            todo = flags.astype(np.bool_)
+            rows = np.flatnonzero(np.any(k != 0.0, axis=1))
+            for s in np.flatnonzero(todo):
+                self._grow(s, rows)
+        raise RuntimeError("budget: active sets did not converge")  # pragma: no cover
+
+    def reset(self, rs):
+        if self.psi.shape[1]:
+            self.psi[rs.truth_struct, :] = 0.0
+            self.psi[rs.nav_struct, :] = 0.0
+        owners = [b for b in self.psi_names if rs.owner in self.masks[b]["resets"]]
+        if owners:
+            self._unpack()
+            k = rs.truth_struct.size
+            for b in owners:
+                blk, c0 = self._psi_blocks[b]
+                new = np.zeros((self.n, k))
+                new[rs.truth_struct, np.arange(k)] = 1.0
+                c1 = np.zeros((c0.shape[0] + k,) * 2)
+                c1[:c0.shape[0], :c0.shape[0]] = c0
+                c1[c0.shape[0]:, c0.shape[0]:] = np.eye(k) * rs.var_truth
+                self._psi_blocks[b] = (np.hstack([blk, new]), c1)
+            self._pack()
+        for b, s in self.slot.items():
+            own = rs.owner in self.masks[b]["resets"]
+            if own:
+                self._grow(s, rs.truth_struct)
+            m = self.na[s]
+            view = self.cs[s, :m, :m]
+            for idx, var in ((rs.truth_struct, rs.var_truth if own else None),
+                             (rs.nav_struct, None)):
+                p = self.pos[s, idx]
+                _reset_state(view, p[p >= 0], var)
+
+    def select_into(self, cols, sel, out, i):
+        """``out[k, i] = S C_k S^T`` for every source ``k`` (in :attr:`names` order)."""
+        nf = self.n_full
+        if nf:
+            out[self.full_order, i] = select_stack(self.cs[:nf], self.pos[:nf], cols, sel)
+        if self.psi_names and self.psi.shape[1]:
+            out[self.psi_order, i] = select_blocks(self.psi, cols, sel, self.psi_c0,
+                                                   self.psi_ranges)
+
+    def covariances(self):
+        """{source: full (n_aug, n_aug) contribution} (structured order)."""
+        out = {}
+        for b in self.names:
+            if b in self._psi_blocks:
+                out[b] = self._psi_cov(b)
+            else:
+                s = self.slot[b]
+                m = self.na[s]
+                c = np.zeros((self.n, self.n))
+                a = self.idx[s, :m]
+                c[np.ix_(a, a)] = self.cs[s, :m, :m]
+                out[b] = c
+        return out
+
+
+def _support(sel):
+    """(nonzero columns, their block) of a selector matrix."""
+    cols = np.flatnonzero(np.any(sel != 0.0, axis=0)).astype(np.int64)
+    return cols, np.ascontiguousarray(sel[:, cols])
+
+
 def event_ticks(schedule, max_step_coast, max_step_powered, extra=()):
     """Propagation grid: every measurement, output, mode change and reset tick, subdivided so
     that no interval exceeds the phase's longest step."""
@@ -209,7 +469,8 @@ def propagate_covariances(model, schedule, ticks, masks=None, check_consistency=
     masks : budget sources (from :func:`source_masks`) or None
     start : optional ``(tick, c, p_hat, c_src)`` state to start from (copied)
     stop_tick : stop after processing this tick (returns the state there)
-    on_tick : optional callback ``f(tick, c, p_hat)`` after each processed tick
+    on_tick : optional callback ``f(tick, c, p_hat)`` after each processed tick (the arrays
+        are updated in place afterwards: copy them to keep them)
 
     Returns
     -------
@@ -224,12 +485,13 @@ def propagate_covariances(model, schedule, ticks, masks=None, check_consistency=
         c[np.ix_(ti, ti)] = model.initial_truth_covariance("truth")
         p0f = model.initial_truth_covariance("filter")
         p_hat = p0f[np.ix_(model.nav_in_truth, model.nav_in_truth)].copy()
-        c_src = {b: masks[b]["c0"].copy() for b in masks}
+        c_src = {b: masks[b]["c0"] for b in masks}
         t0_tick = 0
     else:
         t0_tick, c, p_hat, c_src = start
-        c, p_hat = c.copy(), p_hat.copy()
-        c_src = {b: v.copy() for b, v in c_src.items()}
+        c, p_hat = np.array(c, dtype=float), np.array(p_hat, dtype=float)
+        c_src = {b: np.asarray(v, dtype=float) for b, v in c_src.items()}
+    budget = _Budget(model, masks, c_src) if masks else None
     ticks = ticks[ticks >= t0_tick]
     if stop_tick is not None:
         ticks = ticks[ticks <= stop_tick]
@@ -243,23 +505,33 @@ def propagate_covariances(model, schedule, ticks, masks=None, check_consistency=
     disp = np.zeros((n_out, model.sel_disp.shape[0], model.sel_disp.shape[0]))
     onb = np.zeros((n_out, model.sel_onb.shape[0], model.sel_onb.shape[0]))
     lvlh = np.zeros((n_out, 3, 3))
-    bud = {b: np.zeros_like(nav_err) for b in masks}
-    bud_d = {b: np.zeros_like(disp) for b in masks}
+    names = list(masks)
+    bud_arr = np.zeros((len(names),) + nav_err.shape)
+    bud_d_arr = np.zeros((len(names),) + disp.shape)
     cons = np.zeros(n_out) if check_consistency else None
     meas_start = np.searchsorted(schedule.meas_tick, ticks, side="left")
     meas_stop = np.searchsorted(schedule.meas_tick, ticks, side="right")
+    se_cols, se_sel = _support(model.sel_err)
+    sd_cols, sd_sel = _support(model.sel_disp)
+    accel_on = np.asarray(schedule.accel_on, dtype=bool)
+    thrusting = np.asarray(schedule.thrusting, dtype=bool)
+    nav_in_struct = np.asarray(model.nav_in_struct)
+    n_aug = model.n_aug
+
+    se_csr, sd_csr, so_csr = (csr_rows(np.asarray(x, dtype=float))
+                              for x in (model.sel_err, model.sel_disp, model.sel_onb))
+    me_csr = csr_rows(np.asarray(model.m_err, dtype=float)) if check_consistency else None
 
     def record(i, tick):
-        se, sd = model.sel_err, model.sel_disp
-        nav_err[i] = se @ c @ se.T
-        disp[i] = sd @ c @ sd.T
-        onb[i] = model.sel_onb @ p_hat @ model.sel_onb.T
+        nav_err[i] = select_sparse(c, *se_csr)
+        disp[i] = select_sparse(c, *sd_csr)
+        onb[i] = select_sparse(p_hat, *so_csr)
         lvlh[i] = model.lvlh_at(tick * step)
-        for b in masks:
-            bud[b][i] = se @ c_src[b] @ se.T
-            bud_d[b][i] = sd @ c_src[b] @ sd.T
+        if budget is not None:
+            budget.select_into(se_cols, se_sel, bud_arr, i)
+            budget.select_into(sd_cols, sd_sel, bud_d_arr, i)
         if cons is not None:
-            e = model.m_err @ c @ model.m_err.T
+            e = select_sparse(c, *me_csr)
             d = np.sqrt(np.maximum(np.outer(np.diag(p_hat), np.diag(p_hat)), 0.0))
             ok = d > 0
             cons[i] = float(np.max(np.abs(e - p_hat)[ok] / d[ok])) if ok.any() else 0.0
@@ -270,52 +542,51 @@ def propagate_covariances(model, schedule, ticks, masks=None, check_consistency=
     for j in range(1, ticks.size):
         a, b = int(ticks[j - 1]), int(ticks[j])
         dt = (b - a) * step
-        s = model.step(a * step, b * step, bool(schedule.accel_on[a]), bool(schedule.thrusting[a]))
-        s_dd = (s.b_w * s.s_w) @ s.b_w.T
-        phi_dd, phi_dp, phi_p, q_dd = discretize(s.f_dd, s.f_dp, s.lam, s_dd, dt)
+        s = model.step(a * step, b * step, bool(accel_on[a]), bool(thrusting[a]))
+        if budget is None:
+            dens = [(s.b_w * s.s_w) @ s.b_w.T]
+        else:
+            # the total is the sum of the sources' noise and of the inputs no source owns
+            dens = budget.noise_densities(s.b_w, s.s_w)
+        phi_dd, phi_dp, phi_p, q_all = discretize_multi(s.f_dd, s.f_dp, s.lam, np.array(dens), dt)
+        q_dd = q_all[0] if budget is None else q_all.sum(axis=0)
         q_p = markov_q(phi_p, s.var_p)
         propagate(c, nd, phi_dd, phi_dp, phi_p, q_dd, q_p)
-        ph_dd, ph_dp, ph_p, qh_dd = discretize(s.fh_dd, s.fh_dp, s.lam_h, s.sh_dd, dt)
-        propagate(p_hat, nd_nav, ph_dd, ph_dp, ph_p, qh_dd, markov_q(ph_p, s.var_h))
-        for name, mk in masks.items():
-            if mk["cols"].size:
-                bw = s.b_w[:, mk["cols"]]
-                qs = process_noise(s.f_dd, (bw * s.s_w[mk["cols"]]) @ bw.T, dt)
-            else:
-                qs = np.zeros((nd, nd))
-            propagate(c_src[name], nd, phi_dd, phi_dp, phi_p, qs, q_p * mk["markov"])
+        ph_dd, ph_dp, ph_p, qh = discretize_multi(s.fh_dd, s.fh_dp, s.lam_h, s.sh_dd[None], dt)
+        propagate(p_hat, nd_nav, ph_dd, ph_dp, ph_p, qh[0], markov_q(ph_p, s.var_h))
+        if budget is not None:
+            budget.propagate(phi_dd, phi_dp, phi_p, q_all, q_p)
         n_steps += 1
         # resets at tier switches: fresh independent draws, owned by one source
         for rs in model.resets.get(b, ()):
             _reset_state(c, rs.truth_struct, rs.var_truth)
             _reset_state(c, rs.nav_struct, None)
-            for name, mk in masks.items():
-                own = rs.owner in mk["resets"]
-                _reset_state(c_src[name], rs.truth_struct, rs.var_truth if own else None)
-                _reset_state(c_src[name], rs.nav_struct, None)
+            if budget is not None:
+                budget.reset(rs)
             _reset_state(p_hat, rs.nav_index, rs.var_filter)
         # measurements at tick b
         for e in range(meas_start[j], meas_stop[j]):
             sensor = int(schedule.meas_sensor[e])
             m = model.measurement(b, sensor)
             k_hat, _, _ = kalman_gain(p_hat, m.h_nav, m.r_filter)
-            p_hat = joseph_update(p_hat, k_hat, m.h_nav, m.r_filter)
-            ell = np.zeros((model.n_aug, k_hat.shape[1]))
-            ell[model.nav_in_struct] = k_hat
-            c = joseph_update(c, -ell, m.h_aug, m.r_truth)
-            zero_r = np.zeros_like(m.r_truth)
-            for name, mk in masks.items():
-                r_s = m.r_truth if sensor in mk["sensors"] else zero_r
-                c_src[name] = joseph_update(c_src[name], -ell, m.h_aug, r_s)
+            joseph_update_sparse(p_hat, k_hat, m.h_nav, m.r_filter)
+            k_aug = np.zeros((n_aug, k_hat.shape[1]))
+            k_aug[nav_in_struct] = -k_hat          # L = [0; K_hat], Joseph gain -L
+            joseph_update_sparse(c, k_aug, m.h_aug, m.r_truth)
+            if budget is not None:
+                budget.update(k_aug, m.h_aug, m.r_truth, sensor)
             n_upd += 1
         if b in out_pos:
             record(out_pos[b], b)
         if on_tick is not None:
             on_tick(b, c, p_hat)
+    c_out = budget.covariances() if budget is not None else c_src
+    bud = {b: bud_arr[k] for k, b in enumerate(names)}
+    bud_d = {b: bud_d_arr[k] for k, b in enumerate(names)}
     return dict(t=schedule.times(out_ticks), ticks=out_ticks, nav_error=nav_err, dispersion=disp,
                 onboard=onb, lvlh=lvlh, budget=bud, budget_dispersion=bud_d, consistency=cons,
                 n_steps=n_steps, n_updates=n_upd,
-                state=(int(ticks[-1]), c, p_hat, c_src))
+                state=(int(ticks[-1]), c, p_hat, c_out))
 
 
 def prepare(scenario, nominal=None, max_step_coast=2.0, max_step_powered=1.0):

@@ -27,9 +27,11 @@ The onboard covariance ``P_hat`` (81, navigation layout, already ``[12 | 69]``) 
 propagated with the filter's own copy of the models (``which="filter"``).
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from flight_sw.control import attitude_command_partials, translational_command_partials
 from flight_sw.navigation import (compensate_gyro_partials, imu_noise_density, nav_input_jacobian,
@@ -50,6 +52,7 @@ from truth_sim.imu import accel_output_partials, gyro_output_partials
 ND_T, ND_N = 15, 12                 # dynamic states: truth, navigation
 NP_T, NP_N = 69, 69                 # Markov states: truth, navigation
 ND = ND_T + ND_N                    # 27
+_NAV_V0 = NAV["v"].start            # velocity rows of the onboard kinematic block
 N_AUG = ND + NP_T + NP_N            # 165
 _T_RO, _T_R, _T_V, _T_TH, _T_W = 0, 3, 6, 9, 12
 _N_RO, _N_R, _N_V, _N_TH = 15, 18, 21, 24
@@ -63,6 +66,10 @@ TRUTH_IN_STRUCT = np.concatenate([np.arange(0, ND_T), ND + np.arange(NP_T)])
 NAV_IN_STRUCT = np.concatenate([ND_T + np.arange(ND_N), ND + NP_T + np.arange(NP_N)])
 
 
+_EYE3 = np.eye(3)
+_Z33 = np.zeros((3, 3))
+
+
 def _tp(block):
     """Column (within the Markov block of F_dp) of a truth parameter/env block."""
     s = TRUTH[block]
@@ -73,6 +80,26 @@ def _np(block):
     """Column (within the Markov block of F_dp) of a navigation parameter/env block."""
     s = NAV[block]
     return slice(NP_T + s.start - ND_N, NP_T + s.stop - ND_N)
+
+
+_TP = {}
+_NPS = {}
+
+
+def _tps(block):
+    """Cached :func:`_tp`."""
+    sl = _TP.get(block)
+    if sl is None:
+        sl = _TP[block] = _tp(block)
+    return sl
+
+
+def _nps(block):
+    """Cached :func:`_np`."""
+    sl = _NPS.get(block)
+    if sl is None:
+        sl = _NPS[block] = _np(block)
+    return sl
 
 
 #: Noise inputs of the dense block: name -> column slice of the (27 x 18) input matrix.
@@ -185,6 +212,7 @@ class LinearModel:
         self.schedule = schedule
         sc = scenario
         self.inertia = np.diag(np.asarray(sc.vehicle.inertia, dtype=float))
+        self._torque = None
         g = sc.control_gains()
         self.K_r = np.eye(3) * g["K_r"]
         self.K_v = np.eye(3) * g["K_v"]
@@ -209,6 +237,30 @@ class LinearModel:
         self.terrain_far = {w: sc.terrain_sigma(np.inf, w) for w in ("truth", "filter")}
         self._z3 = np.zeros(3)
         self.s_w = np.concatenate([np.full(3, self.psd["truth"][k]) for k in NOISE_INPUTS])
+        # constant parts of the Markov rates and variances (markov_rates, step, filter_noise)
+        self._rates = {}
+        for w in ("truth", "filter"):
+            tau = np.array(self.tau_p[w], dtype=float)
+            tau[self.terrain_k] = np.inf
+            var = np.concatenate([self.sig_p[w] ** 2, self.sig_e[w] ** 2])
+            base = np.concatenate([-_inv_rate(tau), np.zeros(np.size(self.d_e[w]))])
+            self._rates[w] = (base, _inv_rate(self.d_e[w]), var)
+        # steady-state variances per tier: the terrain and map states switch to their
+        # near-site tier at the schedule's ticks (the Markov driving noise follows the tier)
+        self._tiers = []
+        k_map = TRUTH["eps_map"].start - TRUTH["params"].start
+        if schedule.terrain_near_tick > 0:
+            self._tiers.append((schedule.terrain_near_tick * schedule.step, [self.terrain_k],
+                                self.terrain_near))
+        if schedule.map_near_tick > 0:
+            self._tiers.append((schedule.map_near_tick * schedule.step,
+                                [k_map, k_map + 1, k_map + 2], self.map_near))
+        self._var_cache = {}
+        self._imu_psd = (np.full(3, self.psd["filter"]["accel"]),
+                         np.full(3, self.psd["filter"]["gyro"]))
+        self._omega_skew = skew(np.array([0.0, 0.0, OMEGA_MOON]))
+        self._quat_mount = {w: _dcm_quat(self.mount["star_camera"][w]) for w in ("truth", "filter")}
+        self._r_meas = {}
         self.resets = {}
         if schedule.map_near_tick > 0:
             blk = "eps_map"
@@ -241,6 +293,15 @@ class LinearModel:
         hit = getattr(self, "_cache", {}).get(float(t))
         return hit if hit is not None else self.nominal.state_at(float(t))
 
+    def mean_torque(self, t0, t1):
+        """Mean nominal torque feed-forward (N m, body) over [t0, t1) from the record."""
+        if self._torque is None:
+            self._torque = self.nominal.torque_feedforward(self.inertia)
+        nom = self.nominal
+        k0 = nom.index(t0 + 1e-9)
+        k1 = max(k0 + 1, nom.index(t1 - 1e-9) + 1)
+        return self._torque[k0:k1].mean(axis=0)
+
     def mean_thrust(self, t0, t1):
         """Mean nominal thrust acceleration (inertial) over [t0, t1) from the ZOH record."""
         nom = self.nominal
@@ -270,124 +331,49 @@ class LinearModel:
         vr = (v[0] + OMEGA_MOON * r[1], v[1] - OMEGA_MOON * r[0], v[2])
         return float(np.sqrt(vr[0] ** 2 + vr[1] ** 2 + vr[2] ** 2))
 
+    def tier_variances(self, which, t):
+        """Steady-state variances (69,) of the Markov states at ``t`` (s), tier switches applied."""
+        active = tuple(k for k, (ts, _, _) in enumerate(self._tiers) if t >= ts - 1e-9)
+        key = (which, active)
+        var = self._var_cache.get(key)
+        if var is None:
+            var = self._rates[which][2].copy()
+            for k in active:
+                _, idx, near = self._tiers[k]
+                var[idx] = near[which] ** 2
+            self._var_cache[key] = var
+        return var
+
     def markov_rates(self, which, st):
         """(lam (69,), var (69,)) of the parameter + environment states."""
-        tau = self.tau_p[which].copy()
+        base, inv_d, var = self._rates[which]
+        lam = base.copy()
         speed = self.surface_speed(st)
-        k = self.terrain_k
-        tau[k] = self.terrain_d[which] / speed if speed > 0 else np.inf
-        lam_p = -_inv_rate(tau)
-        inv_d = _inv_rate(self.d_e[which])
-        vn = float(np.linalg.norm(st.v_i))
-        lam_e = -vn * inv_d
-        var = np.concatenate([self.sig_p[which] ** 2, self.sig_e[which] ** 2])
-        return np.concatenate([lam_p, lam_e]), var
+        tau_k = self.terrain_d[which] / speed if speed > 0 else np.inf
+        lam[self.terrain_k] = -(1.0 / tau_k) if np.isfinite(tau_k) else -0.0
+        v = st.v_i
+        vn = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        lam[base.size - inv_d.size:] = -vn * inv_d
+        return lam, var
 
     # ------------------------------------------------------------ dynamics
     def step(self, t0, t1, accel_on, thrusting):
         """Continuous closed-loop model of the interval [t0, t1] (s), linearized at its midpoint."""
         tm = 0.5 * (t0 + t1)
         st = self.nominal_at(tm)
-        q, r, v, w = st.q_i_l, st.r_i, st.v_i, st.omega_l
-        z3 = self._z3
-        eye = np.eye(3)
-        t_i_l = quat_to_dcm(q)
-        a_i = self.mean_thrust(t0, t1) if thrusting else z3
-        a_l = t_i_l @ a_i
-
-        f = np.zeros((ND, ND))
-        fp = np.zeros((ND, NP_T + NP_N))
-        b = np.zeros((ND, 18))
-        # ---- truth translational
-        f[_T_RO:_T_RO + 3, _T_RO:_T_RO + 3] = skew(np.array([0.0, 0.0, OMEGA_MOON]))
-        f[_T_R:_T_R + 3, _T_V:_T_V + 3] = eye
-        f[_T_V:_T_V + 3, _T_R:_T_R + 3] = gravity_gradient(r, GM_MOON, J2_MOON, R_J2_MOON)
-        fp[_T_V:_T_V + 3, _tp("eps_grav")] = eye
-        b[_T_V:_T_V + 3, NOISE_INPUTS["nongrav"]] = eye
-        if thrusting:
-            d_th, d_acom, d_f, d_eps, d_b = thrust_accel_partials(q, a_l, z3, z3, z3, z3)
-            c_r, c_v, c_th = translational_command_partials(r, v, a_i, r, v, q, self.K_r,
-                                                             self.K_v, True)
-            f[_T_V:_T_V + 3, _T_TH:_T_TH + 3] += d_th
-            f[_T_V:_T_V + 3, _N_R:_N_R + 3] += d_acom @ c_r
-            f[_T_V:_T_V + 3, _N_V:_N_V + 3] += d_acom @ c_v
-            f[_T_V:_T_V + 3, _N_TH:_N_TH + 3] += d_acom @ c_th
-            fp[_T_V:_T_V + 3, _tp("thrust_f")] += d_f
-            fp[_T_V:_T_V + 3, _tp("thrust_eps")] += d_eps
-            fp[_T_V:_T_V + 3, _tp("thrust_b")] += d_b
-            b[_T_V:_T_V + 3, NOISE_INPUTS["thrust"]] = d_b
-        else:
-            d_th = d_acom = d_f = d_eps = d_b = np.zeros((3, 3))
-            c_r = c_v = c_th = np.zeros((3, 3))
-        # ---- truth rotational
-        f[_T_TH:_T_TH + 3, _T_TH:_T_TH + 3] = -skew(w)
-        f[_T_TH:_T_TH + 3, _T_W:_T_W + 3] = eye
-        w_w, w_t, w_alpha = rotational_accel_partials(w, z3, self.inertia, z3)
-        f[_T_W:_T_W + 3, _T_W:_T_W + 3] += w_w
-        b[_T_W:_T_W + 3, NOISE_INPUTS["angular"]] = w_alpha
-        q_tc, q_tf, q_te, q_tb = torque_partials(z3, z3, z3, z3, z3)
-        m_t = w_t @ q_tc
-        k_th, k_om = attitude_command_partials(q, w, q, w, self.K_theta, self.K_omega)
-        y_w, y_f, y_e, y_b = gyro_output_partials(w, z3, z3, z3, z3)
-        g_m, g_f, g_e, g_b = compensate_gyro_partials(w, z3, z3, z3)
-        mk = m_t @ k_om
-        f[_T_W:_T_W + 3, _N_TH:_N_TH + 3] += m_t @ k_th
-        f[_T_W:_T_W + 3, _T_W:_T_W + 3] += mk @ g_m @ y_w
-        fp[_T_W:_T_W + 3, _tp("gyro_f")] += mk @ g_m @ y_f
-        fp[_T_W:_T_W + 3, _tp("gyro_eps")] += mk @ g_m @ y_e
-        fp[_T_W:_T_W + 3, _tp("gyro_b")] += mk @ g_m @ y_b
-        fp[_T_W:_T_W + 3, _np("gyro_f")] += mk @ g_f
-        fp[_T_W:_T_W + 3, _np("gyro_eps")] += mk @ g_e
-        fp[_T_W:_T_W + 3, _np("gyro_b")] += mk @ g_b
-        fp[_T_W:_T_W + 3, _tp("torque_f")] += w_t @ q_tf
-        fp[_T_W:_T_W + 3, _tp("torque_eps")] += w_t @ q_te
-        fp[_T_W:_T_W + 3, _tp("torque_b")] += w_t @ q_tb
-        b[_T_W:_T_W + 3, NOISE_INPUTS["torque"]] = w_t @ q_tb
-        b[_T_W:_T_W + 3, NOISE_INPUTS["gyro"]] = mk @ g_m @ y_b
-
-        # ---- navigation (the filter's own models: which="filter" rates)
+        a_i = self.mean_thrust(t0, t1) if thrusting else self._z3
         xn = self._nav_full(st)
         lam_h, var_h = self.markov_rates("filter", st)
-        inv_tau_h = -lam_h[:63]
-        inv_d_h = _inv_rate(self.d_e["filter"])
-        d_d, d_p, d_e, _, _, _ = nav_jacobian(xn, a_l, w, inv_tau_h, inv_d_h, GM_MOON, J2_MOON,
-                                              R_J2_MOON, OMEGA_MOON, bool(accel_on))
-        n_in = nav_input_jacobian(xn, a_l, w, bool(accel_on))
-        n_a, n_w = n_in[:, 0:3], n_in[:, 3:6]
-        kin = slice(_N_RO, _N_RO + ND_N)
-        f[kin, kin] += d_d
-        fp[kin, NP_T:NP_T + 63] += d_p
-        fp[kin, NP_T + 63:NP_T + 69] += d_e
-        # IMU output dispersions
-        x_th, x_a, x_f, x_e, x_b = accel_output_partials(q, a_i, z3, z3, z3, z3)
-        if accel_on:
-            na_xa = n_a @ x_a
-            f[kin, _T_TH:_T_TH + 3] += n_a @ x_th + na_xa @ d_th
-            f[kin, _N_R:_N_R + 3] += na_xa @ d_acom @ c_r
-            f[kin, _N_V:_N_V + 3] += na_xa @ d_acom @ c_v
-            f[kin, _N_TH:_N_TH + 3] += na_xa @ d_acom @ c_th
-            fp[kin, _tp("thrust_f")] += na_xa @ d_f
-            fp[kin, _tp("thrust_eps")] += na_xa @ d_eps
-            fp[kin, _tp("thrust_b")] += na_xa @ d_b
-            fp[kin, _tp("accel_f")] += n_a @ x_f
-            fp[kin, _tp("accel_eps")] += n_a @ x_e
-            fp[kin, _tp("accel_b")] += n_a @ x_b
-            b[kin, NOISE_INPUTS["nongrav"]] = na_xa
-            b[kin, NOISE_INPUTS["thrust"]] = na_xa @ d_b
-            b[kin, NOISE_INPUTS["accel"]] = n_a
-        f[kin, _T_W:_T_W + 3] += n_w @ y_w
-        fp[kin, _tp("gyro_f")] += n_w @ y_f
-        fp[kin, _tp("gyro_eps")] += n_w @ y_e
-        fp[kin, _tp("gyro_b")] += n_w @ y_b
-        b[kin, NOISE_INPUTS["gyro"]] = n_w
-
-        lam_t, var_t = self.markov_rates("truth", st)
+        lam_t, _ = self.markov_rates("truth", st)
+        f, fp, b, d_d, fh_dp, sh = _assemble_step(
+            st.q_i_l, st.r_i, st.v_i, st.omega_l, np.asarray(a_i, dtype=float),
+            self.mean_torque(t0, t1), xn,
+            bool(thrusting), bool(accel_on), self.K_r, self.K_v, self.K_theta, self.K_omega,
+            self.inertia, self._omega_skew, -lam_h[:63], self._rates["filter"][1],
+            self._imu_psd[0], self._imu_psd[1], float(self.psd["filter"]["nongrav"]), _COLS)
         lam = np.concatenate([lam_t, lam_h])
-        var_p = np.concatenate([var_t, np.zeros(NP_N)])
-
-        # ---- onboard model (navigation layout)
-        fh_dp = np.concatenate([d_p, d_e], axis=1)
-        sh = self.filter_noise(xn, a_l, w, accel_on)
+        var_p = np.concatenate([self.tier_variances("truth", t0), np.zeros(NP_N)])
+        var_h = self.tier_variances("filter", t0)
         return Step(f_dd=f, f_dp=fp, lam=lam, b_w=b, s_w=self.s_w, var_p=var_p,
                     fh_dd=d_d, fh_dp=fh_dp, lam_h=lam_h, sh_dd=sh, var_h=var_h)
 
@@ -399,8 +385,8 @@ class LinearModel:
         accelerometer measures that acceleration, eq. 26).
         """
         psd = self.psd["filter"]
-        s = imu_noise_density(x_nav, a_meas_l, w_meas_l, np.full(3, psd["accel"]),
-                              np.full(3, psd["gyro"]), bool(accel_on))
+        s = imu_noise_density(x_nav, a_meas_l, w_meas_l, self._imu_psd[0], self._imu_psd[1],
+                              bool(accel_on))
         if not accel_on:
             v = NAV["v"]
             s[v, v] += np.eye(3) * psd["nongrav"]
@@ -416,8 +402,8 @@ class LinearModel:
         name = SENSORS[sensor]
         sc = self.scenario
         if sensor == STARCAM:
-            q_t = _dcm_quat(self.mount["star_camera"]["truth"])
-            q_f = _dcm_quat(self.mount["star_camera"]["filter"])
+            q_t = self._quat_mount["truth"]
+            q_f = self._quat_mount["filter"]
             _, ht = meas.starcam_truth_rows(xt, q_t)
             _, hn = meas.starcam_nav_rows(xn, q_f)
         elif sensor == ALTIMETER:
@@ -441,10 +427,16 @@ class LinearModel:
             _, hn = rows[1](xn, dr, t_s_i, m_f)
         else:
             raise ValueError(f"unknown sensor code {sensor}")
-        alt = float(np.linalg.norm(st.r_i) - RHO_MOON)
-        kw = {"altitude": alt} if sensor == ALTIMETER else {}
-        r_t = np.diag(sc.measurement_noise(name, "truth", **kw) ** 2)
-        r_f = np.diag(sc.measurement_noise(name, "filter", **kw) ** 2)
+        if sensor == ALTIMETER:
+            alt = float(np.linalg.norm(st.r_i) - RHO_MOON)
+            r_t = np.diag(sc.measurement_noise(name, "truth", altitude=alt) ** 2)
+            r_f = np.diag(sc.measurement_noise(name, "filter", altitude=alt) ** 2)
+        else:
+            hit = self._r_meas.get(sensor)
+            if hit is None:
+                hit = self._r_meas[sensor] = (np.diag(sc.measurement_noise(name, "truth") ** 2),
+                                              np.diag(sc.measurement_noise(name, "filter") ** 2))
+            r_t, r_f = hit
         m = ht.shape[0]
         h_aug = np.zeros((m, N_AUG))
         h_aug[:, TRUTH_IN_STRUCT] = ht
@@ -482,6 +474,145 @@ class LinearModel:
         var = np.concatenate([self.sig_p[which] ** 2, self.sig_e[which] ** 2])
         p[pm, pm] = var
         return 0.5 * (p + p.T)
+
+
+#: Column offsets (within F_dp) used by :func:`_assemble_step`, in this order.
+_COL_BLOCKS = (("t", "eps_grav"), ("t", "thrust_f"), ("t", "thrust_eps"), ("t", "thrust_b"),
+               ("t", "gyro_f"), ("t", "gyro_eps"), ("t", "gyro_b"), ("n", "gyro_f"),
+               ("n", "gyro_eps"), ("n", "gyro_b"), ("t", "torque_f"), ("t", "torque_eps"),
+               ("t", "torque_b"), ("t", "accel_f"), ("t", "accel_eps"), ("t", "accel_b"))
+_COLS = np.array([(_tp(b) if w == "t" else _np(b)).start for w, b in _COL_BLOCKS], dtype=np.int64)
+_NI = np.array([NOISE_INPUTS[k].start for k in
+                ("nongrav", "angular", "thrust", "torque", "accel", "gyro")], dtype=np.int64)
+
+
+@njit(cache=True)
+def _add3(dst, r0, c0, m):
+    for i in range(3):
+        for j in range(3):
+            dst[r0 + i, c0 + j] += m[i, j]
+
+
+@njit(cache=True)
+def _addk(dst, r0, c0, m):
+    for i in range(m.shape[0]):
+        for j in range(m.shape[1]):
+            dst[r0 + i, c0 + j] += m[i, j]
+
+
+@njit(cache=True)
+def _setk(dst, r0, c0, m):
+    for i in range(m.shape[0]):
+        for j in range(m.shape[1]):
+            dst[r0 + i, c0 + j] = m[i, j]
+
+
+@njit(cache=True)
+def _assemble_step(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, K_r, K_v, K_theta, K_omega,
+                   inertia, omega_skew, inv_tau_h, inv_d_h, s_accel, s_gyro, s_nongrav, cols):
+    """Closed-loop partials of one interval (see :meth:`LinearModel.step`), structured order.
+
+    Returns f_dd (27, 27), f_dp (27, 138), b_w (27, 18), the onboard F_dd (12, 12),
+    F_dp (12, 69) and kinematic noise density (12, 12).
+    """
+    z3 = np.zeros(3)
+    eye = np.eye(3)
+    t_i_l = quat_to_dcm(q)
+    a_l = t_i_l @ a_i
+    ni_ng, ni_ang, ni_thr, ni_tor, ni_acc, ni_gyr = _NI[0], _NI[1], _NI[2], _NI[3], _NI[4], _NI[5]
+    c_grav, c_tf, c_te, c_tb = cols[0], cols[1], cols[2], cols[3]
+    c_gf, c_ge, c_gb, c_ngf, c_nge, c_ngb = cols[4], cols[5], cols[6], cols[7], cols[8], cols[9]
+    c_qf, c_qe, c_qb, c_af, c_ae, c_ab = cols[10], cols[11], cols[12], cols[13], cols[14], cols[15]
+    f = np.zeros((ND, ND))
+    fp = np.zeros((ND, NP_T + NP_N))
+    b = np.zeros((ND, 18))
+    # ---- truth translational
+    _setk(f, _T_RO, _T_RO, omega_skew)
+    _setk(f, _T_R, _T_V, eye)
+    _setk(f, _T_V, _T_R, gravity_gradient(r, GM_MOON, J2_MOON, R_J2_MOON))
+    _setk(fp, _T_V, c_grav, eye)
+    _setk(b, _T_V, ni_ng, eye)
+    z33 = np.zeros((3, 3))
+    d_th, d_acom, d_f, d_eps, d_b = z33, z33, z33, z33, z33
+    c_r, c_v, c_th = z33, z33, z33
+    if thrusting:
+        d_th, d_acom, d_f, d_eps, d_b = thrust_accel_partials(q, a_l, z3, z3, z3, z3)
+        c_r, c_v, c_th = translational_command_partials(r, v, a_i, r, v, q, K_r, K_v, True)
+        _add3(f, _T_V, _T_TH, d_th)
+        _add3(f, _T_V, _N_R, d_acom @ c_r)
+        _add3(f, _T_V, _N_V, d_acom @ c_v)
+        _add3(f, _T_V, _N_TH, d_acom @ c_th)
+        _add3(fp, _T_V, c_tf, d_f)
+        _add3(fp, _T_V, c_te, d_eps)
+        _add3(fp, _T_V, c_tb, d_b)
+        _setk(b, _T_V, ni_thr, d_b)
+    # ---- truth rotational
+    _setk(f, _T_TH, _T_TH, -skew(w))
+    _setk(f, _T_TH, _T_W, eye)
+    w_w, w_t, w_alpha = rotational_accel_partials(w, z3, inertia, z3)
+    _add3(f, _T_W, _T_W, w_w)
+    _setk(b, _T_W, ni_ang, w_alpha)
+    q_tc, q_tf, q_te, q_tb = torque_partials(t_nom, z3, z3, z3, z3)
+    m_t = w_t @ q_tc
+    k_th, k_om = attitude_command_partials(q, w, q, w, K_theta, K_omega)
+    y_w, y_f, y_e, y_b = gyro_output_partials(w, z3, z3, z3, z3)
+    g_m, g_f, g_e, g_b = compensate_gyro_partials(w, z3, z3, z3)
+    mk = m_t @ k_om
+    mkg = mk @ g_m
+    _add3(f, _T_W, _N_TH, m_t @ k_th)
+    _add3(f, _T_W, _T_W, mkg @ y_w)
+    _add3(fp, _T_W, c_gf, mkg @ y_f)
+    _add3(fp, _T_W, c_ge, mkg @ y_e)
+    _add3(fp, _T_W, c_gb, mkg @ y_b)
+    _add3(fp, _T_W, c_ngf, mk @ g_f)
+    _add3(fp, _T_W, c_nge, mk @ g_e)
+    _add3(fp, _T_W, c_ngb, mk @ g_b)
+    _add3(fp, _T_W, c_qf, w_t @ q_tf)
+    _add3(fp, _T_W, c_qe, w_t @ q_te)
+    _add3(fp, _T_W, c_qb, w_t @ q_tb)
+    _setk(b, _T_W, ni_tor, w_t @ q_tb)
+    _setk(b, _T_W, ni_gyr, mkg @ y_b)
+    # ---- navigation (the filter's own models)
+    d_d, d_p, d_e, _, _, _ = nav_jacobian(xn, a_l, w, inv_tau_h, inv_d_h, GM_MOON, J2_MOON,
+                                          R_J2_MOON, OMEGA_MOON, accel_on)
+    n_in = nav_input_jacobian(xn, a_l, w, accel_on)
+    n_a = np.ascontiguousarray(n_in[:, 0:3])
+    n_w = np.ascontiguousarray(n_in[:, 3:6])
+    _addk(f, _N_RO, _N_RO, d_d)
+    _addk(fp, _N_RO, NP_T, d_p)
+    _addk(fp, _N_RO, NP_T + 63, d_e)
+    # IMU output dispersions
+    x_th, x_a, x_f, x_e, x_b = accel_output_partials(q, a_i, z3, z3, z3, z3)
+    if accel_on:
+        na_xa = n_a @ x_a
+        nad = na_xa @ d_acom
+        _addk(f, _N_RO, _T_TH, n_a @ x_th + na_xa @ d_th)
+        _addk(f, _N_RO, _N_R, nad @ c_r)
+        _addk(f, _N_RO, _N_V, nad @ c_v)
+        _addk(f, _N_RO, _N_TH, nad @ c_th)
+        _addk(fp, _N_RO, c_tf, na_xa @ d_f)
+        _addk(fp, _N_RO, c_te, na_xa @ d_eps)
+        _addk(fp, _N_RO, c_tb, na_xa @ d_b)
+        _addk(fp, _N_RO, c_af, n_a @ x_f)
+        _addk(fp, _N_RO, c_ae, n_a @ x_e)
+        _addk(fp, _N_RO, c_ab, n_a @ x_b)
+        _setk(b, _N_RO, ni_ng, na_xa)
+        _setk(b, _N_RO, ni_thr, na_xa @ d_b)
+        _setk(b, _N_RO, ni_acc, n_a)
+    _addk(f, _N_RO, _T_W, n_w @ y_w)
+    _addk(fp, _N_RO, c_gf, n_w @ y_f)
+    _addk(fp, _N_RO, c_ge, n_w @ y_e)
+    _addk(fp, _N_RO, c_gb, n_w @ y_b)
+    _setk(b, _N_RO, ni_gyr, n_w)
+    # ---- onboard model (navigation layout)
+    fh_dp = np.empty((d_p.shape[0], d_p.shape[1] + d_e.shape[1]))
+    fh_dp[:, :d_p.shape[1]] = d_p
+    fh_dp[:, d_p.shape[1]:] = d_e
+    sh = imu_noise_density(xn, a_l, w, s_accel, s_gyro, accel_on)
+    if not accel_on:
+        for i in range(3):
+            sh[_NAV_V0 + i, _NAV_V0 + i] += s_nongrav
+    return f, fp, b, np.ascontiguousarray(d_d), fh_dp, sh
 
 
 def _dcm_quat(t):

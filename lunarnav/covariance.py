@@ -123,16 +123,209 @@ def process_noise(f_dd, s_dd, dt):
 
 
 @njit(cache=True)
+def _coupled_columns(f_dp):
+    """Indices of the nonzero columns of ``f_dp`` (nd, np)."""
+    nd, npar = f_dp.shape
+    nz = np.empty(npar, dtype=np.int64)
+    c = 0
+    for j in range(npar):
+        for i in range(nd):
+            if f_dp[i, j] != 0.0:
+                nz[c] = j
+                c += 1
+                break
+    return nz[:c]
+
+
+@njit(cache=True)
+def _sym_blocks(x, nd, ns):
+    """Symmetric parts of the ``ns`` stacked (nd, nd) blocks of ``x`` (ns * nd, nd)."""
+    out = np.empty_like(x)
+    for s in range(ns):
+        o = s * nd
+        for i in range(nd):
+            for j in range(nd):
+                out[o + i, j] = 0.5 * (x[o + i, j] + x[o + j, i])
+    return out
+
+
+#: Scaling threshold and Taylor degree of :func:`discretize_multi`: the series run on
+#: ``h = dt / 2^k`` with ``(|F| + max |lam|) h <= _THETA``; the truncation error is below
+#: ``_THETA^(N+1) / (N+1)! ~ 2e-17`` relative.
+_THETA = 0.5
+_N_TAYLOR = 14
+
+
+@njit(cache=True)
+def _csr(a):
+    """Compressed rows of a small dense matrix: (indptr, indices, values)."""
+    n, m = a.shape
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    ind = np.empty(n * m, dtype=np.int64)
+    val = np.empty(n * m)
+    c = 0
+    for i in range(n):
+        for j in range(m):
+            if a[i, j] != 0.0:
+                ind[c] = j
+                val[c] = a[i, j]
+                c += 1
+        ptr[i + 1] = c
+    return ptr, ind[:c], val[:c]
+
+
+@njit(cache=True)
+def _csr_left(ptr, ind, val, x, out):
+    """``out = A @ x`` for ``A`` in compressed rows; ``x`` (n, p) rows contiguous."""
+    n = ptr.size - 1
+    p = x.shape[1]
+    for i in range(n):
+        for j in range(p):
+            out[i, j] = 0.0
+        for c in range(ptr[i], ptr[i + 1]):
+            v = val[c]
+            row = ind[c]
+            for j in range(p):
+                out[i, j] += v * x[row, j]
+
+
+@njit(cache=True)
+def discretize_multi(f_dd, f_dp, lam, s_stack, dt):
+    """:func:`discretize` for several noise densities sharing one model (one Taylor pass).
+
+    The series of ``Phi_dd`` on ``h = dt / 2^k``, the coupling columns and every
+    ``Q_dd[s] = int_0^h e^{Fu} S[s] e^{F^T u} du`` are built in the same loop (products by
+    the sparse ``F h`` only); the ``k`` doublings reuse each ``Phi(h 2^i)`` for all of them.
+    The coupling column of a Markov state of rate ``lam_j`` is
+    ``exp(lam_j dt) Gamma(F - lam_j I) f_dp[:, j]``, evaluated as a vector series (shift
+    ``lam_j h`` per column) and doubled with
+    ``Gamma_j(2h) = Gamma_j(h) + exp(-lam_j h) Phi(h) Gamma_j(h)``; only the nonzero columns
+    of ``f_dp`` are computed. ``k`` makes ``(|F| + max |lam_j|) h <= 1/2`` so that every
+    shifted series converges as fast as the plain one (degree 14).
+
+    Parameters
+    ----------
+    f_dd : (nd, nd) dense dynamics block
+    f_dp : (nd, np) coupling of the Markov states into the dynamic states
+    lam : (np,) Markov decay rates (``-1/tau``; 0 for random constants)
+    s_stack : (ns, nd, nd) white-noise spectral densities driving the dynamic states
+    dt : step (s)
+
+    Returns
+    -------
+    phi_dd (nd, nd), phi_dp (nd, np), phi_p (np,), q_stack (ns, nd, nd)
+    """
+    nd = f_dd.shape[0]
+    npar = f_dp.shape[1]
+    ns = s_stack.shape[0]
+    f = np.ascontiguousarray(f_dd)
+    fdp = np.ascontiguousarray(f_dp)
+    nz = _coupled_columns(fdp)
+    nc = nz.size
+    lmax = 0.0
+    for jj in range(nc):
+        if abs(lam[nz[jj]]) > lmax:
+            lmax = abs(lam[nz[jj]])
+    norm = _inf_norm(f)
+    x = (norm + lmax) * dt
+    k = 0
+    while x > _THETA:
+        x *= 0.5
+        k += 1
+    h = dt * 0.5 ** k
+    ptr, ind, val = _csr(f)
+    val_h = val * h                            # a = F h in compressed rows
+    phi = np.eye(nd)
+    term = np.eye(nd)
+    tmp = np.empty((nd, nd))
+    # coupling columns: g = Gamma_j(h) f_j
+    shift = np.empty((1, nc))
+    t = np.empty((nd, nc))
+    for jj in range(nc):
+        t[:, jj] = fdp[:, nz[jj]]
+        shift[0, jj] = lam[nz[jj]] * h
+    g = t * h
+    at = np.empty((nd, nc))
+    # noise: m_n = F m_{n-1} + m_{n-1} F^T (symmetric), q = sum h^{n+1}/(n+1)! m_n
+    m = np.empty((ns, nd, nd))
+    for s in range(ns):
+        for i in range(nd):
+            for j in range(nd):
+                m[s, i, j] = 0.5 * (s_stack[s, i, j] + s_stack[s, j, i])
+    q = m * h
+    c = h
+    for n in range(1, _N_TAYLOR + 1):
+        inv_n = 1.0 / n
+        _csr_left(ptr, ind, val_h, term, tmp)  # a^n / n! = a (a^(n-1) / (n-1)!) / n
+        for i in range(nd):
+            for j in range(nd):
+                v = tmp[i, j] * inv_n
+                term[i, j] = v
+                phi[i, j] += v
+        if nc > 0:
+            _csr_left(ptr, ind, val_h, t, at)
+            w = h / (n + 1)
+            for i in range(nd):
+                for jj in range(nc):
+                    v = (at[i, jj] - t[i, jj] * shift[0, jj]) * inv_n
+                    t[i, jj] = v
+                    g[i, jj] += v * w
+        c *= h / (n + 1)
+        for s in range(ns):
+            ms = m[s]
+            qs = q[s]
+            _csr_left(ptr, ind, val, ms, tmp)    # F m; m F^T is its transpose
+            for i in range(nd):
+                for j in range(i, nd):
+                    v = tmp[i, j] + tmp[j, i]
+                    ms[i, j] = v
+                    ms[j, i] = v
+                    qs[i, j] += c * v
+                    if j != i:
+                        qs[j, i] += c * v
+    hl = h
+    phit = np.empty((nd, nd))
+    qv = q.reshape(ns * nd, nd)
+    for _ in range(k):
+        if nc > 0:
+            g = g + (phi @ g) * np.exp(-shift * (hl / h))
+        if ns > 0:
+            phit[:, :] = phi.T
+            y = qv @ phit                    # q_s Phi^T
+            yt = np.empty_like(y)            # Phi q_s
+            for s in range(ns):
+                o = s * nd
+                for i in range(nd):
+                    for j in range(nd):
+                        yt[o + i, j] = y[o + j, i]
+            z = yt @ phit                    # Phi q_s Phi^T
+            qv = qv + _sym_blocks(z, nd, ns)
+        phi = phi @ phi
+        hl *= 2.0
+    phi_dp = np.zeros((nd, npar))
+    for jj in range(nc):
+        e = np.exp(lam[nz[jj]] * dt)
+        for i in range(nd):
+            phi_dp[i, nz[jj]] = g[i, jj] * e
+    phi_p = np.exp(lam * dt)
+    q_stack = np.empty((ns, nd, nd))
+    for s in range(ns):
+        for i in range(nd):
+            for j in range(nd):
+                q_stack[s, i, j] = 0.5 * (qv[s * nd + i, j] + qv[s * nd + j, i])
+    return phi, phi_dp, phi_p, q_stack
+
+
+@njit(cache=True)
 def discretize(f_dd, f_dp, lam, s_dd, dt):
     """Discrete transition and process noise of the ``[dynamic | Markov]`` model.
 
-    ``Phi_dd``, ``Gamma`` and the dense-block noise ``Q_dd = int_0^dt e^{Fu} S e^{F^T u} du``
-    come from Taylor series on ``dt / 2^k`` followed by ``k`` doublings
-    (``Phi(2h) = Phi(h)^2``, ``Gamma(2h) = (I + Phi(h)) Gamma(h)``,
-    ``Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T``): only ``nd x nd`` products. The coupling
-    block is exact: the column of a Markov state with rate ``lam`` is
-    ``exp(lam dt) Gamma(F - lam I) f_dp[:, j]``, one extra series per distinct rate
-    (random constants share ``Gamma``).
+    ``Phi_dd``, the coupling block and the dense-block noise
+    ``Q_dd = int_0^dt e^{Fu} S e^{F^T u} du`` come from one Taylor pass on ``dt / 2^k``
+    followed by ``k`` doublings (``Phi(2h) = Phi(h)^2``,
+    ``Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T``): only ``nd x nd`` products
+    (:func:`discretize_multi`). The coupling block is exact: the column of a Markov state
+    with rate ``lam`` is ``exp(lam dt) Gamma(F - lam I) f_dp[:, j]``.
 
     Parameters
     ----------
@@ -147,53 +340,10 @@ def discretize(f_dd, f_dp, lam, s_dd, dt):
     phi_dd (nd, nd), phi_dp (nd, np), phi_p (np,), q_dd (nd, nd)
     """
     nd = f_dd.shape[0]
-    npar = f_dp.shape[1]
-    f = np.ascontiguousarray(f_dd)
-    fdp = np.ascontiguousarray(f_dp)
-    phi, gam = phi_gamma(f, dt)
-    q_dd = process_noise(f, s_dd, dt)
-    # coupling block, exact per distinct decay rate
-    phi_dp = np.zeros((nd, npar))
-    seen = np.zeros(8)
-    nseen = 0
-    gams = np.zeros((8, nd, nd))
-    for j in range(npar):
-        nz = False
-        for i in range(nd):
-            if fdp[i, j] != 0.0:
-                nz = True
-                break
-        if not nz:
-            continue
-        lj = lam[j]
-        if lj == 0.0:
-            g = gam
-        else:
-            idx = -1
-            for s in range(nseen):
-                if seen[s] == lj:
-                    idx = s
-                    break
-            if idx < 0:
-                if nseen < 8:
-                    _, gl = phi_gamma(f - lj * np.eye(nd), dt)
-                    gams[nseen] = gl * np.exp(lj * dt)
-                    seen[nseen] = lj
-                    idx = nseen
-                    nseen += 1
-                    g = gams[idx]
-                else:
-                    _, gl = phi_gamma(f - lj * np.eye(nd), dt)
-                    g = gl * np.exp(lj * dt)
-            else:
-                g = gams[idx]
-        for i in range(nd):
-            acc = 0.0
-            for l in range(nd):
-                acc += g[i, l] * fdp[l, j]
-            phi_dp[i, j] = acc
-    phi_p = np.exp(lam * dt)
-    return phi, phi_dp, phi_p, q_dd
+    s3 = np.empty((1, nd, nd))
+    s3[0] = s_dd
+    phi, phi_dp, phi_p, q = discretize_multi(f_dd, f_dp, lam, s3, dt)
+    return phi, phi_dp, phi_p, q[0]
 
 
 @njit(cache=True)
@@ -206,22 +356,42 @@ def markov_q(phi_p, var_p):
 def propagate(p, nd, phi_dd, phi_dp, phi_p, q_dd, q_p):
     """``P <- Phi P Phi^T + Q`` for the ``[dynamic | Markov]`` structure (in place).
 
-    Cost ``O(nd n^2)`` instead of ``O(n^3)``; ``Q = blockdiag(q_dd, diag(q_p))``.
+    Cost ``O(nd n (nd + c))`` with ``c`` the nonzero columns of ``phi_dp``, instead of
+    ``O(n^3)``; ``Q = blockdiag(q_dd, diag(q_p))``.
     """
     n = p.shape[0]
     npar = n - nd
+    nz = _coupled_columns(phi_dp)
+    nc = nz.size
     pdd = np.ascontiguousarray(p[:nd, :nd])
     pdp = np.ascontiguousarray(p[:nd, nd:])
-    ppp = np.ascontiguousarray(p[nd:, nd:])
+    phc = np.empty((nd, nc))
+    pdc = np.empty((nd, nc))
+    ppc = np.empty((nc, npar))
+    for jj in range(nc):
+        col = nz[jj]
+        for i in range(nd):
+            phc[i, jj] = phi_dp[i, col]
+            pdc[i, jj] = pdp[i, col]
+        for j in range(npar):
+            ppc[jj, j] = p[nd + col, nd + j]
     # rows: A = Phi_dd P_d. + Phi_dp P_p.
-    a_dd = phi_dd @ pdd + phi_dp @ pdp.T
-    a_dp = phi_dd @ pdp + phi_dp @ ppp
-    new_dd = a_dd @ phi_dd.T + a_dp @ phi_dp.T + q_dd
-    new_dp = a_dp * phi_p.reshape(1, npar)
+    a_dd = phi_dd @ pdd
+    a_dp = phi_dd @ pdp
+    if nc > 0:
+        a_dd += phc @ pdc.T
+        a_dp += phc @ ppc
+    new_dd = a_dd @ phi_dd.T + q_dd
+    if nc > 0:
+        adc = np.empty((nd, nc))
+        for jj in range(nc):
+            for i in range(nd):
+                adc[i, jj] = a_dp[i, nz[jj]]
+        new_dd += adc @ phc.T
     for i in range(npar):
         fi = phi_p[i]
         for j in range(i, npar):
-            v = fi * ppp[i, j] * phi_p[j]
+            v = fi * p[nd + i, nd + j] * phi_p[j]
             p[nd + i, nd + j] = v
             p[nd + j, nd + i] = v
         p[nd + i, nd + i] += q_p[i]
@@ -229,8 +399,9 @@ def propagate(p, nd, phi_dd, phi_dp, phi_p, q_dd, q_p):
         for j in range(nd):
             p[i, j] = 0.5 * (new_dd[i, j] + new_dd[j, i])
         for j in range(npar):
-            p[i, nd + j] = new_dp[i, j]
-            p[nd + j, i] = new_dp[i, j]
+            v = a_dp[i, j] * phi_p[j]
+            p[i, nd + j] = v
+            p[nd + j, i] = v
 
 
 @njit(cache=True)
@@ -260,6 +431,377 @@ def joseph_update(p, k, h, r):
             acc = p[i, j]
             for a in range(m):
                 acc += -k[i, a] * w[a, j] - w[a, i] * k[j, a] + 0.5 * (u[i, a] * k[j, a] + k[i, a] * u[j, a])
+            out[i, j] = acc
+            out[j, i] = acc
+    return out
+
+
+@njit(cache=True)
+def _nonzero_rows(k):
+    n, m = k.shape
+    out = np.empty(n, dtype=np.int64)
+    c = 0
+    for i in range(n):
+        for a in range(m):
+            if k[i, a] != 0.0:
+                out[c] = i
+                c += 1
+                break
+    return out[:c]
+
+
+@njit(cache=True)
+def joseph_update_sparse(p, k, h, r):
+    """In-place :func:`joseph_update` exploiting the zero rows of ``K`` and columns of ``H``.
+
+    ``P <- (I - K H) P (I - K H)^T + K R K^T`` (eq. 61). With ``W = H P`` (only the rows
+    of ``P`` at the nonzero columns of ``H``) and ``U = K (W H^T + R)``, only the rows and
+    columns of ``P`` where ``K`` is nonzero change:
+    ``P_ij += -K_i W_j - W_i K_j + (U_i K_j + K_i U_j) / 2``. Cost ``O(m n (nh + nk))``.
+
+    Parameters
+    ----------
+    p : (n, n) symmetric covariance, updated in place (any memory layout)
+    k : (n, m) gain; h : (m, n) measurement matrix; r : (m, m) noise covariance
+    """
+    n = p.shape[0]
+    m = h.shape[0]
+    rows = _nonzero_rows(k)
+    cols = _nonzero_rows(np.ascontiguousarray(h.T))
+    nk = rows.size
+    nh = cols.size
+    w = np.zeros((m, n))
+    for a in range(m):
+        for cc in range(nh):
+            hv = h[a, cols[cc]]
+            if hv != 0.0:
+                src = cols[cc]
+                for j in range(n):
+                    w[a, j] += hv * p[src, j]
+    hw = np.empty((m, m))
+    for a in range(m):
+        for b in range(m):
+            acc = r[a, b]
+            for cc in range(nh):
+                acc += w[a, cols[cc]] * h[b, cols[cc]]
+            hw[a, b] = acc
+    kr = np.empty((nk, m))
+    for ii in range(nk):
+        for a in range(m):
+            kr[ii, a] = k[rows[ii], a]
+    u = kr @ hw
+    d = np.zeros((nk, n))                 # -K_i W_j
+    for ii in range(nk):
+        for a in range(m):
+            kv = kr[ii, a]
+            if kv != 0.0:
+                for j in range(n):
+                    d[ii, j] -= kv * w[a, j]
+    in_k = np.zeros(n, dtype=np.bool_)
+    for ii in range(nk):
+        in_k[rows[ii]] = True
+    for ii in range(nk):
+        i = rows[ii]
+        for jj in range(ii, nk):
+            j = rows[jj]
+            e = 0.0
+            for a in range(m):
+                e += 0.5 * (u[ii, a] * kr[jj, a] + kr[ii, a] * u[jj, a])
+            v = p[i, j] + (d[ii, j] + d[jj, i] + e)
+            p[i, j] = v
+            p[j, i] = v
+        for j in range(n):
+            if not in_k[j]:
+                v = p[i, j] + d[ii, j]
+                p[i, j] = v
+                p[j, i] = v
+
+
+@njit(cache=True)
+def psi_propagate(psi, nd, phi_dd, phi_dp, phi_p):
+    """Sensitivity of the state to random constants: ``Psi <- Phi Psi`` (in place).
+
+    ``psi`` (n, k) in ``[dynamic | Markov]`` order; the covariance they carry is
+    ``Psi C0 Psi^T``. Cost ``O(nd k (nd + c))``.
+    """
+    n, kc = psi.shape
+    npar = n - nd
+    nz = _coupled_columns(phi_dp)
+    new_d = np.zeros((nd, kc))
+    for i in range(nd):
+        for l in range(nd):
+            a = phi_dd[i, l]
+            if a != 0.0:
+                for j in range(kc):
+                    new_d[i, j] += a * psi[l, j]
+        for jj in range(nz.size):
+            a = phi_dp[i, nz[jj]]
+            if a != 0.0:
+                src = nd + nz[jj]
+                for j in range(kc):
+                    new_d[i, j] += a * psi[src, j]
+    for i in range(npar):
+        f = phi_p[i]
+        for j in range(kc):
+            psi[nd + i, j] *= f
+    for i in range(nd):
+        for j in range(kc):
+            psi[i, j] = new_d[i, j]
+
+
+@njit(cache=True)
+def psi_update(psi, k, h):
+    """``Psi <- (I - K H) Psi`` (in place): a measurement update without measurement noise."""
+    n, kc = psi.shape
+    m = h.shape[0]
+    hp = np.zeros((m, kc))
+    for a in range(m):
+        for l in range(n):
+            hv = h[a, l]
+            if hv != 0.0:
+                for j in range(kc):
+                    hp[a, j] += hv * psi[l, j]
+    for i in range(n):
+        for a in range(m):
+            kv = k[i, a]
+            if kv != 0.0:
+                for j in range(kc):
+                    psi[i, j] -= kv * hp[a, j]
+
+
+@njit(cache=True)
+def select_quadratic(c, cols, sel):
+    """``S C S^T`` for a selector ``S`` whose nonzero columns are ``cols``.
+
+    ``c`` (n, n); ``cols`` (nc,) int; ``sel`` (no, nc) the columns ``cols`` of ``S``.
+    """
+    nc = cols.size
+    sub = np.empty((nc, nc))
+    for a in range(nc):
+        for b in range(nc):
+            sub[a, b] = c[cols[a], cols[b]]
+    out = sel @ sub @ sel.T
+    return 0.5 * (out + out.T)
+
+
+# ---------------------------------------------------------------- stacks of contributions
+# An error budget carries one covariance per source. Each is kept on its own active set:
+# ``idx[s, :na[s]]`` (sorted, [dynamic | Markov]) are the states where source ``s`` may be
+# nonzero, ``cs[s, :na[s], :na[s]]`` its covariance on them and ``pos[s]`` the inverse map
+# (-1 outside). The active dynamic states are all ``nd`` or none. A kernel that would make
+# a source nonzero outside its set leaves that source untouched and raises its flag; the
+# caller then widens the set and calls again for the flagged sources only.
+
+
+@njit(cache=True)
+def _count_dynamic(idx, n_s, nd):
+    c = 0
+    for a in range(n_s):
+        if idx[a] < nd:
+            c += 1
+    return c
+
+
+@njit(cache=True)
+def propagate_stack(cs, idx, na, pos, todo, nd, phi_dd, phi_dp, phi_p, q_stack, qsel, q_p, pmask,
+                    flags):
+    """:func:`propagate` for every source ``s`` with ``todo[s]``.
+
+    ``q_stack[qsel[s]]`` is the source's dense-block noise (``qsel[s] < 0``: none) and
+    ``q_p * pmask[s]`` its Markov driving noise. ``flags[s] = 1`` (and no change) when the
+    step would reach states outside the source's active set.
+    """
+    n_src = cs.shape[0]
+    npar = phi_p.size
+    for s in range(n_src):
+        flags[s] = 0
+        if not todo[s]:
+            continue
+        n_s = na[s]
+        ndyn = _count_dynamic(idx[s], n_s, nd)
+        grow = False
+        for j in range(npar):
+            if q_p[j] * pmask[s, j] != 0.0 and pos[s, nd + j] < 0:
+                grow = True
+        if ndyn == 0:
+            qs = qsel[s]
+            if qs >= 0:
+                for i in range(nd):
+                    for j in range(nd):
+                        if q_stack[qs, i, j] != 0.0:
+                            grow = True
+            for a in range(n_s):
+                col = idx[s, a] - nd
+                for i in range(nd):
+                    if phi_dp[i, col] != 0.0:
+                        grow = True
+        if grow:
+            flags[s] = 1
+            continue
+        nm = n_s - ndyn
+        ph = np.empty(nm)
+        qp = np.empty(nm)
+        for a in range(nm):
+            col = idx[s, ndyn + a] - nd
+            ph[a] = phi_p[col]
+            qp[a] = q_p[col] * pmask[s, col]
+        view = cs[s, :n_s, :n_s]
+        if ndyn == 0:
+            for a in range(nm):
+                for b in range(nm):
+                    view[a, b] = ph[a] * view[a, b] * ph[b]
+                view[a, a] += qp[a]
+            continue
+        phc = np.empty((nd, nm))
+        for a in range(nm):
+            col = idx[s, nd + a] - nd
+            for i in range(nd):
+                phc[i, a] = phi_dp[i, col]
+        qdd = np.zeros((nd, nd))
+        if qsel[s] >= 0:
+            qdd[:, :] = q_stack[qsel[s]]
+        propagate(view, nd, phi_dd, phc, ph, qdd, qp)
+
+
+@njit(cache=True)
+def joseph_stack(cs, idx, na, pos, todo, k, h, r, r_on, flags):
+    """:func:`joseph_update_sparse` for every source ``s`` with ``todo[s]``.
+
+    The source sees the measurement noise ``r`` when ``r_on[s]``, none otherwise.
+    ``flags[s] = 1`` (and no change) when the update would reach states outside its set.
+    """
+    n_src = cs.shape[0]
+    n, m = k.shape
+    krows = _nonzero_rows(k)
+    for s in range(n_src):
+        flags[s] = 0
+        if not todo[s]:
+            continue
+        n_s = na[s]
+        touched = r_on[s]
+        hl = np.zeros((m, n_s))
+        for a in range(n_s):
+            for b in range(m):
+                hv = h[b, idx[s, a]]
+                hl[b, a] = hv
+                if hv != 0.0:
+                    touched = True
+        if not touched:
+            continue
+        grow = False
+        for ii in range(krows.size):
+            if pos[s, krows[ii]] < 0:
+                grow = True
+        if grow:
+            flags[s] = 1
+            continue
+        kl = np.empty((n_s, m))
+        for a in range(n_s):
+            for b in range(m):
+                kl[a, b] = k[idx[s, a], b]
+        rs = np.zeros((m, m))
+        if r_on[s]:
+            rs[:, :] = r
+        joseph_update_sparse(cs[s, :n_s, :n_s], kl, hl, rs)
+
+
+@njit(cache=True)
+def select_stack(cs, pos, cols, sel):
+    """``S C_s S^T`` (n_src, no, no) of every source (see :func:`select_quadratic`)."""
+    n_src = cs.shape[0]
+    nc = cols.size
+    no = sel.shape[0]
+    out = np.zeros((n_src, no, no))
+    for s in range(n_src):
+        sub = np.zeros((nc, nc))
+        for a in range(nc):
+            pa = pos[s, cols[a]]
+            if pa < 0:
+                continue
+            for b in range(nc):
+                pb = pos[s, cols[b]]
+                if pb >= 0:
+                    sub[a, b] = cs[s, pa, pb]
+        x = sel @ sub @ sel.T
+        for i in range(no):
+            for j in range(no):
+                out[s, i, j] = 0.5 * (x[i, j] + x[j, i])
+    return out
+
+
+@njit(cache=True)
+def select_blocks(psi, cols, sel, c0, ranges):
+    """``S Psi_g C0_g Psi_g^T S^T`` (n_g, no, no) for column groups of a sensitivity matrix.
+
+    ``psi`` (n, k); group ``g`` owns the columns ``ranges[g, 0]:ranges[g, 1]`` and ``c0``
+    (k, k) is block diagonal with its blocks on those ranges; ``cols``/``sel`` as in
+    :func:`select_quadratic`.
+    """
+    nc = cols.size
+    no = sel.shape[0]
+    kc = psi.shape[1]
+    sub = np.empty((nc, kc))
+    for a in range(nc):
+        for j in range(kc):
+            sub[a, j] = psi[cols[a], j]
+    x = sel @ sub
+    ng = ranges.shape[0]
+    out = np.zeros((ng, no, no))
+    for g in range(ng):
+        a0, a1 = ranges[g, 0], ranges[g, 1]
+        if a1 <= a0:
+            continue
+        xs = np.ascontiguousarray(x[:, a0:a1])
+        e = xs @ np.ascontiguousarray(c0[a0:a1, a0:a1]) @ xs.T
+        for i in range(no):
+            for j in range(no):
+                out[g, i, j] = 0.5 * (e[i, j] + e[j, i])
+    return out
+
+
+@njit(cache=True)
+def density_stack(b, s, group, n_groups):
+    """``S[g] = sum_{c in g} s_c b_c b_c^T`` (n_groups, n, n): white-noise densities of
+    column groups of an input matrix ``b`` (n, m) with intensities ``s`` (m,);
+    ``group[c] < 0`` leaves column ``c`` out."""
+    n, m = b.shape
+    out = np.zeros((n_groups, n, n))
+    for c in range(m):
+        g = group[c]
+        if g < 0 or s[c] == 0.0:
+            continue
+        for i in range(n):
+            bi = b[i, c] * s[c]
+            if bi == 0.0:
+                continue
+            for j in range(n):
+                out[g, i, j] += bi * b[j, c]
+    return out
+
+
+@njit(cache=True)
+def csr_rows(a):
+    """Compressed rows (indptr, indices, values) of a sparse selector matrix."""
+    return _csr(np.ascontiguousarray(a))
+
+
+@njit(cache=True)
+def select_sparse(c, ptr, ind, val):
+    """``S C S^T`` for a selector ``S`` given by its compressed rows (:func:`csr_rows`).
+
+    Cost ``O(no^2 r^2)`` with ``r`` the nonzeros per row of ``S`` (the error selectors
+    have one to four), independent of the size of ``C``.
+    """
+    no = ptr.size - 1
+    out = np.empty((no, no))
+    for i in range(no):
+        for j in range(i, no):
+            acc = 0.0
+            for a in range(ptr[i], ptr[i + 1]):
+                ra = ind[a]
+                va = val[a]
+                for b in range(ptr[j], ptr[j + 1]):
+                    acc += va * val[b] * c[ra, ind[b]]
             out[i, j] = acc
             out[j, i] = acc
     return out

@@ -154,6 +154,21 @@ class NominalTrajectory:
         w = np.array([0.0, 0.0, OMEGA_MOON])
         return self.v_i - np.cross(w, self.r_i)
 
+    def torque_feedforward(self, inertia):
+        """Nominal torque per record step (N m, body): ``I dw/dt + w x I w``, shape (n, 3).
+
+        Row ``k`` is the torque held over ``[t[k], t[k+1])``: the rate change over the step
+        and the mean rate of the step. The attitude controller adds it to eq. 64 (the
+        nominal attitude is then an equilibrium of the closed loop).
+        """
+        inertia = np.asarray(inertia, dtype=float)
+        w = self.omega_l
+        dw = np.zeros_like(w)
+        dw[:-1] = (w[1:] - w[:-1]) / self.dt
+        wm = w.copy()
+        wm[:-1] = 0.5 * (w[1:] + w[:-1])
+        return dw @ inertia.T + np.cross(wm, wm @ inertia.T)
+
     def index(self, t):
         """Index of the last sample at or before ``t`` (s)."""
         return int(np.searchsorted(self.t, t, side="right") - 1)

@@ -194,3 +194,28 @@ def test_unknown_budget_source_refused(high):
     sc, nom = high
     with pytest.raises(ValueError, match="unknown error source 'gravty'"):
         run_lincov(sc, nominal=nom, budget=("gravty",))
+
+
+def test_near_site_tiers_hold_after_the_switch(high):
+    """After the terrain and map tier switches the Markov driving noise follows the near
+    tier: the truth terrain variance stays at the near value (not the far one)."""
+    sc, nom = high
+    from lincov.engine import prepare
+    from lincov.model import TRUTH_IN_STRUCT
+    from lunarnav.states import TRUTH
+
+    nominal, sched, model, ticks = prepare(sc, nom)
+    k_ter = TRUTH_IN_STRUCT[TRUTH.index("alt_terrain")][0]
+    seen = {}
+
+    def grab(tick, c, p_hat):
+        if tick > sched.terrain_near_tick:
+            seen[tick] = c[k_ter, k_ter]
+
+    propagate_covariances(model, sched, ticks, on_tick=grab)
+    near = sc.terrain_sigma(0.0) ** 2
+    far = sc.terrain_sigma(np.inf) ** 2
+    assert seen and near < 0.02 * far
+    vals = np.array(list(seen.values()))
+    assert np.all(vals <= near * (1 + 1e-9))
+    assert vals[-1] > 0.5 * near
