@@ -7,12 +7,14 @@
 Figures printed:
 
 * one full high-trajectory run (deorbit to landing) after compilation, runs per second
-  on one core and the ratio to the measured floor of 0.19 s per run;
+  on one core and the ratio to the measured floor of 0.19 s per run; the CPU time per
+  run (less sensitive than the wall time to other jobs on the machine);
 * the integration error of the truth (dynamics step 0.02 s against 0.01 s; the
   translational RK4 at the IMU step against ten sub-steps) against the navigation
   error's onboard sigma;
 * with ``--campaign N``: the wall time of ``lunarnav mc`` on all cores, the time from
-  the command's start to its first finished run (numba cache warm), runs per second;
+  the command's start to its first finished run (numba cache warm) and to the start of
+  that run's computation, runs per second;
 * with ``--memory``: peak resident memory of the parent and of the workers for two
   campaign sizes (streaming results keeps it flat).
 """
@@ -34,7 +36,7 @@ import numpy as np  # noqa: E402
 FLOOR_S_PER_RUN = 0.19
 
 
-def single_run(n=5):
+def single_run(n=10):
     from lunarnav.scenario import load_scenario
     from truth_sim.simulator import prepare, simulate_run
 
@@ -45,9 +47,12 @@ def single_run(n=5):
     simulate_run(setup, 0, 1)
     t_first = time.perf_counter() - t0
     times = []
+    cpu = []
     for k in range(n):
         t0 = time.perf_counter()
+        c0 = time.process_time()
         r = simulate_run(setup, k, 1)
+        cpu.append(time.process_time() - c0)
         times.append(time.perf_counter() - t0)
         assert r.ok, r.error
     best = min(times)
@@ -56,6 +61,8 @@ def single_run(n=5):
     print(f"one full run (deorbit to landing, {setup.n_run} ticks): best {best:.3f} s, median "
           f"{np.median(times):.3f} s -> {1 / best:.2f} runs/s per core; ratio to the "
           f"{FLOOR_S_PER_RUN} s floor: {best / FLOOR_S_PER_RUN:.2f}")
+    print(f"  CPU time per run: best {min(cpu):.3f} s, median {np.median(cpu):.3f} s; load "
+          f"average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     return best
 
 
@@ -111,17 +118,23 @@ def campaign(n_runs):
         p = _cli(["--scenario", "high", "--runs", str(n_runs), "--seed", "7", "--out", out,
                   "--json", "--no-progress"])
         first = None
+        first_wall = None
         runs_dir = os.path.join(out, "runs")
         while p.poll() is None:
-            if first is None and os.path.isdir(runs_dir) and any(
-                    f.endswith(".json") for f in os.listdir(runs_dir)):
-                first = time.perf_counter() - t0
+            if first is None and os.path.isdir(runs_dir):
+                done = sorted(f for f in os.listdir(runs_dir) if f.endswith(".json"))
+                if done:
+                    first = time.perf_counter() - t0
+                    with open(os.path.join(runs_dir, done[0])) as fh:
+                        first_wall = json.load(fh)["wall_s"]
             time.sleep(0.05)
         wall = time.perf_counter() - t0
         res = json.loads(p.stdout.read().decode().strip().splitlines()[-1])
     print(f"campaign of {n_runs} runs on {os.cpu_count()} cores: {wall:.1f} s wall "
           f"({n_runs / wall:.2f} runs/s); first run finished {first:.2f} s after the command "
-          f"started; {res}")
+          f"started (it computed for {first_wall:.2f} s: computing began about "
+          f"{first - first_wall:.2f} s after the start); {res}")
+    print(f"  load average at the end: {os.getloadavg()[0]:.1f}")
     print(f"  ratio to the floor ({FLOOR_S_PER_RUN} s/run over {os.cpu_count()} cores = "
           f"{n_runs * FLOOR_S_PER_RUN / os.cpu_count():.0f} s): "
           f"{wall / (n_runs * FLOOR_S_PER_RUN / os.cpu_count()):.2f}")

@@ -30,13 +30,17 @@ not a navigation error then).
 
 Update (eqs. 56-62)
 -------------------
-``K = P H^T (H P H^T + R)^-1`` by a linear solve, Joseph-form covariance, then the
+``K = P H^T (H P H^T + R)^-1`` by a (Cholesky) solve, Joseph-form covariance on one
+triangle of ``P`` with ``W = H P`` built from the nonzero columns of ``H`` only (the
+star camera touches 6 of 81), then the
 correction ``dx_hat = K (z - z_hat)`` is added to the state: position, velocity,
 parameters and environment additively, attitude multiplicatively,
 ``q_hat+ = dq(dtheta_hat) (x) q_hat-`` (eq. 58). One function per sensor builds the
 residual and the sensitivity from the shared measurement models
 (:mod:`lunarnav.models.measurements`) and the derived star-camera measurement
-(:mod:`flight_sw.starcam`).
+(:mod:`flight_sw.starcam`). Each has an ``*_inplace`` variant that updates the state
+and covariance in place and returns the NIS (the run kernel uses those); the plain
+functions return new arrays.
 """
 
 import numpy as np
@@ -44,7 +48,7 @@ from numba import njit
 
 from flight_sw.navigation import imu_noise_density, nav_jacobian
 from flight_sw.starcam import starcam_derived, starcam_prediction
-from lunarnav.covariance import discretize, joseph_update, kalman_gain, markov_q, propagate
+from lunarnav.covariance import discretize, markov_q, propagate
 from lunarnav.frames import lvlh_dcm, site_dcm
 from lunarnav.models.measurements import (altimeter_nav_rows, trn_angles_nav_rows,
                                           trn_position_nav_rows, velocimeter_nav_rows)
@@ -154,6 +158,133 @@ def apply_correction(x_nav_full, dx):
 
 
 @njit(cache=True)
+def _nonzero_columns(h):
+    """Indices of the columns of ``h`` (m, n) holding a nonzero entry."""
+    m, n = h.shape
+    out = np.empty(n, dtype=np.int64)
+    c = 0
+    for j in range(n):
+        for a in range(m):
+            if h[a, j] != 0.0:
+                out[c] = j
+                c += 1
+                break
+    return out[:c]
+
+
+@njit(cache=True)
+def _cholesky_solve_rows(s, b):
+    """Solve ``s X = b`` for a small SPD ``s`` (m, m) and ``b`` (m, n) by Cholesky.
+
+    Returns ``X`` (m, n), or an all-NaN array when ``s`` is not positive definite.
+    """
+    m = s.shape[0]
+    n = b.shape[1]
+    low = np.zeros((m, m))
+    x = np.empty((m, n))
+    for i in range(m):
+        for j in range(i + 1):
+            acc = s[i, j]
+            for k in range(j):
+                acc -= low[i, k] * low[j, k]
+            if i == j:
+                if not acc > 0.0:
+                    x[:, :] = np.nan
+                    return x
+                low[i, i] = np.sqrt(acc)
+            else:
+                low[i, j] = acc / low[j, j]
+    for c in range(n):
+        for i in range(m):  # forward: L y = b
+            acc = b[i, c]
+            for k in range(i):
+                acc -= low[i, k] * x[k, c]
+            x[i, c] = acc / low[i, i]
+        for i in range(m - 1, -1, -1):  # backward: L^T x = y
+            acc = x[i, c]
+            for k in range(i + 1, m):
+                acc -= low[k, i] * x[k, c]
+            x[i, c] = acc / low[i, i]
+    return x
+
+
+@njit(cache=True)
+def ekf_update_inplace(x_nav_full, p, resid, h, r_cov):
+    """Kalman update (eqs. 56-62) of ``x_nav_full`` (82,) and ``p`` (81, 81) in place.
+
+    The same update as :func:`ekf_update`, exploiting the sparsity of ``h`` (m, 81) and
+    the symmetry of ``p``: with ``W = H P`` (only the rows of ``P`` at the nonzero columns
+    of ``H``), ``S = W H^T + R`` and ``K = W^T S^-1`` (Cholesky solve), the Joseph form
+    ``(I - K H) P (I - K H)^T + K R K^T = P - K W - W^T K^T + K S K^T`` costs
+    ``O(m n^2 / 2)`` on one triangle. Returns the normalized innovation squared
+    ``resid^T S^-1 resid``. A non-finite residual or covariance diagonal, or an ``S``
+    that is not positive definite, fills the state with NaN, leaves ``p`` and returns NaN.
+    """
+    n = p.shape[0]
+    m = h.shape[0]
+    ok = True
+    for i in range(m):
+        if not np.isfinite(resid[i]):
+            ok = False
+    for i in range(n):
+        if not np.isfinite(p[i, i]):
+            ok = False
+    if not ok:
+        x_nav_full[:] = np.nan
+        return np.nan
+    cols = _nonzero_columns(h)
+    w = np.zeros((m, n))
+    for a in range(m):
+        for c in cols:
+            hv = h[a, c]
+            if hv != 0.0:
+                for j in range(n):
+                    w[a, j] += hv * p[c, j]
+    hw = np.empty((m, m))  # H P H^T + R
+    for a in range(m):
+        for b in range(m):
+            acc = r_cov[a, b]
+            for c in cols:
+                acc += w[a, c] * h[b, c]
+            hw[a, b] = acc
+    s = 0.5 * (hw + hw.T)
+    rhs = np.empty((m, n + 1))
+    for a in range(m):
+        for j in range(n):
+            rhs[a, j] = w[a, j]
+        rhs[a, n] = resid[a]
+    sol = _cholesky_solve_rows(s, rhs)  # [K^T | S^-1 resid]
+    if not np.isfinite(sol[0, n]):
+        x_nav_full[:] = np.nan
+        return np.nan
+    k = np.empty((n, m))
+    g = np.empty((n, m))  # 0.5 K (H P H^T + R) - W^T
+    dx = np.zeros(n)
+    for i in range(n):
+        for a in range(m):
+            k[i, a] = sol[a, i]
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for b in range(m):
+                acc += k[i, b] * hw[b, a]
+            g[i, a] = 0.5 * acc - w[a, i]
+            dx[i] += k[i, a] * resid[a]
+    for i in range(n):
+        for j in range(i, n):
+            acc = p[i, j]
+            for a in range(m):
+                acc += k[i, a] * g[j, a] + g[i, a] * k[j, a]
+            p[i, j] = acc
+            p[j, i] = acc
+    nis = 0.0
+    for a in range(m):
+        nis += resid[a] * sol[a, n]
+    x_nav_full[:] = apply_correction(x_nav_full, dx)
+    return nis
+
+
+@njit(cache=True)
 def ekf_update(x_nav_full, p, resid, h, r_cov):
     """Kalman update with residual ``resid = z - z_hat`` (eqs. 56-62).
 
@@ -168,25 +299,13 @@ def ekf_update(x_nav_full, p, resid, h, r_cov):
     nis : float, normalized innovation squared ``resid^T S^-1 resid``
 
     A non-finite residual or covariance diagonal returns a NaN state (no exception
-    inside the kernel; the caller reports the run as failed).
+    inside the kernel; the caller reports the run as failed). The inputs are not
+    modified (:func:`ekf_update_inplace` on copies).
     """
-    ok = True
-    for i in range(resid.shape[0]):
-        if not np.isfinite(resid[i]):
-            ok = False
-    for i in range(p.shape[0]):
-        if not np.isfinite(p[i, i]):
-            ok = False
-    if not ok:
-        return np.full(x_nav_full.shape[0], np.nan), p.copy(), np.nan
-    k, _, s = kalman_gain(p, h, r_cov)
-    p_new = joseph_update(p, k, h, r_cov)
-    dx = k @ resid
-    y = np.linalg.solve(s, resid)
-    nis = 0.0
-    for i in range(resid.shape[0]):
-        nis += resid[i] * y[i]
-    return apply_correction(x_nav_full, dx), p_new, nis
+    x_new = x_nav_full.copy()
+    p_new = p.copy()
+    nis = ekf_update_inplace(x_new, p_new, resid, h, r_cov)
+    return x_new, p_new, nis
 
 
 @njit(cache=True)
@@ -209,6 +328,53 @@ def _diag(var):
 
 
 @njit(cache=True)
+def starcam_update_inplace(x_nav_full, p, q_meas_i_sc, q_l_sc, var):
+    """Star-camera update with the derived measurement (eqs. 59-60, B15), in place.
+
+    ``q_meas_i_sc`` (4,) the camera output, ``q_l_sc`` (4,) the nominal mounting,
+    ``var`` (3,) noise variances (rad^2). Returns the NIS; NaN (inputs unchanged) when
+    the residual is undefined.
+    """
+    eps_hat = x_nav_full[_F_SC:_F_SC + 3].copy()
+    z = starcam_derived(q_meas_i_sc, x_nav_full[_F_Q:_F_Q + 4].copy(), q_l_sc, eps_hat)
+    if not np.all(np.isfinite(z)):
+        return np.nan
+    z_hat, h = starcam_prediction(x_nav_full, q_l_sc)
+    return ekf_update_inplace(x_nav_full, p, z - z_hat, h, _diag(var))
+
+
+@njit(cache=True)
+def altimeter_update_inplace(x_nav_full, p, z, var, rho_moon):
+    """Altimeter update (eqs. 32-33, B17) in place: ``z`` (1,) m, ``var`` (1,) m^2; NIS."""
+    z_hat, h = altimeter_nav_rows(x_nav_full, 0.0, rho_moon)
+    return ekf_update_inplace(x_nav_full, p, z - z_hat, h, _diag(var))
+
+
+@njit(cache=True)
+def velocimeter_update_inplace(x_nav_full, p, z, T_l_vel, var, omega_moon):
+    """Velocimeter update (eqs. 34-35, B8) in place: ``z`` (3,) m/s in velocimeter axes."""
+    z_hat, h = velocimeter_nav_rows(x_nav_full, T_l_vel, omega_moon)
+    return ekf_update_inplace(x_nav_full, p, z - z_hat, h, _diag(var))
+
+
+@njit(cache=True)
+def trn_position_update_inplace(x_nav_full, p, z, dr_l_i, T_s_i, T_l_trn, var):
+    """TRN position update (eqs. 39-40, B10) in place against the landmark ``dr_l_i``."""
+    z_hat, h = trn_position_nav_rows(x_nav_full, dr_l_i, T_s_i, T_l_trn)
+    return ekf_update_inplace(x_nav_full, p, z - z_hat, h, _diag(var))
+
+
+@njit(cache=True)
+def trn_angles_update_inplace(x_nav_full, p, z, dr_l_i, T_s_i, T_l_trn, var):
+    """TRN angles update (eqs. 36-38, B12-B13) in place; NaN NIS, inputs unchanged, if
+    the landmark is behind the sensor."""
+    z_hat, h = trn_angles_nav_rows(x_nav_full, dr_l_i, T_s_i, T_l_trn)
+    if not (np.all(np.isfinite(z_hat)) and np.all(np.isfinite(z))):
+        return np.nan
+    return ekf_update_inplace(x_nav_full, p, z - z_hat, h, _diag(var))
+
+
+@njit(cache=True)
 def starcam_update(x_nav_full, p, q_meas_i_sc, q_l_sc, var):
     """Star-camera update with the derived measurement (eqs. 59-60, B15).
 
@@ -216,42 +382,41 @@ def starcam_update(x_nav_full, p, q_meas_i_sc, q_l_sc, var):
     ``var`` (3,) noise variances (rad^2). Returns ``(x, P, nis)``; unchanged inputs and
     NaN NIS when the residual is undefined.
     """
-    eps_hat = x_nav_full[_F_SC:_F_SC + 3].copy()
-    z = starcam_derived(q_meas_i_sc, x_nav_full[_F_Q:_F_Q + 4].copy(), q_l_sc, eps_hat)
-    if not np.all(np.isfinite(z)):
-        return x_nav_full.copy(), p.copy(), np.nan
-    z_hat, h = starcam_prediction(x_nav_full, q_l_sc)
-    return ekf_update(x_nav_full, p, z - z_hat, h, _diag(var))
+    x, pp = x_nav_full.copy(), p.copy()
+    nis = starcam_update_inplace(x, pp, q_meas_i_sc, q_l_sc, var)
+    return x, pp, nis
 
 
 @njit(cache=True)
 def altimeter_update(x_nav_full, p, z, var, rho_moon):
     """Altimeter update (eqs. 32-33, B17): ``z`` (1,) m, ``var`` (1,) m^2."""
-    z_hat, h = altimeter_nav_rows(x_nav_full, 0.0, rho_moon)
-    return ekf_update(x_nav_full, p, z - z_hat, h, _diag(var))
+    x, pp = x_nav_full.copy(), p.copy()
+    nis = altimeter_update_inplace(x, pp, z, var, rho_moon)
+    return x, pp, nis
 
 
 @njit(cache=True)
 def velocimeter_update(x_nav_full, p, z, T_l_vel, var, omega_moon):
     """Velocimeter update (eqs. 34-35, B8): ``z`` (3,) m/s in velocimeter axes."""
-    z_hat, h = velocimeter_nav_rows(x_nav_full, T_l_vel, omega_moon)
-    return ekf_update(x_nav_full, p, z - z_hat, h, _diag(var))
+    x, pp = x_nav_full.copy(), p.copy()
+    nis = velocimeter_update_inplace(x, pp, z, T_l_vel, var, omega_moon)
+    return x, pp, nis
 
 
 @njit(cache=True)
 def trn_position_update(x_nav_full, p, z, dr_l_i, T_s_i, T_l_trn, var):
     """TRN position update (eqs. 39-40, B10) against the landmark ``dr_l_i`` (m, inertial)."""
-    z_hat, h = trn_position_nav_rows(x_nav_full, dr_l_i, T_s_i, T_l_trn)
-    return ekf_update(x_nav_full, p, z - z_hat, h, _diag(var))
+    x, pp = x_nav_full.copy(), p.copy()
+    nis = trn_position_update_inplace(x, pp, z, dr_l_i, T_s_i, T_l_trn, var)
+    return x, pp, nis
 
 
 @njit(cache=True)
 def trn_angles_update(x_nav_full, p, z, dr_l_i, T_s_i, T_l_trn, var):
     """TRN angles update (eqs. 36-38, B12-B13); skipped (NaN NIS) if the landmark is behind."""
-    z_hat, h = trn_angles_nav_rows(x_nav_full, dr_l_i, T_s_i, T_l_trn)
-    if not (np.all(np.isfinite(z_hat)) and np.all(np.isfinite(z))):
-        return x_nav_full.copy(), p.copy(), np.nan
-    return ekf_update(x_nav_full, p, z - z_hat, h, _diag(var))
+    x, pp = x_nav_full.copy(), p.copy()
+    nis = trn_angles_update_inplace(x, pp, z, dr_l_i, T_s_i, T_l_trn, var)
+    return x, pp, nis
 
 
 # ---------------------------------------------------------------- Python helpers
@@ -336,6 +501,8 @@ def initial_covariance(scenario, nominal, which="filter"):
 
 
 __all__ = ["N_DYN", "N_MARKOV", "nav_covariance_blocks", "propagate_covariance",
-           "apply_correction", "ekf_update", "band_sigma", "starcam_update", "altimeter_update",
-           "velocimeter_update", "trn_position_update", "trn_angles_update", "covariance_ticks",
+           "apply_correction", "ekf_update", "ekf_update_inplace", "starcam_update_inplace",
+           "altimeter_update_inplace", "velocimeter_update_inplace",
+           "trn_position_update_inplace", "trn_angles_update_inplace", "band_sigma",
+           "starcam_update", "altimeter_update", "velocimeter_update", "trn_position_update", "trn_angles_update", "covariance_ticks",
            "initial_estimate", "initial_covariance", "lvlh_to_inertial_covariance"]

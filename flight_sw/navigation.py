@@ -379,6 +379,199 @@ def propagate_nav(x_nav_full, dv_l, dtheta_l, dt, inv_tau, inv_d, mu, j2, r_ref,
     return out
 
 
+# ---------------------------------------------------------------- allocation-free variants
+@njit(cache=True)
+def gravity_accel3(x, y, z, mu, j2, r_ref):
+    """:func:`lunarnav.models.gravity.gravity_accel` on scalars: ``(ax, ay, az)`` (m/s^2).
+
+    The same operations in the same order (bit-identical), without an array.
+    """
+    r2 = x * x + y * y + z * z
+    r = np.sqrt(r2)
+    r3 = r2 * r
+    k = 1.5 * j2 * mu * r_ref * r_ref / (r2 * r3)
+    zz = 5.0 * z * z / r2
+    return (-mu * x / r3 - k * x * (1.0 - zz), -mu * y / r3 - k * y * (1.0 - zz),
+            -mu * z / r3 - k * z * (3.0 - zz))
+
+
+@njit(cache=True)
+def rk4_translational_into(r_i, v_i, a_ext_i, dt, mu, j2, r_ref, r_out, v_out):
+    """:func:`lunarnav.models.integrators.rk4_translational` into ``r_out``, ``v_out`` (3,).
+
+    Bit-identical to the allocating version; the outputs may be the inputs (all inputs
+    are read before anything is written).
+    """
+    rx, ry, rz = r_i[0], r_i[1], r_i[2]
+    vx, vy, vz = v_i[0], v_i[1], v_i[2]
+    ax, ay, az = a_ext_i[0], a_ext_i[1], a_ext_i[2]
+    hh = 0.5 * dt
+    g = gravity_accel3(rx, ry, rz, mu, j2, r_ref)
+    k1x, k1y, k1z = g[0] + ax, g[1] + ay, g[2] + az
+    # stage 2: r + h/2 k1r (k1r = v), v + h/2 k1v
+    r2x, r2y, r2z = rx + hh * vx, ry + hh * vy, rz + hh * vz
+    v2x, v2y, v2z = vx + hh * k1x, vy + hh * k1y, vz + hh * k1z
+    g = gravity_accel3(r2x, r2y, r2z, mu, j2, r_ref)
+    k2x, k2y, k2z = g[0] + ax, g[1] + ay, g[2] + az
+    # stage 3 (k2r = v2)
+    r3x, r3y, r3z = rx + hh * v2x, ry + hh * v2y, rz + hh * v2z
+    v3x, v3y, v3z = vx + hh * k2x, vy + hh * k2y, vz + hh * k2z
+    g = gravity_accel3(r3x, r3y, r3z, mu, j2, r_ref)
+    k3x, k3y, k3z = g[0] + ax, g[1] + ay, g[2] + az
+    # stage 4 (k3r = v3)
+    r4x, r4y, r4z = rx + dt * v3x, ry + dt * v3y, rz + dt * v3z
+    v4x, v4y, v4z = vx + dt * k3x, vy + dt * k3y, vz + dt * k3z
+    g = gravity_accel3(r4x, r4y, r4z, mu, j2, r_ref)
+    k4x, k4y, k4z = g[0] + ax, g[1] + ay, g[2] + az
+    c = dt / 6.0
+    r_out[0] = rx + c * (vx + 2.0 * v2x + 2.0 * v3x + v4x)
+    r_out[1] = ry + c * (vy + 2.0 * v2y + 2.0 * v3y + v4y)
+    r_out[2] = rz + c * (vz + 2.0 * v2z + 2.0 * v3z + v4z)
+    v_out[0] = vx + c * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+    v_out[1] = vy + c * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
+    v_out[2] = vz + c * (k1z + 2.0 * k2z + 2.0 * k3z + k4z)
+
+
+@njit(cache=True)
+def _compensate3(m0, m1, m2, f0, f1, f2, e0, e1, e2, b0, b1, b2):
+    """:func:`compensate_accel` on scalars (same operations): ``u + eps x u``."""
+    u0 = (1.0 - f0) * m0 - b0
+    u1 = (1.0 - f1) * m1 - b1
+    u2 = (1.0 - f2) * m2 - b2
+    return u0 + (e1 * u2 - e2 * u1), u1 + (e2 * u0 - e0 * u2), u2 + (e0 * u1 - e1 * u0)
+
+
+@njit(cache=True)
+def _quat_from_rotvec3(t0, t1, t2):
+    """:func:`lunarnav.rotations.quat_from_rotvec` on scalars (same operations)."""
+    a = math.sqrt(t0 ** 2 + t1 ** 2 + t2 ** 2)
+    if a < 1e-8:
+        s = 0.5 - a * a / 48.0
+        w = 1.0 - a * a / 8.0
+    else:
+        s = math.sin(0.5 * a) / a
+        w = math.cos(0.5 * a)
+    return s * t0, s * t1, s * t2, w
+
+
+@njit(cache=True)
+def _quat_mul3(q0, q1, q2, q3, p0, p1, p2, p3):
+    """:func:`lunarnav.rotations.quat_mul` on scalars (same operations)."""
+    return (q3 * p0 + p3 * q0 - (q1 * p2 - q2 * p1), q3 * p1 + p3 * q1 - (q2 * p0 - q0 * p2),
+            q3 * p2 + p3 * q2 - (q0 * p1 - q1 * p0), q3 * p3 - (q0 * p0 + q1 * p1 + q2 * p2))
+
+
+@njit(cache=True)
+def compensate_into(meas_l, x_nav_full, offset, b_scale, out):
+    """Compensate an IMU output with the estimates at ``x_nav_full[offset:offset + 9]``.
+
+    ``out = dT(-eps)[(I - Diag f) meas - b b_scale]`` (eqs. 52-53): the same operations
+    as :func:`compensate_gyro` with ``b * b_scale``; ``offset`` is the full-state index
+    of the sensor's ``f`` (e.g. ``NAV_FULL['params'].start + param_offset('gyro_f')``).
+    """
+    o = offset
+    c = _compensate3(meas_l[0], meas_l[1], meas_l[2], x_nav_full[o], x_nav_full[o + 1],
+                     x_nav_full[o + 2], x_nav_full[o + 3], x_nav_full[o + 4], x_nav_full[o + 5],
+                     x_nav_full[o + 6] * b_scale, x_nav_full[o + 7] * b_scale,
+                     x_nav_full[o + 8] * b_scale)
+    out[0], out[1], out[2] = c[0], c[1], c[2]
+
+
+@njit(cache=True)
+def propagate_nav_into(x_nav_full, dv_l, dtheta_l, dt, inv_tau, inv_d, mu, j2, r_ref,
+                       omega_moon, use_accel, out):
+    """:func:`propagate_nav` writing into ``out`` (82,), without temporary arrays.
+
+    The same scheme and the same floating-point operations in the same order (the result
+    is bit-identical to :func:`propagate_nav`); ``out`` may be ``x_nav_full`` itself (every
+    input element is read before the element it produces is written).
+    """
+    gf = _F_P + _P_GF
+    ge = _F_P + _P_GE
+    gb = _F_P + _P_GB
+    hd = -0.5 * dt
+    # 1. compensation parameters at mid-interval (only the IMU ones are needed)
+    f0 = x_nav_full[gf] * np.exp(hd * inv_tau[_P_GF])
+    f1 = x_nav_full[gf + 1] * np.exp(hd * inv_tau[_P_GF + 1])
+    f2 = x_nav_full[gf + 2] * np.exp(hd * inv_tau[_P_GF + 2])
+    e0 = x_nav_full[ge] * np.exp(hd * inv_tau[_P_GE])
+    e1 = x_nav_full[ge + 1] * np.exp(hd * inv_tau[_P_GE + 1])
+    e2 = x_nav_full[ge + 2] * np.exp(hd * inv_tau[_P_GE + 2])
+    b0 = x_nav_full[gb] * np.exp(hd * inv_tau[_P_GB])
+    b1 = x_nav_full[gb + 1] * np.exp(hd * inv_tau[_P_GB + 1])
+    b2 = x_nav_full[gb + 2] * np.exp(hd * inv_tau[_P_GB + 2])
+    d0, d1, d2 = _compensate3(dtheta_l[0], dtheta_l[1], dtheta_l[2], f0, f1, f2, e0, e1, e2,
+                              b0 * dt, b1 * dt, b2 * dt)
+    # 2. attitude
+    q0, q1, q2, q3 = (x_nav_full[_F_Q], x_nav_full[_F_Q + 1], x_nav_full[_F_Q + 2],
+                      x_nav_full[_F_Q + 3])
+    dq = _quat_from_rotvec3(d0, d1, d2)
+    qn = _quat_mul3(dq[0], dq[1], dq[2], dq[3], q0, q1, q2, q3)
+    s = 1.0 / math.sqrt(qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3])
+    # 3.-4. external acceleration: decaying eps_grav mean, compensated dv at mid-attitude
+    vx, vy, vz = x_nav_full[_F_V], x_nav_full[_F_V + 1], x_nav_full[_F_V + 2]
+    vn0 = math.sqrt(vx * vx + vy * vy + vz * vz)
+    a_ext = np.empty(3)
+    for k in range(3):
+        kd = vn0 * inv_d[3 + k] * dt
+        a_ext[k] = x_nav_full[_F_E + 3 + k] * (1.0 - 0.5 * kd if kd < 1e-8
+                                               else -math.expm1(-kd) / kd)
+    if use_accel:
+        af = _F_P + _P_AF
+        ae = _F_P + _P_AE
+        ab = _F_P + _P_AB
+        g0 = x_nav_full[af] * np.exp(hd * inv_tau[_P_AF])
+        g1 = x_nav_full[af + 1] * np.exp(hd * inv_tau[_P_AF + 1])
+        g2 = x_nav_full[af + 2] * np.exp(hd * inv_tau[_P_AF + 2])
+        h0 = x_nav_full[ae] * np.exp(hd * inv_tau[_P_AE])
+        h1 = x_nav_full[ae + 1] * np.exp(hd * inv_tau[_P_AE + 1])
+        h2 = x_nav_full[ae + 2] * np.exp(hd * inv_tau[_P_AE + 2])
+        c0 = x_nav_full[ab] * np.exp(hd * inv_tau[_P_AB])
+        c1 = x_nav_full[ab + 1] * np.exp(hd * inv_tau[_P_AB + 1])
+        c2 = x_nav_full[ab + 2] * np.exp(hd * inv_tau[_P_AB + 2])
+        u = _compensate3(dv_l[0], dv_l[1], dv_l[2], g0, g1, g2, h0, h1, h2, c0 * dt, c1 * dt,
+                         c2 * dt)
+        hq = _quat_from_rotvec3(0.5 * d0, 0.5 * d1, 0.5 * d2)
+        qm = _quat_mul3(hq[0], hq[1], hq[2], hq[3], q0, q1, q2, q3)
+        x, y, z, w = qm[0], qm[1], qm[2], qm[3]
+        # columns of T = quat_to_dcm(q_mid); T^T dvc as lunarnav.linalg.mv sums it
+        t00 = w * w + x * x - y * y - z * z
+        t01 = 2.0 * (x * y + w * z)
+        t02 = 2.0 * (x * z - w * y)
+        t10 = 2.0 * (x * y - w * z)
+        t11 = w * w - x * x + y * y - z * z
+        t12 = 2.0 * (y * z + w * x)
+        t20 = 2.0 * (x * z + w * y)
+        t21 = 2.0 * (y * z - w * x)
+        t22 = w * w - x * x - y * y + z * z
+        a_ext[0] = a_ext[0] + (0.0 + t00 * u[0] + t10 * u[1] + t20 * u[2]) / dt
+        a_ext[1] = a_ext[1] + (0.0 + t01 * u[0] + t11 * u[1] + t21 * u[2]) / dt
+        a_ext[2] = a_ext[2] + (0.0 + t02 * u[0] + t12 * u[1] + t22 * u[2]) / dt
+    # 5. site rotation (reads r_o), translation, Markov decay
+    a = omega_moon * dt
+    cm = math.cos(a)
+    sm = math.sin(a)
+    o0, o1, o2 = x_nav_full[_F_RO], x_nav_full[_F_RO + 1], x_nav_full[_F_RO + 2]
+    rk4_translational_into(x_nav_full[_F_R:_F_R + 3], x_nav_full[_F_V:_F_V + 3], a_ext, dt, mu,
+                           j2, r_ref, out[_F_R:_F_R + 3], out[_F_V:_F_V + 3])
+    out[_F_RO] = 0.0 + cm * o0 + (-sm) * o1 + 0.0 * o2
+    out[_F_RO + 1] = 0.0 + sm * o0 + cm * o1 + 0.0 * o2
+    out[_F_RO + 2] = 0.0 + 0.0 * o0 + 0.0 * o1 + 1.0 * o2
+    out[_F_Q] = qn[0] * s
+    out[_F_Q + 1] = qn[1] * s
+    out[_F_Q + 2] = qn[2] * s
+    out[_F_Q + 3] = qn[3] * s
+    nd = -dt
+    for i in range(N_PARAM):
+        out[_F_P + i] = x_nav_full[_F_P + i] * np.exp(nd * inv_tau[i])
+    v1 = math.sqrt(out[_F_V] * out[_F_V] + out[_F_V + 1] * out[_F_V + 1]
+                   + out[_F_V + 2] * out[_F_V + 2])
+    sneg = nd * (0.5 * (vn0 + v1))
+    for i in range(_N_ENV):
+        out[_F_E + i] = x_nav_full[_F_E + i] * np.exp(sneg * inv_d[i])
+    return out
+
+
 # ---------------------------------------------------------------- Python helpers
 def reciprocal_rates(values, name="tau"):
     """``1/values`` with ``inf -> 0`` (random constants); values must be positive.

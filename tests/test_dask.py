@@ -244,3 +244,24 @@ def test_cli_options_choose_executor(cluster):
 def test_unreachable_scheduler_message():
     with pytest.raises(dx.DaskSetupError, match="cannot connect"):
         dx.DaskExecutor(scheduler="tcp://127.0.0.1:9", timeout=1.0)
+
+
+def test_mc_cli_dask_local_matches_local_pool(tmp_path, capsys):
+    """``lunarnav mc --dask-local 2`` gives the same results as the local process pool."""
+    import json
+
+    import pandas as pd
+
+    from lunarnav.cli import main
+
+    common = ["mc", "--scenario", "high", "--runs", "3", "--seed", "5", "--t-end", "60",
+              "--no-progress", "--json"]
+    assert main(common + ["--out", str(tmp_path / "dask"), "--dask-local", "2"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["runs_completed"] == 3
+    assert main(common + ["--out", str(tmp_path / "pool"), "--workers", "2"]) == 0
+    a = pd.read_parquet(tmp_path / "dask" / "results.parquet").sort_values(["run", "t"])
+    b = pd.read_parquet(tmp_path / "pool" / "results.parquet").sort_values(["run", "t"])
+    pd.testing.assert_frame_equal(a.reset_index(drop=True), b.reset_index(drop=True),
+                                  check_exact=True)
+    assert main(common + ["--out", str(tmp_path / "x"), "--dask-local", "2",
+                          "--workers", "2"]) == 2

@@ -250,3 +250,46 @@ def test_initial_covariance_blocks(case):
     big = np.kron(np.eye(2), t)
     np.testing.assert_allclose(big @ p[rv, rv] @ big.T, case["sc"].initial_covariance_lvlh("filter"),
                                atol=1e-8)
+
+
+def test_inplace_update_matches_dense_joseph_and_py_func(case):
+    """The sparse, one-triangle Joseph update equals the dense textbook form (star-camera
+    H: 6 nonzero columns) and its plain-Python version."""
+    rng = np.random.default_rng(8)
+    a = rng.standard_normal((81, 81)) * np.sqrt(np.diag(case["p0"]))[:, None] * 0.1
+    p = case["p0"] + a @ a.T  # dense, correlated
+    h = np.zeros((3, 81))
+    h[:, 9:12] = rng.standard_normal((3, 3))
+    h[:, NAV["starcam_eps"]] = np.eye(3)
+    r = np.diag([1e-9, 2e-9, 3e-9])
+    resid = 1e-5 * rng.standard_normal(3)
+    x = _state(case["nom"], 100)
+    x1, p1 = x.copy(), p.copy()
+    nis = ekf.ekf_update_inplace(x1, p1, resid, h, r)
+    s = h @ p @ h.T + r
+    k = p @ h.T @ np.linalg.inv(s)
+    ia = np.eye(81) - k @ h
+    p_ref = ia @ p @ ia.T + k @ r @ k.T
+    scale = np.sqrt(np.outer(np.diag(p), np.diag(p)))
+    assert np.max(np.abs(p1 - p_ref) / scale) < 1e-9
+    np.testing.assert_array_equal(p1, p1.T)
+    np.testing.assert_allclose(nis, resid @ np.linalg.solve(s, resid), rtol=1e-9)
+    np.testing.assert_allclose(x1, ekf.apply_correction(x, k @ resid), rtol=1e-9, atol=1e-12)
+    x2, p2 = x.copy(), p.copy()
+    nis2 = ekf.ekf_update_inplace.py_func(x2, p2, resid, h, r)
+    np.testing.assert_allclose(p2, p1, atol=1e-12 * np.max(np.abs(p)), rtol=0)
+    np.testing.assert_allclose(x2, x1, atol=1e-12, rtol=0)
+    np.testing.assert_allclose(nis2, nis, rtol=1e-12)
+    # the returning form leaves its inputs alone
+    p_copy, x_copy = p.copy(), x.copy()
+    x3, p3, nis3 = ekf.ekf_update(x, p, resid, h, r)
+    np.testing.assert_array_equal(p, p_copy)
+    np.testing.assert_array_equal(x, x_copy)
+    np.testing.assert_array_equal(p3, p1)
+    # a non-finite residual fills the state with NaN and leaves P
+    x4, p4 = x.copy(), p.copy()
+    bad = resid.copy()
+    bad[1] = np.nan
+    assert np.isnan(ekf.ekf_update_inplace(x4, p4, bad, h, r))
+    assert np.all(np.isnan(x4))
+    np.testing.assert_array_equal(p4, p)

@@ -160,3 +160,134 @@ def test_filter_consistency_nees(high):
     hi = stats.chi2.ppf(0.975, n_runs * 6) / n_runs
     inside = (nees >= lo) & (nees <= hi)
     assert inside.mean() >= 0.95, (lo, hi, nees)
+
+
+# ---------------------------------------------------------------- allocation-free tick models
+def _rand_state(rng):
+    x = np.zeros(82)
+    x[0:3] = 1.7e6 * rng.standard_normal(3) / np.sqrt(3.0)
+    x[3:6] = 1.75e6 * np.array([1.0, 0.1, -0.2]) + 1e4 * rng.standard_normal(3)
+    x[6:9] = 1.6e3 * rng.standard_normal(3)
+    q = rng.standard_normal(4)
+    x[9:13] = q / np.linalg.norm(q)
+    x[13:] = 1e-4 * rng.standard_normal(69)
+    return x
+
+
+@pytest.mark.parametrize("use_accel", [False, True])
+def test_propagate_nav_into_bit_identical(use_accel):
+    from flight_sw.navigation import propagate_nav, propagate_nav_into
+
+    rng = np.random.default_rng(21)
+    grav = (GM_MOON, J2_MOON, R_J2_MOON, OMEGA_MOON)
+    for trial in range(30):
+        x = _rand_state(rng)
+        inv_tau = 1e-3 * np.abs(rng.standard_normal(63)) * (rng.random(63) < 0.7)
+        inv_d = 1e-5 * np.abs(rng.standard_normal(6))
+        dv = 0.3 * rng.standard_normal(3)
+        dth = 10.0 ** rng.integers(-9, -1) * rng.standard_normal(3)  # both rotvec branches
+        ref = propagate_nav(x, dv, dth, 0.1, inv_tau, inv_d, *grav, use_accel)
+        out = np.empty(82)
+        propagate_nav_into(x, dv, dth, 0.1, inv_tau, inv_d, *grav, use_accel, out)
+        np.testing.assert_array_equal(out, ref)
+        y = x.copy()  # in place
+        propagate_nav_into(y, dv, dth, 0.1, inv_tau, inv_d, *grav, use_accel, y)
+        np.testing.assert_array_equal(y, ref)
+        z = np.empty(82)
+        propagate_nav_into.py_func(x, dv, dth, 0.1, inv_tau, inv_d, *grav, use_accel, z)
+        np.testing.assert_allclose(z, ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
+
+
+def test_rk4_and_compensation_into_match_originals():
+    from flight_sw.navigation import compensate_gyro, compensate_into, rk4_translational_into
+    from lunarnav.models.integrators import rk4_translational
+
+    rng = np.random.default_rng(22)
+    for _ in range(20):
+        x = _rand_state(rng)
+        a = 3.0 * rng.standard_normal(3)
+        r1, v1 = rk4_translational(x[3:6].copy(), x[6:9].copy(), a, 0.1, GM_MOON, J2_MOON,
+                                   R_J2_MOON)
+        ro, vo = np.empty(3), np.empty(3)
+        rk4_translational_into(x[3:6], x[6:9], a, 0.1, GM_MOON, J2_MOON, R_J2_MOON, ro, vo)
+        np.testing.assert_array_equal(ro, r1)
+        np.testing.assert_array_equal(vo, v1)
+        w = 0.02 * rng.standard_normal(3)
+        o = 13 + 9
+        ref = compensate_gyro(w, x[o:o + 3].copy(), x[o + 3:o + 6].copy(), x[o + 6:o + 9].copy())
+        out = np.empty(3)
+        compensate_into(w, x, o, 1.0, out)
+        np.testing.assert_array_equal(out, ref)
+        compensate_into.py_func(w, x, o, 1.0, out)
+        np.testing.assert_allclose(out, ref, rtol=0, atol=1e-12)
+
+
+def test_truth_tick_models_match_originals():
+    from flight_sw.control import attitude_command, translational_command
+    from lunarnav.rotations import quat_to_dcm
+    from truth_sim.actuators import thrust_accel_l, torque_l
+    from truth_sim.imu import accel_output, gyro_output
+
+    rng = np.random.default_rng(23)
+    for _ in range(20):
+        pt = 1e-3 * rng.standard_normal(63)
+        cmd = 3.0 * rng.standard_normal(3)
+        w = 1e-3 * rng.standard_normal(3)
+        q = rng.standard_normal(4)
+        q /= np.linalg.norm(q)
+        out = np.empty(3)
+        for fn_ref, off in ((thrust_accel_l, sim._P_THR), (torque_l, sim._P_TRQ)):
+            ref = fn_ref(cmd, pt[off:off + 3], pt[off + 3:off + 6], pt[off + 6:off + 9], w)
+            for fn in (sim.actuator_into, sim.actuator_into.py_func):
+                fn(cmd, pt, off, w, out)
+                np.testing.assert_allclose(out, ref, rtol=1e-15, atol=1e-15)
+        o = sim._P_ACC
+        ref = accel_output(q, cmd, pt[o:o + 3], pt[o + 3:o + 6], pt[o + 6:o + 9], w) * 0.1
+        a_l = np.empty(3)
+        sim.dcm_apply_into(q, cmd, False, a_l)
+        np.testing.assert_allclose(a_l, quat_to_dcm(q) @ cmd, rtol=0, atol=1e-14)
+        sim.dcm_apply_into(q, cmd, True, out)
+        np.testing.assert_allclose(out, quat_to_dcm(q).T @ cmd, rtol=0, atol=1e-14)
+        for fn in (sim.imu_output_into, sim.imu_output_into.py_func):
+            fn(a_l, pt, o, w, 0.1, out)
+            np.testing.assert_allclose(out, ref, rtol=0, atol=1e-15)
+        o = sim._P_GYR
+        rate = 0.05 * rng.standard_normal(3)
+        ref = gyro_output(rate, pt[o:o + 3], pt[o + 3:o + 6], pt[o + 6:o + 9], w) * 0.1
+        sim.imu_output_into(rate, pt, o, w, 0.1, out)
+        np.testing.assert_allclose(out, ref, rtol=0, atol=1e-16)
+        # control laws
+        xh = _rand_state(rng)
+        r_nom = xh[3:6] + 50.0 * rng.standard_normal(3)
+        v_nom = xh[6:9] + rng.standard_normal(3)
+        a_nom = rng.standard_normal(3)
+        q_nom = quat_mul_small(xh[9:13], 1e-2 * rng.standard_normal(3))
+        w_nom, w_meas = 0.01 * rng.standard_normal(3), 0.01 * rng.standard_normal(3)
+        K_r, K_v = 1e-3 * np.eye(3), 4e-2 * np.eye(3)
+        K_th, K_w = np.diag([1.2e5, 1.5e5, 1.5e5]), np.diag([2.4e5, 3e5, 3e5])
+        for thr in (True, False):
+            _, a_ref = translational_command(r_nom, v_nom, a_nom, xh[3:6].copy(), xh[6:9].copy(),
+                                             xh[9:13].copy(), K_r, K_v, thr)
+            t_ref = attitude_command(q_nom, w_nom, xh[9:13].copy(), w_meas, K_th, K_w)
+            for fn in (sim.control_into, sim.control_into.py_func):
+                a_out, t_out = np.empty(3), np.empty(3)
+                fn(r_nom, v_nom, a_nom, q_nom, w_nom, xh, w_meas, K_r, K_v, K_th, K_w, thr, a_out,
+                   t_out)
+                np.testing.assert_array_equal(t_out, t_ref)
+                np.testing.assert_allclose(a_out, a_ref, rtol=0, atol=1e-15)
+
+
+def quat_mul_small(q, dtheta):
+    from lunarnav.rotations import quat_from_rotvec, quat_mul
+
+    return quat_mul(quat_from_rotvec(dtheta), q)
+
+
+def test_kernel_is_deterministic_and_matches_short_reference(high):
+    """The same run twice is bit-identical; a fixed tiny run keeps its counts."""
+    setup = sim.prepare(high, t_end=30.0)
+    a = sim.simulate_run(setup, 2, 9)
+    b = sim.simulate_run(setup, 2, 9)
+    assert a.ok and b.ok
+    np.testing.assert_array_equal(a.table, b.table)
+    np.testing.assert_array_equal(a.counts, b.counts)

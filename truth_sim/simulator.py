@@ -46,27 +46,25 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from flight_sw.control import attitude_command, translational_command
-from flight_sw.ekf import (altimeter_update, band_sigma, covariance_ticks, initial_covariance,
-                           initial_estimate, lvlh_to_inertial_covariance, propagate_covariance,
-                           starcam_update, trn_angles_update, trn_position_update,
-                           velocimeter_update)
-from flight_sw.navigation import compensate_gyro, propagate_nav, reciprocal_rates
+from flight_sw.ekf import (altimeter_update_inplace, band_sigma, covariance_ticks,
+                           initial_covariance, initial_estimate, lvlh_to_inertial_covariance,
+                           propagate_covariance, starcam_update_inplace,
+                           trn_angles_update_inplace, trn_position_update_inplace,
+                           velocimeter_update_inplace)
+from flight_sw.navigation import (compensate_into, propagate_nav_into, reciprocal_rates,
+                                  rk4_translational_into)
 from flight_sw.schedule import (ALTIMETER, STARCAM, TRN_ANGLES, TRN_POSITION, VELOCIMETER,
                                 build_schedule)
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import lvlh_dcm, moon_rotation_dcm, site_dcm
-from lunarnav.models.integrators import rk4_translational
 from lunarnav.models.markov import markov_phi_q
 from lunarnav.models.measurements import (LANDMARK_BELOW, LANDMARK_BORESIGHT, altimeter,
                                           starcam_quat, trn_angles, trn_landmark, trn_position,
                                           velocimeter)
 from lunarnav.rotations import (attitude_error, dcm_to_quat, quat_conj, quat_from_rotvec,
-                                quat_mul, quat_to_dcm, rotvec_from_quat)
+                                quat_mul, rotvec_from_quat)
 from lunarnav.scenario import ScenarioError
 from lunarnav.states import NAV, NAV_FULL, TRUTH_FULL, param_offset
-from truth_sim.actuators import thrust_accel_l, torque_l
-from truth_sim.imu import accel_output, gyro_output
 
 # ---------------------------------------------------------------- layout constants
 _T_RO, _T_R, _T_V, _T_Q, _T_W = 0, 3, 6, 9, 13
@@ -223,6 +221,96 @@ def rotational_rk4_step(q, w, tq, inertia, inertia_inv, w_alpha, dt, work):
         w[i] = w0[i] + dt / 6.0 * (work[5, i] + work[7, i])
 
 
+# ---------------------------------------------------------------- allocation-free tick models
+# In-place forms of the shared models the tick loop calls; each is tested against the
+# allocating original (tests/test_simulator.py). ``dT(eps) @ m`` is evaluated row by row
+# as ``m0 dT[i, 0] + m1 dT[i, 1] + m2 dT[i, 2]`` (the original goes through BLAS).
+@njit(cache=True)
+def _dT_apply(e0, e1, e2, m0, m1, m2):
+    """``dT(eps) m = (I - [eps x]) m`` on scalars."""
+    return (1.0 * m0 + e2 * m1 + (-e1) * m2, (-e2) * m0 + 1.0 * m1 + e0 * m2,
+            e1 * m0 + (-e0) * m1 + 1.0 * m2)
+
+
+@njit(cache=True)
+def actuator_into(cmd, pt, off, w, out):
+    """:func:`truth_sim.actuators.thrust_accel_l` / ``torque_l`` into ``out`` (3,).
+
+    ``dT(eps) {(I + Diag f) cmd + b + w}`` with ``f, eps, b = pt[off:off + 9]`` (eqs.
+    20-21, body axes); ``cmd`` and ``w`` (3,) in the actuator's units.
+    """
+    m0 = (1.0 + pt[off]) * cmd[0] + pt[off + 6] + w[0]
+    m1 = (1.0 + pt[off + 1]) * cmd[1] + pt[off + 7] + w[1]
+    m2 = (1.0 + pt[off + 2]) * cmd[2] + pt[off + 8] + w[2]
+    u = _dT_apply(pt[off + 3], pt[off + 4], pt[off + 5], m0, m1, m2)
+    out[0], out[1], out[2] = u[0], u[1], u[2]
+
+
+@njit(cache=True)
+def imu_output_into(x_l, pt, off, noise, scale, out):
+    """:func:`truth_sim.imu.gyro_output` (and ``accel_output`` after the rotation to body
+    axes) times ``scale`` into ``out``: ``((I + Diag f) dT(eps) x_l + b + noise) scale``
+    with ``f, eps, b = pt[off:off + 9]`` (eqs. 26-27)."""
+    u = _dT_apply(pt[off + 3], pt[off + 4], pt[off + 5], x_l[0], x_l[1], x_l[2])
+    out[0] = ((1.0 + pt[off]) * u[0] + pt[off + 6] + noise[0]) * scale
+    out[1] = ((1.0 + pt[off + 1]) * u[1] + pt[off + 7] + noise[1]) * scale
+    out[2] = ((1.0 + pt[off + 2]) * u[2] + pt[off + 8] + noise[2]) * scale
+
+
+@njit(cache=True)
+def dcm_apply_into(q, x, transpose, out):
+    """``T x`` (or ``T^T x``) with ``T = quat_to_dcm(q)``, into ``out`` (3,), summed as
+    :func:`lunarnav.linalg.mv`."""
+    a, b, c, w = q[0], q[1], q[2], q[3]
+    t = ((w * w + a * a - b * b - c * c, 2.0 * (a * b + w * c), 2.0 * (a * c - w * b)),
+         (2.0 * (a * b - w * c), w * w - a * a + b * b - c * c, 2.0 * (b * c + w * a)),
+         (2.0 * (a * c + w * b), 2.0 * (b * c - w * a), w * w - a * a - b * b + c * c))
+    x0, x1, x2 = x[0], x[1], x[2]
+    if transpose:
+        for i in range(3):
+            out[i] = 0.0 + t[0][i] * x0 + t[1][i] * x1 + t[2][i] * x2
+    else:
+        for i in range(3):
+            out[i] = 0.0 + t[i][0] * x0 + t[i][1] * x1 + t[i][2] * x2
+
+
+@njit(cache=True)
+def control_into(r_nom, v_nom, a_nom, q_nom, w_nom, xh, w_meas, K_r, K_v, K_th, K_w, thrusting,
+                 a_com_l, t_com):
+    """:func:`flight_sw.control.translational_command` (body axes) and
+    :func:`flight_sw.control.attitude_command` into ``a_com_l`` and ``t_com`` (3,), with
+    the same sums (eqs. 63-65); ``xh`` (82,) the navigation state."""
+    a_i = np.zeros(3)
+    if thrusting:
+        for i in range(3):
+            s1 = 0.0
+            s2 = 0.0
+            for k in range(3):
+                s1 += K_r[i, k] * (r_nom[k] - xh[3 + k])
+            for k in range(3):
+                s2 += K_v[i, k] * (v_nom[k] - xh[6 + k])
+            a_i[i] = a_nom[i] + s1 + s2
+    dcm_apply_into(xh[9:13], a_i, False, a_com_l)
+    qh = xh[9:13]
+    # e = q_nom (x) conj(q_hat)
+    p0, p1, p2, p3 = -qh[0], -qh[1], -qh[2], qh[3]
+    q0, q1, q2, q3 = q_nom[0], q_nom[1], q_nom[2], q_nom[3]
+    e0 = q3 * p0 + p3 * q0 - (q1 * p2 - q2 * p1)
+    e1 = q3 * p1 + p3 * q1 - (q2 * p0 - q0 * p2)
+    e2 = q3 * p2 + p3 * q2 - (q0 * p1 - q1 * p0)
+    e3 = q3 * p3 - (q0 * p0 + q1 * p1 + q2 * p2)
+    if e3 == 0.0:
+        d0 = d1 = d2 = np.nan
+    else:
+        d0, d1, d2 = 2.0 * e0 / e3, 2.0 * e1 / e3, 2.0 * e2 / e3
+    for i in range(3):
+        s1 = 0.0 + K_th[i, 0] * d0 + K_th[i, 1] * d1 + K_th[i, 2] * d2
+        s2 = 0.0
+        for k in range(3):
+            s2 += K_w[i, k] * (w_nom[k] - w_meas[k])
+        t_com[i] = s1 + s2
+
+
 # ---------------------------------------------------------------- kernel helpers
 @njit(cache=True)
 def _normals(rng, n):
@@ -247,6 +335,14 @@ def _mtv3(a, x):
     for i in range(3):
         out[i] = a[0, i] * x[0] + a[1, i] * x[1] + a[2, i] * x[2]
     return out
+
+
+@njit(cache=True)
+def _mtv3_into(a, x, out):
+    """``out = a^T x`` for a 3x3 ``a`` (the sums of :func:`_mtv3`)."""
+    x0, x1, x2 = x[0], x[1], x[2]
+    for i in range(3):
+        out[i] = a[0, i] * x0 + a[1, i] * x1 + a[2, i] * x2
 
 
 @njit(cache=True)
@@ -368,6 +464,18 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
     v0 = np.empty(3)
     n_draw = _Z_ALPHA + 3 * n_sub
     zb = np.empty(n_draw)
+    # work buffers of the tick loop (no allocation per tick)
+    a_com_l = np.zeros(3)
+    t_com = np.empty(3)
+    a_thr_l = np.zeros(3)
+    tq = np.empty(3)
+    a_ng_i = np.empty(3)
+    a_l = np.empty(3)
+    dv_m = np.zeros(3)
+    dth_m = np.empty(3)
+    rate = np.empty(3)
+    ro1 = np.empty(3)
+    nz3 = np.empty(3)
     psd = tru.psd  # nongrav, angular, accel, gyro, thrust, torque
     sq_a = np.sqrt(psd[0] / dt)
     sq_alpha = np.sqrt(psd[1] / h)
@@ -395,12 +503,8 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
         thr = sch.thrusting[k]
         ua = sch.accel_on[k]
         # ------------------------------------------------ flight software: control
-        if thr:
-            _, a_com_l = translational_command(nom.r[k], nom.v[k], nom.a[k], xh[3:6], xh[6:9],
-                                               xh[9:13], geo.K_r, geo.K_v, thr)
-        else:
-            a_com_l = np.zeros(3)
-        t_com = attitude_command(nom.q[k], nom.w_prev[k], xh[9:13], w_meas, geo.K_th, geo.K_w)
+        control_into(nom.r[k], nom.v[k], nom.a[k], nom.q[k], nom.w_prev[k], xh, w_meas, geo.K_r,
+                     geo.K_v, geo.K_th, geo.K_w, thr, a_com_l, t_com)
         for i in range(3):
             t_com[i] += nom.tff[k, i]
         # ------------------------------------------------ truth: noise of this tick
@@ -409,16 +513,18 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
         # ------------------------------------------------ truth: actuators (eqs. 18-23)
         pt = x[_T_P:_T_P + 63]
         if thr:
-            a_thr_l = thrust_accel_l(a_com_l, pt[_P_THR:_P_THR + 3], pt[_P_THR + 3:_P_THR + 6],
-                                     pt[_P_THR + 6:_P_THR + 9], sq_thr * zb[0:3])
+            for i in range(3):
+                nz3[i] = sq_thr * zb[i]
+            actuator_into(a_com_l, pt, _P_THR, nz3, a_thr_l)
         else:
-            a_thr_l = np.zeros(3)
-        tq = torque_l(t_com, pt[_P_TRQ:_P_TRQ + 3], pt[_P_TRQ + 3:_P_TRQ + 6],
-                      pt[_P_TRQ + 6:_P_TRQ + 9], sq_trq * zb[3:6])
+            a_thr_l[:] = 0.0
+        for i in range(3):
+            nz3[i] = sq_trq * zb[3 + i]
+        actuator_into(t_com, pt, _P_TRQ, nz3, tq)
         for i in range(4):
             q0[i] = x[_T_Q + i]
             q_t[i] = q0[i]
-        a_ng_i = _mtv3(quat_to_dcm(q0), a_thr_l)
+        dcm_apply_into(q0, a_thr_l, True, a_ng_i)
         for i in range(3):
             a_ng_i[i] += sq_a * zb[6 + i]
             w_t[i] = x[_T_W + i]
@@ -431,12 +537,16 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
         phi_v = rotvec_from_quat(quat_mul(q_t, quat_conj(q0)))
         q_mid = quat_mul(quat_from_rotvec(0.5 * phi_v), q0)
         if ua:
-            dv_m = accel_output(q_mid, a_ng_i, pt[_P_ACC:_P_ACC + 3], pt[_P_ACC + 3:_P_ACC + 6],
-                                pt[_P_ACC + 6:_P_ACC + 9], sq_acc * zb[9:12]) * dt
+            dcm_apply_into(q_mid, a_ng_i, False, a_l)
+            for i in range(3):
+                nz3[i] = sq_acc * zb[9 + i]
+            imu_output_into(a_l, pt, _P_ACC, nz3, dt, dv_m)
         else:  # not sampled: the navigation does not use the accelerometer now
-            dv_m = np.zeros(3)
-        dth_m = gyro_output(phi_v / dt, pt[_P_GYR:_P_GYR + 3], pt[_P_GYR + 3:_P_GYR + 6],
-                            pt[_P_GYR + 6:_P_GYR + 9], sq_gyr * zb[12:15]) * dt
+            dv_m[:] = 0.0
+        for i in range(3):
+            rate[i] = phi_v[i] / dt
+            nz3[i] = sq_gyr * zb[12 + i]
+        imu_output_into(rate, pt, _P_GYR, nz3, dt, dth_m)
         # ------------------------------------------------ truth: translation, site, Markov
         for i in range(3):
             r0[i] = x[_T_R + i]
@@ -444,12 +554,11 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
             a_ng_i[i] += x[_T_GRAV + i]
         speed = _norm3(v0)
         v_rel = math.sqrt((v0[0] + om * r0[1]) ** 2 + (v0[1] - om * r0[0]) ** 2 + v0[2] ** 2)
-        r1, v1 = rk4_translational(r0, v0, a_ng_i, dt, mu, j2, r_ref)
-        ro1 = _mtv3(geo.moon_step, x[_T_RO:_T_RO + 3])
+        rk4_translational_into(r0, v0, a_ng_i, dt, mu, j2, r_ref, x[_T_R:_T_R + 3],
+                               x[_T_V:_T_V + 3])
+        _mtv3_into(geo.moon_step, x[_T_RO:_T_RO + 3], ro1)
         for i in range(3):
             x[_T_RO + i] = ro1[i]
-            x[_T_R + i] = r1[i]
-            x[_T_V + i] = v1[i]
             x[_T_W + i] = w_t[i]
         for i in range(4):
             x[_T_Q + i] = q_t[i]
@@ -467,10 +576,10 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
         # ------------------------------------------------ flight software: navigation
         vh_rel = math.sqrt((xh[6] + om * xh[4]) ** 2 + (xh[7] - om * xh[3]) ** 2 + xh[8] ** 2)
         inv_tau[_P_TERR] = vh_rel / flt.terrain_d
-        xh = propagate_nav(xh, dv_m, dth_m, dt, inv_tau, flt.inv_d, mu, j2, r_ref, om, ua)
-        w_meas = compensate_gyro(dth_m / dt, xh[_N_P + _P_GYR:_N_P + _P_GYR + 3],
-                                 xh[_N_P + _P_GYR + 3:_N_P + _P_GYR + 6],
-                                 xh[_N_P + _P_GYR + 6:_N_P + _P_GYR + 9])
+        propagate_nav_into(xh, dv_m, dth_m, dt, inv_tau, flt.inv_d, mu, j2, r_ref, om, ua, xh)
+        for i in range(3):
+            rate[i] = dth_m[i] / dt
+        compensate_into(rate, xh, _N_P + _P_GYR, 1.0, w_meas)
         for i in range(3):
             acc_dv[i] += dv_m[i]
             acc_dth[i] += dth_m[i]
@@ -481,7 +590,7 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
             propagate_covariance(p, seg_x, xh, acc_dv / tseg, acc_dth / tseg, tseg, inv_tau,
                                  flt.inv_d, var_m, flt.s_a, flt.s_accel, flt.s_gyro, mu, j2,
                                  r_ref, om, ua)
-            seg_x = xh.copy()
+            seg_x[:] = xh
             seg_start = kk
             acc_dv[:] = 0.0
             acc_dth[:] = 0.0
@@ -497,7 +606,7 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
                     p[_E_MAP + i, j] = 0.0
                     p[j, _E_MAP + i] = 0.0
                 p[_E_MAP + i, _E_MAP + i] = flt.map_near_var
-            seg_x = xh.copy()
+            seg_x[:] = xh
         if kk == sch.terrain_near_tick:
             terrain_sig = tru.terrain_near
             var_m[_P_TERR] = flt.terrain_near_var
@@ -511,7 +620,7 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
                 nu = tru.sc_sig * _normals(rng, 3)
                 q_m = starcam_quat(x[_T_Q:_T_Q + 4].copy(), tru.q_l_sc,
                                    pt[_P_SC:_P_SC + 3].copy(), nu)
-                xh, p, nis = starcam_update(xh, p, q_m, geo.q_l_sc, flt.sc_var)
+                nis = starcam_update_inplace(xh, p, q_m, geo.q_l_sc, flt.sc_var)
             elif code == ALTIMETER:
                 zn = _normals(rng, 1)
                 alt_t = _norm3(x[_T_R:_T_R + 3]) - rho
@@ -522,14 +631,14 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
                 alt_h = _norm3(xh[3:6]) - rho
                 var = np.empty(1)
                 var[0] = band_sigma(alt_h, flt.alt_edges, flt.alt_sig) ** 2
-                xh, p, nis = altimeter_update(xh, p, z, var, rho)
+                nis = altimeter_update_inplace(xh, p, z, var, rho)
             elif code == VELOCIMETER:
                 zn = _normals(rng, 3)
                 z = velocimeter(x[_T_R:_T_R + 3].copy(), x[_T_V:_T_V + 3].copy(),
                                 x[_T_Q:_T_Q + 4].copy(), tru.T_l_vel,
                                 pt[_P_VEL:_P_VEL + 3].copy(), pt[_P_VEL + 3:_P_VEL + 6].copy(),
                                 pt[_P_VEL + 6:_P_VEL + 9].copy(), om) + tru.vel_sig * zn
-                xh, p, nis = velocimeter_update(xh, p, z, geo.T_l_vel, flt.vel_var, om)
+                nis = velocimeter_update_inplace(xh, p, z, geo.T_l_vel, flt.vel_var, om)
             elif code == TRN_POSITION:
                 zn = _normals(rng, 3)
                 T_s_i = site_dcm(t, geo.site_lat, geo.site_lon, om).T.copy()
@@ -540,8 +649,8 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
                                  tru.T_l_trnpos, pt[_P_TRNPOS:_P_TRNPOS + 3].copy(),
                                  pt[_P_TRNPOS + 3:_P_TRNPOS + 6].copy(),
                                  pt[_P_TRNPOS + 6:_P_TRNPOS + 9].copy()) + tru.trnpos_sig * zn
-                xh, p, nis = trn_position_update(xh, p, z, dr_l, T_s_i, geo.T_l_trnpos,
-                                                 flt.trnpos_var)
+                nis = trn_position_update_inplace(xh, p, z, dr_l, T_s_i, geo.T_l_trnpos,
+                                                  flt.trnpos_var)
             elif code == TRN_ANGLES:
                 zn = _normals(rng, 2)
                 T_s_i = site_dcm(t, geo.site_lat, geo.site_lon, om).T.copy()
@@ -552,15 +661,15 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
                                    T_s_i, x[_T_MAP:_T_MAP + 3].copy(), x[_T_Q:_T_Q + 4].copy(),
                                    tru.T_l_trnang, pt[_P_TRNANG:_P_TRNANG + 3].copy()) \
                         + tru.trnang_sig * zn
-                    xh, p, nis = trn_angles_update(xh, p, z, dr_l, T_s_i, geo.T_l_trnang,
-                                                   flt.trnang_var)
+                    nis = trn_angles_update_inplace(xh, p, z, dr_l, T_s_i, geo.T_l_trnang,
+                                                    flt.trnang_var)
                 else:
                     nis = np.nan
             if np.isfinite(nis):
                 counts[code, 0] += 1
             else:
                 counts[code, 1] += 1
-            seg_x = xh.copy()
+            seg_x[:] = xh
         # ------------------------------------------------ outputs
         if iout < n_out and sch.out_tick[iout] == kk:
             _record(out[iout], t, x, xh, p, nom.r[kk], nom.v[kk], nom.q[kk])

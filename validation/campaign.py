@@ -359,6 +359,10 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
     identity = _identity(scenario, root_seed, t_end)
     os.makedirs(out_dir, exist_ok=True)
     _prepare_dir(out_dir, identity, force)
+    executor = executor if executor is not None else SerialExecutor()
+    start = getattr(executor, "start", None)
+    if start is not None:  # workers come up while the nominal is built
+        start()
 
     nom_path = os.path.join(out_dir, NOMINAL_FILE)
     man = read_manifest(out_dir)
@@ -396,7 +400,6 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
         else:
             records[k] = rec
     reused = len(records)
-    executor = executor if executor is not None else SerialExecutor()
     task = RunTask(out_dir, identity["scenario_hash"], root_seed, t_end)
     bar = None
     if progress:

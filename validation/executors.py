@@ -27,15 +27,29 @@ def _worker_init():
     limit_threads()
 
 
+def _warm_worker(modules):
+    """Import ``modules`` in a fresh worker (a no-op after a fork-server preload)."""
+    import importlib
+
+    for name in modules:
+        importlib.import_module(name)
+    return os.getpid()
+
+
 class Executor:
     """Interface of a run executor.
 
     ``map_runs(fn, run_indices)`` returns an iterator of ``(index, result)`` with
     ``result = fn(index)``, in completion order; ``workers`` is the number of runs
     executed at once; ``close()`` releases the resources (also on ``with`` exit).
+    ``start()`` (optional, idempotent) may bring the workers up ahead of the first
+    ``map_runs``, so that they start while the caller prepares the campaign.
     """
 
     workers = 1
+
+    def start(self):
+        pass
 
     def map_runs(self, fn, run_indices):
         raise NotImplementedError
@@ -69,7 +83,8 @@ class LocalProcessExecutor(Executor):
     to one thread (:func:`limit_threads`, also applied by the worker initializer);
     ``preload`` names modules the fork server imports once (workers then start without
     import time). At most ``2 * workers`` runs are in flight, so memory does not grow
-    with the campaign.
+    with the campaign. :meth:`start` launches the workers at once (the fork server
+    imports ``preload`` while the caller builds the nominal), instead of on the first run.
     """
 
     def __init__(self, workers=None, start_method=None, preload=()):
@@ -88,7 +103,9 @@ class LocalProcessExecutor(Executor):
         if start_method == "forkserver":
             # workers fork from a server that has the simulator imported already
             self._ctx.set_forkserver_preload(list(preload))
+        self._preload = tuple(preload)
         self._pool = None
+        self._warm = None
 
     def _ensure_pool(self):
         if self._pool is None:
@@ -98,6 +115,12 @@ class LocalProcessExecutor(Executor):
             self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx,
                                              initializer=_worker_init)
         return self._pool
+
+    def start(self):
+        """Start the worker processes now (each imports ``preload``); returns at once."""
+        pool = self._ensure_pool()
+        if self._warm is None:
+            self._warm = [pool.submit(_warm_worker, self._preload) for _ in range(self.workers)]
 
     def map_runs(self, fn, run_indices):
         from concurrent.futures import FIRST_COMPLETED, wait
@@ -121,5 +144,6 @@ class LocalProcessExecutor(Executor):
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+            self._warm = None
 
 

@@ -7,7 +7,8 @@ cores (one BLAS/numba thread per worker), shows a progress bar on stderr and wri
 interruption completes the campaign without redoing finished runs. ``--only K[,K...]``
 rebuilds single runs (bit-identical to the same runs of the full campaign);
 ``--sources gravity,initial_state`` keeps only those error sources on;
-``--json`` prints ``{"runs_completed", "runs_failed", "wall_s"}``.
+``--json`` prints ``{"runs_completed", "runs_failed", "wall_s"}``. ``--dask-local N`` or
+``--scheduler tcp://HOST:8786`` run the campaign on Dask (docs/distributed.md).
 """
 
 import json
@@ -23,6 +24,13 @@ def _nonneg_int(text, option):
     if v < 0:
         raise ValueError(f"{option} must be >= 0, got {v}")
     return v
+
+
+def _refused(out_dir, force):
+    """Whether ``out_dir`` is a non-empty directory without a manifest (the campaign will
+    refuse it unless ``--force``): then no worker is started for nothing."""
+    return (not force and os.path.isdir(out_dir) and bool(os.listdir(out_dir))
+            and not os.path.exists(os.path.join(out_dir, "manifest.json")))
 
 
 def add_parser(subparsers):
@@ -51,6 +59,9 @@ def add_parser(subparsers):
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true",
                    help='print {"runs_completed", "runs_failed", "wall_s"} as JSON')
+    from validation.dask_executor import add_cli_options
+
+    add_cli_options(p)
     p.set_defaults(func=run)
     return p
 
@@ -98,28 +109,33 @@ def parse_options(args):
 
 def run(args):
     opts = parse_options(args)
-    from validation.executors import LocalProcessExecutor, limit_threads
+    from validation.executors import limit_threads
 
     limit_threads()
     from lunarnav.scenario import available_scenarios, load_scenario
     from validation.campaign import CampaignError, run_campaign
+    from validation.dask_executor import WorkersLostError, executor_from_options
 
     name = args.scenario
     if not os.path.exists(name) and name not in available_scenarios():
         raise ValueError(f"--scenario: {name!r} is neither a shipped scenario "
                          f"({', '.join(available_scenarios())}) nor an existing file")
-    scenario = load_scenario(name)
-    if opts["sources"] is not None:
-        scenario = scenario.with_sources(only=opts["sources"])
     try:
-        with LocalProcessExecutor(opts["workers"],
-                                  preload=("truth_sim.simulator", "validation.campaign")) as ex:
+        with executor_from_options(args, opts["workers"]) as ex:
+            if not _refused(args.out, args.force):
+                ex.start()  # the fork server imports the simulator while we load and build
+            scenario = load_scenario(name)
+            if opts["sources"] is not None:
+                scenario = scenario.with_sources(only=opts["sources"])
             summary = run_campaign(scenario, args.out, opts["seed"], runs=opts["runs"],
                                    only=opts["only"], executor=ex, t_end=opts["t_end"],
                                    force=args.force, progress=not args.no_progress)
     except CampaignError as exc:
         print(f"lunarnav mc: error: {exc}", file=sys.stderr)
         return 2
+    except WorkersLostError as exc:
+        print(f"lunarnav mc: error: {exc}; run the same command again to resume", file=sys.stderr)
+        return 3
     if args.json:
         print(json.dumps({k: summary[k] for k in ("runs_completed", "runs_failed", "wall_s")}))
     else:
