@@ -75,20 +75,40 @@ def quat_normalize(q):
 
 
 @njit(cache=True)
+def _dcm_elements(q):
+    """The nine elements of ``T_a^b = dcm(q_a_b)``, row major (the one DCM formula)."""
+    x, y, z, w = q[0], q[1], q[2], q[3]
+    return (w * w + x * x - y * y - z * z, 2.0 * (x * y + w * z), 2.0 * (x * z - w * y),
+            2.0 * (x * y - w * z), w * w - x * x + y * y - z * z, 2.0 * (y * z + w * x),
+            2.0 * (x * z + w * y), 2.0 * (y * z - w * x), w * w - x * x - y * y + z * z)
+
+
+@njit(cache=True)
 def quat_to_dcm(q):
     """DCM ``T_a^b`` of ``q_a^b`` (maps components in ``a`` to ``b``)."""
-    x, y, z, w = q[0], q[1], q[2], q[3]
+    e = _dcm_elements(q)
     t = np.empty((3, 3))
-    t[0, 0] = w * w + x * x - y * y - z * z
-    t[0, 1] = 2.0 * (x * y + w * z)
-    t[0, 2] = 2.0 * (x * z - w * y)
-    t[1, 0] = 2.0 * (x * y - w * z)
-    t[1, 1] = w * w - x * x + y * y - z * z
-    t[1, 2] = 2.0 * (y * z + w * x)
-    t[2, 0] = 2.0 * (x * z + w * y)
-    t[2, 1] = 2.0 * (y * z - w * x)
-    t[2, 2] = w * w - x * x - y * y + z * z
+    t[0, 0], t[0, 1], t[0, 2] = e[0], e[1], e[2]
+    t[1, 0], t[1, 1], t[1, 2] = e[3], e[4], e[5]
+    t[2, 0], t[2, 1], t[2, 2] = e[6], e[7], e[8]
     return t
+
+
+@njit(cache=True)
+def dcm_apply_into(q, x, transpose, out):
+    """``T x`` (or ``T^T x`` if ``transpose``) with ``T = quat_to_dcm(q)``, into ``out`` (3,).
+
+    Allocation free; summed as :func:`lunarnav.linalg.mv` (``0 + t0 x0 + t1 x1 + t2 x2``).
+    ``x`` is read before ``out`` is written, so ``out`` may be ``x``.
+    """
+    e = _dcm_elements(q)
+    x0, x1, x2 = x[0], x[1], x[2]
+    if transpose:
+        for i in range(3):
+            out[i] = 0.0 + e[i] * x0 + e[3 + i] * x1 + e[6 + i] * x2
+    else:
+        for i in range(3):
+            out[i] = 0.0 + e[3 * i] * x0 + e[3 * i + 1] * x1 + e[3 * i + 2] * x2
 
 
 @njit(cache=True)
@@ -184,6 +204,20 @@ def dT_small(eps):
     Used for misalignments (|eps| ~ 1e-4 rad), where the second-order term is ~1e-8.
     """
     return np.eye(3) - skew(eps)
+
+
+@njit(cache=True)
+def dT_apply_into(eps, m, out):
+    """``dT(eps) m = (I - [eps x]) m`` into ``out`` (3,), allocation free.
+
+    Summed row by row as ``m0 dT[i, 0] + m1 dT[i, 1] + m2 dT[i, 2]``; ``m`` is read
+    before ``out`` is written, so ``out`` may be ``m``.
+    """
+    e0, e1, e2 = eps[0], eps[1], eps[2]
+    m0, m1, m2 = m[0], m[1], m[2]
+    out[0] = 1.0 * m0 + e2 * m1 + (-e1) * m2
+    out[1] = (-e2) * m0 + 1.0 * m1 + e0 * m2
+    out[2] = e1 * m0 + (-e0) * m1 + 1.0 * m2
 
 
 @njit(cache=True)

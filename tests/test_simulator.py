@@ -222,12 +222,29 @@ def test_rk4_and_compensation_into_match_originals():
         np.testing.assert_allclose(out, ref, rtol=0, atol=1e-12)
 
 
-def test_truth_tick_models_match_originals():
-    from flight_sw.control import attitude_command, translational_command
-    from lunarnav.rotations import quat_to_dcm
-    from truth_sim.actuators import thrust_accel_l, torque_l
-    from truth_sim.imu import accel_output, gyro_output
+def _np_dcm(q):
+    """Independent numpy DCM T_a^b of q_a_b (scalar last): (q4^2 - v.v) I + 2 v v^T - 2 q4 [v x]."""
+    v, w = q[:3], q[3]
+    sk = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return (w * w - v @ v) * np.eye(3) + 2.0 * np.outer(v, v) - 2.0 * w * sk
 
+
+def _np_dT(eps):
+    return np.eye(3) - np.array([[0.0, -eps[2], eps[1]], [eps[2], 0.0, -eps[0]],
+                                 [-eps[1], eps[0], 0.0]])
+
+
+def test_truth_tick_models_match_equations():
+    """The in-place kernels the tick loop calls (in their models' modules) against an
+    independent numpy form of each equation, their .py_func, and the allocating wrappers."""
+    from flight_sw.control import (attitude_command, attitude_command_into, control_into,
+                                   translational_command)
+    from lunarnav.rotations import dcm_apply_into, dT_apply_into
+    from truth_sim.actuators import actuator_into, thrust_accel_l, torque_l
+    from truth_sim.imu import accel_output, gyro_output, imu_output_into
+
+    assert sim.actuator_into is actuator_into and sim.imu_output_into is imu_output_into
+    assert sim.dcm_apply_into is dcm_apply_into and sim.control_into is control_into
     rng = np.random.default_rng(23)
     for _ in range(20):
         pt = 1e-3 * rng.standard_normal(63)
@@ -236,27 +253,35 @@ def test_truth_tick_models_match_originals():
         q = rng.standard_normal(4)
         q /= np.linalg.norm(q)
         out = np.empty(3)
-        for fn_ref, off in ((thrust_accel_l, sim._P_THR), (torque_l, sim._P_TRQ)):
-            ref = fn_ref(cmd, pt[off:off + 3], pt[off + 3:off + 6], pt[off + 6:off + 9], w)
-            for fn in (sim.actuator_into, sim.actuator_into.py_func):
+        for fn in (dT_apply_into, dT_apply_into.py_func):
+            fn(pt[:3], cmd, out)
+            np.testing.assert_allclose(out, _np_dT(pt[:3]) @ cmd, rtol=0, atol=1e-14)
+        for fn_w, off in ((thrust_accel_l, sim._P_THR), (torque_l, sim._P_TRQ)):
+            f, eps, b = pt[off:off + 3], pt[off + 3:off + 6], pt[off + 6:off + 9]
+            ref = _np_dT(eps) @ ((1.0 + f) * cmd + b + w)  # eqs. 20-21
+            for fn in (actuator_into, actuator_into.py_func):
                 fn(cmd, pt, off, w, out)
-                np.testing.assert_allclose(out, ref, rtol=1e-15, atol=1e-15)
-        o = sim._P_ACC
-        ref = accel_output(q, cmd, pt[o:o + 3], pt[o + 3:o + 6], pt[o + 6:o + 9], w) * 0.1
+                np.testing.assert_allclose(out, ref, rtol=0, atol=1e-14)
+            np.testing.assert_array_equal(fn_w(cmd, f, eps, b, w), out)
+        for tr in (False, True):
+            t = _np_dcm(q).T if tr else _np_dcm(q)
+            for fn in (dcm_apply_into, dcm_apply_into.py_func):
+                fn(q, cmd, tr, out)
+                np.testing.assert_allclose(out, t @ cmd, rtol=0, atol=1e-14)
         a_l = np.empty(3)
-        sim.dcm_apply_into(q, cmd, False, a_l)
-        np.testing.assert_allclose(a_l, quat_to_dcm(q) @ cmd, rtol=0, atol=1e-14)
-        sim.dcm_apply_into(q, cmd, True, out)
-        np.testing.assert_allclose(out, quat_to_dcm(q).T @ cmd, rtol=0, atol=1e-14)
-        for fn in (sim.imu_output_into, sim.imu_output_into.py_func):
-            fn(a_l, pt, o, w, 0.1, out)
-            np.testing.assert_allclose(out, ref, rtol=0, atol=1e-15)
-        o = sim._P_GYR
-        rate = 0.05 * rng.standard_normal(3)
-        ref = gyro_output(rate, pt[o:o + 3], pt[o + 3:o + 6], pt[o + 6:o + 9], w) * 0.1
-        sim.imu_output_into(rate, pt, o, w, 0.1, out)
-        np.testing.assert_allclose(out, ref, rtol=0, atol=1e-16)
-        # control laws
+        dcm_apply_into(q, cmd, False, a_l)
+        for o, x_l in ((sim._P_ACC, a_l), (sim._P_GYR, 0.05 * rng.standard_normal(3))):
+            f, eps, b = pt[o:o + 3], pt[o + 3:o + 6], pt[o + 6:o + 9]
+            ref = ((1.0 + f) * (_np_dT(eps) @ x_l) + b + w) * 0.1  # eqs. 26-27
+            for fn in (imu_output_into, imu_output_into.py_func):
+                fn(x_l, pt, o, w, 0.1, out)
+                np.testing.assert_allclose(out, ref, rtol=0, atol=1e-15)
+            imu_output_into(x_l, pt, o, w, 1.0, out)
+            if o == sim._P_ACC:
+                np.testing.assert_array_equal(accel_output(q, cmd, f, eps, b, w), out)
+            else:
+                np.testing.assert_array_equal(gyro_output(x_l, f, eps, b, w), out)
+        # control laws (eqs. 63-65)
         xh = _rand_state(rng)
         r_nom = xh[3:6] + 50.0 * rng.standard_normal(3)
         v_nom = xh[6:9] + rng.standard_normal(3)
@@ -265,16 +290,34 @@ def test_truth_tick_models_match_originals():
         w_nom, w_meas = 0.01 * rng.standard_normal(3), 0.01 * rng.standard_normal(3)
         K_r, K_v = 1e-3 * np.eye(3), 4e-2 * np.eye(3)
         K_th, K_w = np.diag([1.2e5, 1.5e5, 1.5e5]), np.diag([2.4e5, 3e5, 3e5])
+        qh = xh[9:13]
+        # independent: e = q_nom (x) q_hat^* has dcm(e) = dcm(q_nom) dcm(q_hat)^T, scalar part
+        # e_4 = q_nom . q_hat and vector part e_v = (T12 - T21, T20 - T02, T01 - T10)/(4 e_4);
+        # eq. 65: dtheta_com = 2 e_v / e_4
+        t_e = _np_dcm(q_nom) @ _np_dcm(qh).T
+        e4 = q_nom @ qh
+        dth_ref = np.array([t_e[1, 2] - t_e[2, 1], t_e[2, 0] - t_e[0, 2],
+                            t_e[0, 1] - t_e[1, 0]]) / (2.0 * e4 * e4)
+        t_ref_np = K_th @ dth_ref + K_w @ (w_nom - w_meas)
+        for fn in (attitude_command_into, attitude_command_into.py_func):
+            fn(q_nom, w_nom, qh.copy(), w_meas, K_th, K_w, out)
+            np.testing.assert_allclose(out, t_ref_np, rtol=1e-10, atol=1e-9)
         for thr in (True, False):
-            _, a_ref = translational_command(r_nom, v_nom, a_nom, xh[3:6].copy(), xh[6:9].copy(),
-                                             xh[9:13].copy(), K_r, K_v, thr)
-            t_ref = attitude_command(q_nom, w_nom, xh[9:13].copy(), w_meas, K_th, K_w)
-            for fn in (sim.control_into, sim.control_into.py_func):
+            a_i_np = (a_nom + K_r @ (r_nom - xh[3:6]) + K_v @ (v_nom - xh[6:9])) if thr \
+                else np.zeros(3)
+            a_ref_np = _np_dcm(qh) @ a_i_np
+            a_w, a_lw = translational_command(r_nom, v_nom, a_nom, xh[3:6].copy(),
+                                              xh[6:9].copy(), qh.copy(), K_r, K_v, thr)
+            np.testing.assert_allclose(a_w, a_i_np, rtol=0, atol=1e-14)
+            t_w = attitude_command(q_nom, w_nom, qh.copy(), w_meas, K_th, K_w)
+            for fn in (control_into, control_into.py_func):
                 a_out, t_out = np.empty(3), np.empty(3)
                 fn(r_nom, v_nom, a_nom, q_nom, w_nom, xh, w_meas, K_r, K_v, K_th, K_w, thr, a_out,
                    t_out)
-                np.testing.assert_array_equal(t_out, t_ref)
-                np.testing.assert_allclose(a_out, a_ref, rtol=0, atol=1e-15)
+                np.testing.assert_allclose(a_out, a_ref_np, rtol=0, atol=1e-13)
+                np.testing.assert_allclose(t_out, t_ref_np, rtol=1e-10, atol=1e-9)
+                np.testing.assert_array_equal(t_out, t_w)
+                np.testing.assert_array_equal(a_out, a_lw)
 
 
 def quat_mul_small(q, dtheta):

@@ -11,18 +11,61 @@ with ``dT(eps) = I - [eps x]`` (first order, as the paper defines it). ``f``, ``
 Attitude partials are with respect to the body-frame error ``dtheta`` of
 ``q_i_l = dq(dtheta) (x) q_ref`` (``T_l^i = T_ref_l^i (I + [dtheta x])``), evaluated at
 ``dtheta = 0`` with ``q_ref`` the given ``q_i_l``.
+
+:func:`actuator_into` is the single implementation of the braces of eqs. 20-21 (the
+allocation-free form the Monte Carlo tick loop calls); :func:`thrust_accel_l`,
+:func:`torque_l` and the partials call it.
 """
 
+import numpy as np
 from numba import njit
 
-from lunarnav.rotations import dT_small, quat_to_dcm, skew
+from lunarnav.rotations import dT_apply_into, dT_small, quat_to_dcm, skew
+
+
+@njit(cache=True)
+def _braces_into(cmd, p, off, w, out):
+    """``m = (I + Diag f) cmd + b + w`` into ``out`` (3,), ``f, b = p[off:off+3], p[off+6:off+9]``."""
+    for i in range(3):
+        out[i] = (1.0 + p[off + i]) * cmd[i] + p[off + 6 + i] + w[i]
+
+
+@njit(cache=True)
+def actuator_into(cmd, p, off, w, out):
+    """Actuator output ``dT(eps) {(I + Diag f) cmd + b + w}`` into ``out`` (eqs. 20-21).
+
+    Parameters
+    ----------
+    cmd : (3,) command, body axes (m/s^2 for thrust, N m for torque)
+    p : parameter array; ``f, eps, b = p[off:off+3], p[off+3:off+6], p[off+6:off+9]``
+        (the ``thrust_*`` or ``torque_*`` blocks, lunarnav.states order), SI
+    off : int, offset of the ``f`` block in ``p``
+    w : (3,) actuation noise sample, units of ``cmd``
+    out : (3,) output, body axes, units of ``cmd`` (written; must not alias ``p``)
+    """
+    _braces_into(cmd, p, off, w, out)
+    dT_apply_into(p[off + 3:off + 6], out, out)
+
+
+@njit(cache=True)
+def _block(f, eps, b):
+    """(9,) parameter block ``(f, eps, b)``."""
+    p = np.empty(9)
+    p[0:3] = f
+    p[3:6] = eps
+    p[6:9] = b
+    return p
 
 
 @njit(cache=True)
 def _errored(cmd, f, eps, b, w):
     """``dT(eps) m`` with ``m = (I + Diag f) cmd + b + w``; returns (result, m)."""
-    m = (1.0 + f) * cmd + b + w
-    return dT_small(eps) @ m, m
+    p = _block(f, eps, b)
+    m = np.empty(3)
+    _braces_into(cmd, p, 0, w, m)
+    u = np.empty(3)
+    dT_apply_into(eps, m, u)
+    return u, m
 
 
 @njit(cache=True)
@@ -39,8 +82,9 @@ def thrust_accel_l(a_com_l, f, eps, b, w):
     -------
     (3,) thrust acceleration, body axes (m/s^2) (the braces of eq. 20 after ``dT``).
     """
-    u, _ = _errored(a_com_l, f, eps, b, w)
-    return u
+    out = np.empty(3)
+    actuator_into(a_com_l, _block(f, eps, b), 0, w, out)
+    return out
 
 
 @njit(cache=True)
@@ -97,8 +141,9 @@ def torque_l(T_com_l, f, eps, b, w):
     -------
     (3,) torque, body axes (N m).
     """
-    u, _ = _errored(T_com_l, f, eps, b, w)
-    return u
+    out = np.empty(3)
+    actuator_into(T_com_l, _block(f, eps, b), 0, w, out)
+    return out
 
 
 @njit(cache=True)

@@ -23,6 +23,10 @@ interval ``[t, t + dt]``:
   ``S_accel`` (m^2/s^3, accelerometer velocity random walk) and ``S_gyro`` (rad^2/s,
   gyro angle random walk) per axis; their integral over ``dt`` is Gaussian with
   variance ``S dt`` per axis, independent between intervals: ``sqrt(S dt) z``.
+
+:func:`imu_output_into` is the single implementation of the sensor error model of
+eqs. 26-27 (the allocation-free form the Monte Carlo tick loop calls);
+:func:`accel_output` and :func:`gyro_output` call it.
 """
 
 import math
@@ -30,7 +34,37 @@ import math
 import numpy as np
 from numba import njit
 
-from lunarnav.rotations import dT_small, quat_to_dcm, skew
+from lunarnav.rotations import dT_apply_into, dT_small, dcm_apply_into, quat_to_dcm, skew
+
+
+# ------------------------------------------------------------------ eqs. 26-27
+@njit(cache=True)
+def imu_output_into(x_l, p, off, noise, scale, out):
+    """Sensor output ``((I + Diag f) dT(eps) x_l + b + noise) scale`` into ``out`` (eqs. 26-27).
+
+    Parameters
+    ----------
+    x_l : (3,) true quantity in body axes: ``T_i^l a_ng^i`` (m/s^2) or ``omega_l`` (rad/s)
+    p : parameter array; ``f, eps, b = p[off:off+3], p[off+3:off+6], p[off+6:off+9]``
+        (the ``accel_*`` or ``gyro_*`` blocks, lunarnav.states order), SI
+    off : int, offset of the ``f`` block in ``p``
+    noise : (3,) white-noise sample, units of ``x_l``
+    scale : float, multiplies the output (1 for the rate output, ``dt`` for an increment)
+    out : (3,) output, body axes (written; may be ``x_l``, must not alias ``p``)
+    """
+    dT_apply_into(p[off + 3:off + 6], x_l, out)
+    for i in range(3):
+        out[i] = ((1.0 + p[off + i]) * out[i] + p[off + 6 + i] + noise[i]) * scale
+
+
+@njit(cache=True)
+def _block(f, eps, b):
+    """(9,) parameter block ``(f, eps, b)``."""
+    p = np.empty(9)
+    p[0:3] = f
+    p[3:6] = eps
+    p[6:9] = b
+    return p
 
 
 # ------------------------------------------------------------------ eq. 26
@@ -49,8 +83,10 @@ def accel_output(q_i_l, a_ng_i, f, eps, b, w):
     -------
     (3,) measured non-gravitational acceleration, body axes (m/s^2).
     """
-    a_l = quat_to_dcm(q_i_l) @ a_ng_i
-    return (1.0 + f) * (dT_small(eps) @ a_l) + b + w
+    out = np.empty(3)
+    dcm_apply_into(q_i_l, a_ng_i, False, out)
+    imu_output_into(out, _block(f, eps, b), 0, w, 1.0, out)
+    return out
 
 
 @njit(cache=True)
@@ -94,7 +130,9 @@ def gyro_output(omega_l, f, eps, b, eta):
     -------
     (3,) measured angular velocity, body axes (rad/s).
     """
-    return (1.0 + f) * (dT_small(eps) @ omega_l) + b + eta
+    out = np.empty(3)
+    imu_output_into(omega_l, _block(f, eps, b), 0, eta, 1.0, out)
+    return out
 
 
 @njit(cache=True)

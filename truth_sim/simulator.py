@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from flight_sw.control import control_into
 from flight_sw.ekf import (altimeter_update_inplace, band_sigma, covariance_ticks,
                            initial_covariance, initial_estimate, lvlh_to_inertial_covariance,
                            propagate_covariance, starcam_update_inplace,
@@ -61,10 +62,12 @@ from lunarnav.models.markov import markov_phi_q
 from lunarnav.models.measurements import (LANDMARK_BELOW, LANDMARK_BORESIGHT, altimeter,
                                           starcam_quat, trn_angles, trn_landmark, trn_position,
                                           velocimeter)
-from lunarnav.rotations import (attitude_error, dcm_to_quat, quat_conj, quat_from_rotvec,
-                                quat_mul, rotvec_from_quat)
+from lunarnav.rotations import (attitude_error, dcm_apply_into, dcm_to_quat, quat_conj,
+                                quat_from_rotvec, quat_mul, rotvec_from_quat)
 from lunarnav.scenario import ScenarioError
 from lunarnav.states import NAV, NAV_FULL, TRUTH_FULL, param_offset
+from truth_sim.actuators import actuator_into
+from truth_sim.imu import imu_output_into
 
 # ---------------------------------------------------------------- layout constants
 _T_RO, _T_R, _T_V, _T_Q, _T_W = 0, 3, 6, 9, 13
@@ -219,96 +222,6 @@ def rotational_rk4_step(q, w, tq, inertia, inertia_inv, w_alpha, dt, work):
         q[i] *= s
     for i in range(3):
         w[i] = w0[i] + dt / 6.0 * (work[5, i] + work[7, i])
-
-
-# ---------------------------------------------------------------- allocation-free tick models
-# In-place forms of the shared models the tick loop calls; each is tested against the
-# allocating original (tests/test_simulator.py). ``dT(eps) @ m`` is evaluated row by row
-# as ``m0 dT[i, 0] + m1 dT[i, 1] + m2 dT[i, 2]`` (the original goes through BLAS).
-@njit(cache=True)
-def _dT_apply(e0, e1, e2, m0, m1, m2):
-    """``dT(eps) m = (I - [eps x]) m`` on scalars."""
-    return (1.0 * m0 + e2 * m1 + (-e1) * m2, (-e2) * m0 + 1.0 * m1 + e0 * m2,
-            e1 * m0 + (-e0) * m1 + 1.0 * m2)
-
-
-@njit(cache=True)
-def actuator_into(cmd, pt, off, w, out):
-    """:func:`truth_sim.actuators.thrust_accel_l` / ``torque_l`` into ``out`` (3,).
-
-    ``dT(eps) {(I + Diag f) cmd + b + w}`` with ``f, eps, b = pt[off:off + 9]`` (eqs.
-    20-21, body axes); ``cmd`` and ``w`` (3,) in the actuator's units.
-    """
-    m0 = (1.0 + pt[off]) * cmd[0] + pt[off + 6] + w[0]
-    m1 = (1.0 + pt[off + 1]) * cmd[1] + pt[off + 7] + w[1]
-    m2 = (1.0 + pt[off + 2]) * cmd[2] + pt[off + 8] + w[2]
-    u = _dT_apply(pt[off + 3], pt[off + 4], pt[off + 5], m0, m1, m2)
-    out[0], out[1], out[2] = u[0], u[1], u[2]
-
-
-@njit(cache=True)
-def imu_output_into(x_l, pt, off, noise, scale, out):
-    """:func:`truth_sim.imu.gyro_output` (and ``accel_output`` after the rotation to body
-    axes) times ``scale`` into ``out``: ``((I + Diag f) dT(eps) x_l + b + noise) scale``
-    with ``f, eps, b = pt[off:off + 9]`` (eqs. 26-27)."""
-    u = _dT_apply(pt[off + 3], pt[off + 4], pt[off + 5], x_l[0], x_l[1], x_l[2])
-    out[0] = ((1.0 + pt[off]) * u[0] + pt[off + 6] + noise[0]) * scale
-    out[1] = ((1.0 + pt[off + 1]) * u[1] + pt[off + 7] + noise[1]) * scale
-    out[2] = ((1.0 + pt[off + 2]) * u[2] + pt[off + 8] + noise[2]) * scale
-
-
-@njit(cache=True)
-def dcm_apply_into(q, x, transpose, out):
-    """``T x`` (or ``T^T x``) with ``T = quat_to_dcm(q)``, into ``out`` (3,), summed as
-    :func:`lunarnav.linalg.mv`."""
-    a, b, c, w = q[0], q[1], q[2], q[3]
-    t = ((w * w + a * a - b * b - c * c, 2.0 * (a * b + w * c), 2.0 * (a * c - w * b)),
-         (2.0 * (a * b - w * c), w * w - a * a + b * b - c * c, 2.0 * (b * c + w * a)),
-         (2.0 * (a * c + w * b), 2.0 * (b * c - w * a), w * w - a * a - b * b + c * c))
-    x0, x1, x2 = x[0], x[1], x[2]
-    if transpose:
-        for i in range(3):
-            out[i] = 0.0 + t[0][i] * x0 + t[1][i] * x1 + t[2][i] * x2
-    else:
-        for i in range(3):
-            out[i] = 0.0 + t[i][0] * x0 + t[i][1] * x1 + t[i][2] * x2
-
-
-@njit(cache=True)
-def control_into(r_nom, v_nom, a_nom, q_nom, w_nom, xh, w_meas, K_r, K_v, K_th, K_w, thrusting,
-                 a_com_l, t_com):
-    """:func:`flight_sw.control.translational_command` (body axes) and
-    :func:`flight_sw.control.attitude_command` into ``a_com_l`` and ``t_com`` (3,), with
-    the same sums (eqs. 63-65); ``xh`` (82,) the navigation state."""
-    a_i = np.zeros(3)
-    if thrusting:
-        for i in range(3):
-            s1 = 0.0
-            s2 = 0.0
-            for k in range(3):
-                s1 += K_r[i, k] * (r_nom[k] - xh[3 + k])
-            for k in range(3):
-                s2 += K_v[i, k] * (v_nom[k] - xh[6 + k])
-            a_i[i] = a_nom[i] + s1 + s2
-    dcm_apply_into(xh[9:13], a_i, False, a_com_l)
-    qh = xh[9:13]
-    # e = q_nom (x) conj(q_hat)
-    p0, p1, p2, p3 = -qh[0], -qh[1], -qh[2], qh[3]
-    q0, q1, q2, q3 = q_nom[0], q_nom[1], q_nom[2], q_nom[3]
-    e0 = q3 * p0 + p3 * q0 - (q1 * p2 - q2 * p1)
-    e1 = q3 * p1 + p3 * q1 - (q2 * p0 - q0 * p2)
-    e2 = q3 * p2 + p3 * q2 - (q0 * p1 - q1 * p0)
-    e3 = q3 * p3 - (q0 * p0 + q1 * p1 + q2 * p2)
-    if e3 == 0.0:
-        d0 = d1 = d2 = np.nan
-    else:
-        d0, d1, d2 = 2.0 * e0 / e3, 2.0 * e1 / e3, 2.0 * e2 / e3
-    for i in range(3):
-        s1 = 0.0 + K_th[i, 0] * d0 + K_th[i, 1] * d1 + K_th[i, 2] * d2
-        s2 = 0.0
-        for k in range(3):
-            s2 += K_w[i, k] * (w_nom[k] - w_meas[k])
-        t_com[i] = s1 + s2
 
 
 # ---------------------------------------------------------------- kernel helpers
