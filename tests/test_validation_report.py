@@ -262,7 +262,9 @@ def test_writes_are_atomic(tmp_path, agree, monkeypatch):
     def fail(src, dst):
         raise OSError("disk full")
 
-    monkeypatch.setattr(report.os, "replace", fail)
+    import lunarnav.io
+
+    monkeypatch.setattr(lunarnav.io.os, "replace", fail)
     with pytest.raises(OSError, match="disk full"):
         write_report(c, tmp_path, PROV)
     assert [p.name for p in tmp_path.iterdir()] == ["report.md"]

@@ -28,6 +28,9 @@ import sys
 import tempfile
 import time
 
+from lunarnav import io as _io
+from lunarnav.io import atomic_write_bytes  # re-exported for callers
+
 MANIFEST = "manifest.json"
 SCENARIO_FILE = "scenario.toml"
 NOMINAL_FILE = "nominal.pkl"
@@ -43,40 +46,9 @@ class CampaignError(ValueError):
 
 
 # ---------------------------------------------------------------- atomic files
-def _fsync_dir(folder):
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def atomic_write_bytes(path, data):
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(folder)
-
-
 def atomic_write_json(path, obj):
     """Atomic JSON file (sorted keys, indented)."""
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+    _io.atomic_write_json(path, obj, sort_keys=True)
 
 
 def _sha256(path):
@@ -104,7 +76,7 @@ def _write_parquet_atomic(table, path):
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    _fsync_dir(folder)
+    _io._fsync_dir(folder)
     return digest
 
 
@@ -317,7 +289,7 @@ def consolidate(out_dir, indices, records):
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    _fsync_dir(out_dir)
+    _io._fsync_dir(out_dir)
     return path
 
 

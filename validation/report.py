@@ -22,10 +22,8 @@ import datetime as _dt
 import html
 import io
 import json
-import os
 import platform
 import re
-import tempfile
 from importlib import metadata
 from pathlib import Path
 
@@ -34,6 +32,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from validation.compare import CHECKPOINTS, Comparison
+
+from lunarnav.io import atomic_write_bytes
 
 __all__ = ["write_report", "summary_json"]
 
@@ -49,27 +49,9 @@ _UNITS = {"nav_pos": "m", "nav_vel": "m/s"}
 
 
 # ---------------------------------------------------------------------------- writing
-def _umask():
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 def _atomic_write(path, data):
     """Write bytes to ``path`` through a temporary file in the same directory."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the usual mode
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    atomic_write_bytes(path, data)
 
 
 def _safe_name(name):
