@@ -256,6 +256,8 @@ class LinearModel:
             self._tiers.append((schedule.map_near_tick * schedule.step,
                                 [k_map, k_map + 1, k_map + 2], self.map_near))
         self._var_cache = {}
+        #: ticks of the tier switches: propagation steps must not straddle them
+        self.tier_ticks = tuple(int(round(ts / schedule.step)) for ts, _, _ in self._tiers)
         self._imu_psd = (np.full(3, self.psd["filter"]["accel"]),
                          np.full(3, self.psd["filter"]["gyro"]))
         self._omega_skew = skew(np.array([0.0, 0.0, OMEGA_MOON]))
@@ -267,11 +269,9 @@ class LinearModel:
             self.resets.setdefault(schedule.map_near_tick, []).append(Reset(
                 "map", TRUTH_IN_STRUCT[TRUTH.index(blk)], NAV_IN_STRUCT[NAV.index(blk)],
                 NAV.index(blk), self.map_near["truth"] ** 2, self.map_near["filter"] ** 2))
-        if schedule.terrain_near_tick > 0:
-            blk = "alt_terrain"
-            self.resets.setdefault(schedule.terrain_near_tick, []).append(Reset(
-                "terrain", TRUTH_IN_STRUCT[TRUTH.index(blk)], NAV_IN_STRUCT[NAV.index(blk)],
-                NAV.index(blk), self.terrain_near["truth"] ** 2, self.terrain_near["filter"] ** 2))
+        # The near-site terrain tier needs no reset: the terrain error is correlated over
+        # 10 m of travel (nearly white), and its Markov driving noise follows the tier from
+        # the switch on (tier_variances), as the simulator draws it.
 
     def lvlh_at(self, t):
         """LVLH DCM ``T_i^lvlh`` of the nominal at ``t`` (s)."""

@@ -217,5 +217,5 @@ def test_near_site_tiers_hold_after_the_switch(high):
     far = sc.terrain_sigma(np.inf) ** 2
     assert seen and near < 0.02 * far
     vals = np.array(list(seen.values()))
-    assert np.all(vals <= near * (1 + 1e-9))
+    assert np.all(vals <= near * (1 + 1e-4))  # far-tier memory decays as exp(-2 dt/tau)
     assert vals[-1] > 0.5 * near

@@ -82,10 +82,14 @@ def lincov_sigmas(res):
 
 
 def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, force=False,
-             progress=True, alpha=0.05, tol=0.10, _lincov_scenario=None):
+             progress=True, alpha=0.05, tol=0.10, multiplicity="bonferroni",
+             _lincov_scenario=None):
     """Run the comparison and write the report into ``out_dir``.
 
     Returns ``(comparison, summary_dict, paths)``; the summary is the ``--json`` output.
+    ``multiplicity``: Bonferroni by default, because the comparisons at neighbouring output
+    times are strongly correlated (one sampling fluctuation of the initial draws persists
+    along the whole trajectory), which the binomial allowance assumes away.
     ``_lincov_scenario`` (tests only) gives LinCov a different scenario than the Monte
     Carlo, to show that the harness sees a modelling mismatch.
     """
@@ -113,7 +117,7 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
         checkpoints = {k: t_last * f for k, f in
                        (("pdi", 1 / 3), ("braking_end", 2 / 3), ("landing", 1.0))}
     comp = build_comparison(mc, lc, common, checkpoints, pv_errors=pv, pv_cov=pv_cov[idx],
-                            about_zero=True, alpha=alpha, tol=tol)
+                            about_zero=True, alpha=alpha, tol=tol, multiplicity=multiplicity)
     wall = time.perf_counter() - t0
     prov = {"scenario": scenario.name, "scenario_hash": scenario.content_hash,
             "root_seed": int(root_seed), "runs": int(good.size), "runs_failed": int(failed.size),
