@@ -597,7 +597,7 @@ def prepare(scenario, nominal=None, max_step_coast=2.0, max_step_powered=1.0):
         nominal = build_nominal(scenario)
     sched = build_schedule(scenario, nominal)
     model = LinearModel(scenario, nominal, sched)
-    ticks = event_ticks(sched, max_step_coast, max_step_powered, 
+    ticks = event_ticks(sched, max_step_coast, max_step_powered,
                         extra=tuple(model.resets) + model.tier_ticks)
     model.precompute(np.concatenate([0.5 * (ticks[1:] + ticks[:-1]) * sched.step,
                                      ticks * sched.step, [nominal.t[0]]]))

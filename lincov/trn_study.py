@@ -322,7 +322,7 @@ class TrajectoryStudy:
         self.nominal = nominal
         self.schedule = build_schedule(self.prefix_scenario, nominal)
         self.model = LinearModel(self.prefix_scenario, nominal, self.schedule)
-        self.grid = event_ticks(self.schedule, *self.max_step, 
+        self.grid = event_ticks(self.schedule, *self.max_step,
                                 extra=tuple(self.model.resets) + self.model.tier_ticks)
         self.working_sigma = {t: _working_sigma(base, t) for t in TRN_TYPES}
         self._check_filter_follows()
@@ -397,7 +397,7 @@ class TrajectoryStudy:
         gkey = tuple(int(x) for x in trn)
         grid = self._grids.get(gkey)
         if grid is None:
-            grid = event_ticks(sched, *self.max_step, 
+            grid = event_ticks(sched, *self.max_step,
                                 extra=tuple(self.model.resets) + self.model.tier_ticks)
             self._grids[gkey] = grid
         if trn.size == 0:
