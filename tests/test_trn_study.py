@@ -267,3 +267,23 @@ def test_full_study():
             for reg in REGIONS:
                 p = [st.cell(tr, typ, reg, s).landing_error_perfect_m for s in SCHEDULES]
                 assert p[0] >= p[1] * (1 - 1e-9) and p[1] >= p[2] * (1 - 1e-9), (tr, typ, reg, p)
+
+
+@pytest.mark.slow
+def test_monte_carlo_spot_check_of_a_feasible_cell(tmp_path):
+    """One feasible cell (high, position TRN, region I, every 10 s) flown by the Monte Carlo
+    at its required accuracy: landing relative error within 10 % of 100 m 3-sigma."""
+    from lincov.trn_study import TrajectoryStudy, cell_scenario
+    from lunarnav.scenario import load_scenario
+    from validation.executors import LocalProcessExecutor
+    from validation.harness import validate
+
+    study = TrajectoryStudy(load_scenario("high"), regions=("I",), budget=False)
+    res = study.solve("position", "I", "10s")
+    with LocalProcessExecutor(2, preload=("truth_sim.simulator", "validation.campaign")) as ex:
+        comp, _, _ = validate(cell_scenario(res), tmp_path, 500, 21, executor=ex, progress=False)
+    t = comp.table
+    land = t[np.isclose(t["time"], comp.checkpoints["landing"].time)].set_index("output")
+    rel = [f"rel_pos_{a}" for a in ("downrange", "crosstrack", "altitude")]
+    mc3 = 3.0 * np.sqrt(np.sum(land.loc[rel, "sigma_mc"] ** 2))
+    assert abs(mc3 - 100.0) <= 10.0
