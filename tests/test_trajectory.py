@@ -428,3 +428,36 @@ def test_default_configs_match_shipped_scenarios(name):
     except (ScenarioError, FileNotFoundError, OSError):
         pytest.skip("shipped scenario files not available")
     assert (sc.trajectory, sc.vehicle) == ref.default_configs(name)
+
+
+def test_nominal_disk_cache_roundtrip_and_corruption(tmp_path, monkeypatch):
+    """A flown nominal is stored on disk and loaded back identical; a damaged entry is
+    rebuilt; an empty LUNARNAV_CACHE_DIR disables the disk cache."""
+    import os
+
+    from truth_sim import reference as ref
+
+    monkeypatch.setenv("LUNARNAV_CACHE_DIR", str(tmp_path))
+    cfg = ref.default_configs("low")
+    ref._build_cached.cache_clear()
+    first = ref.build_nominal(cfg)
+    files = list(tmp_path.glob("nominal-*.pkl"))
+    assert len(files) == 1
+    ref._build_cached.cache_clear()
+    again = ref.build_nominal(cfg)
+    assert again is not first
+    for name in ("t", "r_i", "v_i", "a_thrust_i", "q_i_l", "omega_l", "mass", "throttle"):
+        assert np.array_equal(getattr(again, name), getattr(first, name))
+    assert again.events == first.events
+    files[0].write_bytes(b"not a pickle")
+    ref._build_cached.cache_clear()
+    rebuilt = ref.build_nominal(cfg)
+    assert np.array_equal(rebuilt.r_i, first.r_i)
+    assert files[0].stat().st_size > 1000
+    monkeypatch.setenv("LUNARNAV_CACHE_DIR", "")
+    for f in tmp_path.iterdir():
+        os.unlink(f)
+    ref._build_cached.cache_clear()
+    ref.build_nominal(cfg)
+    assert list(tmp_path.iterdir()) == []
+    ref._build_cached.cache_clear()

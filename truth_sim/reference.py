@@ -37,7 +37,11 @@ rounded to the step grid.
 """
 
 import functools
+import hashlib
 import math
+import os
+import pickle
+import sys
 
 import numpy as np
 from numba import njit
@@ -630,8 +634,62 @@ class _Design:
                          (alt - self.traj.pdi_altitude) / 1.0e3])
 
 
+def _cache_dir():
+    """Folder of the on-disk nominal cache: ``$LUNARNAV_CACHE_DIR`` (empty: no disk cache),
+    else ``$XDG_CACHE_HOME/lunarnav`` or ``~/.cache/lunarnav``."""
+    env = os.environ.get("LUNARNAV_CACHE_DIR")
+    if env is not None:
+        return env or None
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "lunarnav")
+
+
+def _cache_key(traj, veh):
+    """Hash of the configs and of every source file that shapes the nominal."""
+    import numba
+
+    import lunarnav.constants
+    import lunarnav.frames
+    import lunarnav.models.gravity
+    import lunarnav.models.integrators
+    import lunarnav.nominal
+    import lunarnav.rotations
+
+    h = hashlib.sha256(repr((traj, veh)).encode())
+    for mod in (sys.modules[__name__], lunarnav.nominal, lunarnav.constants, lunarnav.frames,
+                lunarnav.rotations, lunarnav.models.gravity, lunarnav.models.integrators):
+        with open(mod.__file__, "rb") as fh:
+            h.update(fh.read())
+    h.update(f"{np.__version__} {numba.__version__}".encode())
+    return h.hexdigest()[:40]
+
+
 @functools.lru_cache(maxsize=16)
 def _build_cached(traj, veh):
+    """The nominal from the on-disk cache when a valid entry exists, else flown and stored."""
+    folder = _cache_dir()
+    path = None
+    if folder is not None:
+        path = os.path.join(folder, f"nominal-{_cache_key(traj, veh)}.pkl")
+        try:
+            with open(path, "rb") as fh:
+                nom = pickle.load(fh)
+            if isinstance(nom, NominalTrajectory) and nom.config == traj and nom.vehicle == veh:
+                return nom
+        except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError):
+            pass
+    nom = _fly(traj, veh)
+    if path is not None:
+        try:
+            from lunarnav.io import atomic_write_bytes
+
+            atomic_write_bytes(path, pickle.dumps(nom, protocol=pickle.HIGHEST_PROTOCOL))
+        except OSError:
+            pass  # a read-only cache folder only costs the rebuild
+    return nom
+
+
+def _fly(traj, veh):
     des = _Design(traj, veh)
     x0 = np.array([des.dv_guess, des.alpha_guess])
     sol, info, ier, msg = fsolve(des.pdi_residual, x0, full_output=True, xtol=1e-12)
@@ -732,6 +790,8 @@ def build_nominal(scenario_or_configs):
     Returns
     -------
     NominalTrajectory (read-only arrays; the same object for equal configurations).
+    Flown nominals are also kept on disk (:func:`_cache_dir`), keyed by the configs and a
+    hash of the code that flies them, so a second invocation loads instead of flying.
     """
     traj, veh = _configs_of(scenario_or_configs)
     if not isinstance(traj, TrajectoryConfig) or not isinstance(veh, VehicleConfig):
