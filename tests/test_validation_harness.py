@@ -62,11 +62,11 @@ def test_ci_sized_comparison_agrees(tmp_path, executor):
 
 
 def test_linear_limit_every_source_scaled_down(tmp_path, executor):
-    """Every error source at 1/100: the closed loop is linear to high accuracy, so the
-    Monte Carlo must match LinCov inside the equality band (a failure is a modelling bug)."""
+    """Every error source at 1/100, deorbit to landing: the closed loop is linear to high
+    accuracy, so the Monte Carlo must match LinCov inside the equality band at PDI, end of
+    braking and landing (a failure is a modelling bug, not nonlinearity)."""
     sc = load_scenario("high").with_overrides({f"sources.{s}.scale": 0.01 for s in SOURCE_NAMES})
-    comp, summary, _ = validate(sc, tmp_path, 300, 5, executor=executor, t_end=600.0,
-                                  progress=False)
+    comp, summary, _ = validate(sc, tmp_path, 300, 5, executor=executor, progress=False)
     assert summary["runs_failed"] == 0
     _assert_equal_within_band(comp, 300)
 
