@@ -48,7 +48,7 @@ from numba import njit
 
 from flight_sw.navigation import imu_noise_density, nav_jacobian
 from flight_sw.starcam import starcam_derived, starcam_prediction
-from lunarnav.covariance import discretize, markov_q, propagate
+from lunarnav.covariance import discretize, markov_q, nonzero_columns, propagate
 from lunarnav.frames import lvlh_dcm, site_dcm
 from lunarnav.models.measurements import (altimeter_nav_rows, trn_angles_nav_rows,
                                           trn_position_nav_rows, velocimeter_nav_rows)
@@ -158,21 +158,6 @@ def apply_correction(x_nav_full, dx):
 
 
 @njit(cache=True)
-def _nonzero_columns(h):
-    """Indices of the columns of ``h`` (m, n) holding a nonzero entry."""
-    m, n = h.shape
-    out = np.empty(n, dtype=np.int64)
-    c = 0
-    for j in range(n):
-        for a in range(m):
-            if h[a, j] != 0.0:
-                out[c] = j
-                c += 1
-                break
-    return out[:c]
-
-
-@njit(cache=True)
 def _cholesky_solve_rows(s, b):
     """Solve ``s X = b`` for a small SPD ``s`` (m, m) and ``b`` (m, n) by Cholesky.
 
@@ -232,7 +217,7 @@ def ekf_update_inplace(x_nav_full, p, resid, h, r_cov):
     if not ok:
         x_nav_full[:] = np.nan
         return np.nan
-    cols = _nonzero_columns(h)
+    cols = nonzero_columns(h)
     w = np.zeros((m, n))
     for a in range(m):
         for c in cols:

@@ -123,8 +123,8 @@ def process_noise(f_dd, s_dd, dt):
 
 
 @njit(cache=True)
-def _coupled_columns(f_dp):
-    """Indices of the nonzero columns of ``f_dp`` (nd, np)."""
+def nonzero_columns(f_dp):
+    """Indices of the columns of ``f_dp`` (m, n) holding a nonzero entry."""
     nd, npar = f_dp.shape
     nz = np.empty(npar, dtype=np.int64)
     c = 0
@@ -220,7 +220,7 @@ def discretize_multi(f_dd, f_dp, lam, s_stack, dt):
     ns = s_stack.shape[0]
     f = np.ascontiguousarray(f_dd)
     fdp = np.ascontiguousarray(f_dp)
-    nz = _coupled_columns(fdp)
+    nz = nonzero_columns(fdp)
     nc = nz.size
     lmax = 0.0
     for jj in range(nc):
@@ -361,7 +361,7 @@ def propagate(p, nd, phi_dd, phi_dp, phi_p, q_dd, q_p):
     """
     n = p.shape[0]
     npar = n - nd
-    nz = _coupled_columns(phi_dp)
+    nz = nonzero_columns(phi_dp)
     nc = nz.size
     pdd = np.ascontiguousarray(p[:nd, :nd])
     pdp = np.ascontiguousarray(p[:nd, nd:])
@@ -467,7 +467,7 @@ def joseph_update_sparse(p, k, h, r):
     n = p.shape[0]
     m = h.shape[0]
     rows = _nonzero_rows(k)
-    cols = _nonzero_rows(np.ascontiguousarray(h.T))
+    cols = nonzero_columns(h)
     nk = rows.size
     nh = cols.size
     w = np.zeros((m, n))
@@ -526,7 +526,7 @@ def psi_propagate(psi, nd, phi_dd, phi_dp, phi_p):
     """
     n, kc = psi.shape
     npar = n - nd
-    nz = _coupled_columns(phi_dp)
+    nz = nonzero_columns(phi_dp)
     new_d = np.zeros((nd, kc))
     for i in range(nd):
         for l in range(nd):

@@ -48,7 +48,7 @@ def actuator_into(cmd, p, off, w, out):
 
 
 @njit(cache=True)
-def _block(f, eps, b):
+def param_block(f, eps, b):
     """(9,) parameter block ``(f, eps, b)``."""
     p = np.empty(9)
     p[0:3] = f
@@ -60,7 +60,7 @@ def _block(f, eps, b):
 @njit(cache=True)
 def _errored(cmd, f, eps, b, w):
     """``dT(eps) m`` with ``m = (I + Diag f) cmd + b + w``; returns (result, m)."""
-    p = _block(f, eps, b)
+    p = param_block(f, eps, b)
     m = np.empty(3)
     _braces_into(cmd, p, 0, w, m)
     u = np.empty(3)
@@ -83,7 +83,7 @@ def thrust_accel_l(a_com_l, f, eps, b, w):
     (3,) thrust acceleration, body axes (m/s^2) (the braces of eq. 20 after ``dT``).
     """
     out = np.empty(3)
-    actuator_into(a_com_l, _block(f, eps, b), 0, w, out)
+    actuator_into(a_com_l, param_block(f, eps, b), 0, w, out)
     return out
 
 
@@ -142,7 +142,7 @@ def torque_l(T_com_l, f, eps, b, w):
     (3,) torque, body axes (N m).
     """
     out = np.empty(3)
-    actuator_into(T_com_l, _block(f, eps, b), 0, w, out)
+    actuator_into(T_com_l, param_block(f, eps, b), 0, w, out)
     return out
 
 

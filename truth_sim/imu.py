@@ -35,6 +35,7 @@ import numpy as np
 from numba import njit
 
 from lunarnav.rotations import dT_apply_into, dT_small, dcm_apply_into, quat_to_dcm, skew
+from truth_sim.actuators import param_block
 
 
 # ------------------------------------------------------------------ eqs. 26-27
@@ -58,17 +59,6 @@ def imu_output_into(x_l, p, off, noise, scale, out):
 
 
 @njit(cache=True)
-def _block(f, eps, b):
-    """(9,) parameter block ``(f, eps, b)``."""
-    p = np.empty(9)
-    p[0:3] = f
-    p[3:6] = eps
-    p[6:9] = b
-    return p
-
-
-# ------------------------------------------------------------------ eq. 26
-@njit(cache=True)
 def accel_output(q_i_l, a_ng_i, f, eps, b, w):
     """Accelerometer output in body axes (eq. 26).
 
@@ -85,7 +75,7 @@ def accel_output(q_i_l, a_ng_i, f, eps, b, w):
     """
     out = np.empty(3)
     dcm_apply_into(q_i_l, a_ng_i, False, out)
-    imu_output_into(out, _block(f, eps, b), 0, w, 1.0, out)
+    imu_output_into(out, param_block(f, eps, b), 0, w, 1.0, out)
     return out
 
 
@@ -131,7 +121,7 @@ def gyro_output(omega_l, f, eps, b, eta):
     (3,) measured angular velocity, body axes (rad/s).
     """
     out = np.empty(3)
-    imu_output_into(omega_l, _block(f, eps, b), 0, eta, 1.0, out)
+    imu_output_into(omega_l, param_block(f, eps, b), 0, eta, 1.0, out)
     return out
 
 
