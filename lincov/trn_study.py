@@ -941,7 +941,7 @@ def run_study(trajectories=TRAJECTORIES, types=TRN_TYPES, regions=REGIONS, sched
 # ===================================================================== outputs
 
 
-def _grid_markdown(study, trajectory, type_):
+def grid_markdown(study, trajectory, type_):
     import pandas as pd
 
     from lunarnav.io import markdown_table
@@ -1056,7 +1056,7 @@ def write_outputs(study, out_dir, plots=True):
             stem = f"trn_{typ}_{tr}"
             paths.append(write_csv(study.grid(tr, typ, text=True),
                                    os.path.join(out_dir, stem + ".csv")))
-            md.append(_grid_markdown(study, tr, typ))
+            md.append(grid_markdown(study, tr, typ))
     paths.append(atomic_write_text(os.path.join(out_dir, "trn_requirements.md"), "\n".join(md)))
     rows = []
     for r in study.results:
@@ -1083,64 +1083,7 @@ def write_outputs(study, out_dir, plots=True):
 # ===================================================================== command line
 
 
-def add_parser(study_subparsers):
-    """Register ``trn-requirements`` under ``lunarnav study``."""
-    p = study_subparsers.add_parser(
-        "trn-requirements", help="required TRN instrument accuracy (Section VI, Figs. 9-12)",
-        description="For each trajectory, TRN type (position, angles), operating region I-V "
-                    "and schedule (one measurement at the region start, every 30 s, every "
-                    "10 s), the TRN accuracy giving a landing relative navigation error of "
-                    "100 m 3-sigma, or 'cannot meet' with the landing error of a perfect "
-                    "instrument. Writes the grids (CSV, Markdown, PNG) and the budgets of the "
-                    "feasible every-10-s cells.")
-    p.add_argument("--out", default=None, help="output directory (default: out/study-trn)")
-    p.add_argument("--json", action="store_true", help="print the cells as JSON on stdout")
-    p.add_argument("--trajectories", default=",".join(TRAJECTORIES),
-                   help="comma-separated scenario names or paths (default: high,low)")
-    p.add_argument("--types", default=",".join(TRN_TYPES),
-                   help="comma-separated TRN types (default: position,angles)")
-    p.add_argument("--regions", default=",".join(REGIONS),
-                   help="comma-separated regions (default: I,II,III,IV,V)")
-    p.add_argument("--schedules", default=",".join(SCHEDULES),
-                   help="comma-separated schedules (default: start,30s,10s)")
-    p.add_argument("--requirement-m", type=float, default=REQUIREMENT_M,
-                   help="landing relative navigation error requirement, m 3-sigma (default 100)")
-    p.add_argument("--rtol", type=float, default=RTOL,
-                   help="relative convergence of the root finding (default 0.005)")
-    p.add_argument("--workers", type=int, default=1,
-                   help="processes, one trajectory each (default 1)")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG files")
-    p.set_defaults(func=run)
-    return p
-
-
-def _split(text):
-    return tuple(x.strip() for x in str(text).split(",") if x.strip())
-
-
-def run(args):
-    out = args.out or os.path.join("out", "study-trn")
-    study = run_study(trajectories=_split(args.trajectories), types=_split(args.types),
-                      regions=_split(args.regions), schedules=_split(args.schedules),
-                      requirement_m=args.requirement_m, rtol=args.rtol, budgets=True,
-                      workers=args.workers)
-    write_outputs(study, out, plots=not args.no_plots)
-    if args.json:
-        print(json.dumps(study.to_json(), indent=2))
-    else:
-        trajs = []
-        for r in study.results:
-            if r.cell.trajectory not in trajs:
-                trajs.append(r.cell.trajectory)
-        for typ in TRN_TYPES:
-            for tr in trajs:
-                if any(r.cell.type == typ and r.cell.trajectory == tr for r in study.results):
-                    print(_grid_markdown(study, tr, typ))
-        print(f"{len(study.results)} cells in {study.wall_s:.1f} s; written to {out}/")
-    return 0
-
-
 __all__ = ["REQUIREMENT_M", "TRAJECTORIES", "TRN_TYPES", "REGIONS", "SCHEDULES", "SIGMA_UNITS",
            "PERFECT_FRACTION", "BUDGET_GROUPS", "TrnStudyError", "Cell", "CellResult",
            "TrajectoryStudy", "StudyResult", "run_study", "cell_scenario", "group_masks",
-           "write_outputs", "plot_grids", "plot_budget", "add_parser", "run"]
+           "write_outputs", "plot_grids", "plot_budget", "grid_markdown"]

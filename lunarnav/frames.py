@@ -67,6 +67,15 @@ def site_position(t, lat, lon, radius, omega_moon):
 
 
 @njit(cache=True)
+def site_positions(t, lat, lon, radius, omega_moon):
+    """:func:`site_position` at each time of the array ``t`` (s); returns (n, 3) m."""
+    out = np.empty((t.shape[0], 3))
+    for k in range(t.shape[0]):
+        out[k] = site_position(t[k], lat, lon, radius, omega_moon)
+    return out
+
+
+@njit(cache=True)
 def lvlh_dcm(r_i, v_i):
     """DCM ``T_i^lvlh``: rows are downrange, cross-track, altitude (radial) unit vectors.
 

@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit
 
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
-from lunarnav.frames import site_position
+from lunarnav.frames import site_positions
 from lunarnav.models.gravity import gravity_accel
 
 #: Order of the TRN operating regions (Table 8): I ends at landing, V is before PDI.
@@ -212,8 +212,7 @@ class NominalTrajectory:
         q = q0 + u * (sgn * q1 - q0)
         q /= np.linalg.norm(q, axis=1)[:, None]
         cfg = self.config
-        r_site = np.array([site_position(float(x), cfg.site_latitude, cfg.site_longitude,
-                                         RHO_MOON, OMEGA_MOON) for x in tt])
+        r_site = site_positions(tt, cfg.site_latitude, cfg.site_longitude, RHO_MOON, OMEGA_MOON)
         out = NominalState(t=tt, r_i=r, v_i=v, a_thrust_i=lin(self.a_thrust_i), q_i_l=q,
                            omega_l=lin(self.omega_l), mass=lin(self.mass),
                            throttle=lin(self.throttle), r_site_i=r_site)

@@ -187,6 +187,15 @@ def rotvec_from_quat(q):
 
 
 @njit(cache=True)
+def step_rotvecs(q):
+    """Rotation vectors (n-1, 3) of ``q[k] * conj(q[k-1])``, k = 1 .. n-1, for (n, 4) ``q``."""
+    out = np.empty((q.shape[0] - 1, 3))
+    for k in range(1, q.shape[0]):
+        out[k - 1] = rotvec_from_quat(quat_mul(q[k], quat_conj(q[k - 1])))
+    return out
+
+
+@njit(cache=True)
 def dq_small(eps):
     """Small-rotation quaternion ``dq(eps) = normalize((eps/2, 1))`` (paper's nomenclature)."""
     q = np.empty(4)

@@ -55,3 +55,15 @@ def test_import_flight_sw_leaves_truth_sim_unloaded():
                          timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_command_line_parser_loads_no_numerical_library():
+    """Building every subcommand's parser imports no numpy/numba/scipy: ``lunarnav --help``
+    answers at once, and a campaign's fork server starts while the parent is still importing."""
+    code = ("import sys\nfrom lunarnav.cli import build_parser\nbuild_parser()\n"
+            "print(repr(sorted(m for m in ('numpy', 'numba', 'scipy', 'pandas', 'matplotlib') "
+            "if m in sys.modules)))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", out.stdout

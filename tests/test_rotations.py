@@ -185,3 +185,23 @@ def test_kernels_equal_py_func(seed):
     for fn, args in cases:
         np.testing.assert_allclose(fn(*args), fn.py_func(*args), rtol=0, atol=1e-12,
                                    err_msg=fn.__name__)
+
+
+def test_step_rotvecs_batch_equals_single_steps():
+    rng = np.random.default_rng(3)
+    q = np.array([_rand_quat(rng) for _ in range(6)])
+    got = rot.step_rotvecs(q)
+    want = [rot.rotvec_from_quat(rot.quat_mul(q[k], rot.quat_conj(q[k - 1]))) for k in range(1, 6)]
+    assert got.shape == (5, 3)
+    np.testing.assert_array_equal(got, np.array(want))
+    np.testing.assert_allclose(rot.step_rotvecs.py_func(q), got, rtol=0, atol=1e-15)
+
+
+def test_site_positions_batch_equals_single_times():
+    from lunarnav.constants import OMEGA_MOON, RHO_MOON
+    from lunarnav.frames import site_position, site_positions
+
+    t = np.array([0.0, 12.5, 3600.0, 1.0e5])
+    got = site_positions(t, 0.3, -1.1, RHO_MOON, OMEGA_MOON)
+    want = np.array([site_position(x, 0.3, -1.1, RHO_MOON, OMEGA_MOON) for x in t])
+    np.testing.assert_array_equal(got, want)

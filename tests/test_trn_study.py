@@ -1,6 +1,5 @@
 """TRN requirement study (Section VI): shortcut = full run, root finding, feasibility, outputs."""
 
-import argparse
 import json
 import math
 
@@ -10,8 +9,9 @@ import pytest
 from flight_sw.schedule import TRN_ANGLES, TRN_POSITION, build_schedule
 from lincov.engine import run_lincov
 from lincov.trn_study import (PERFECT_FRACTION, REGIONS, SCHEDULES, Cell, StudyResult,
-                              TrajectoryStudy, TrnStudyError, add_parser, cell_scenario,
+                              TrajectoryStudy, TrnStudyError, cell_scenario,
                               run_study, write_outputs)
+from lunarnav.cli import build_parser
 from lunarnav.constants import RHO_MOON
 from lunarnav.models import measurements as meas
 from lunarnav.scenario import load_scenario
@@ -233,10 +233,8 @@ def test_write_outputs(study, solved, tmp_path):
 
 
 def test_cli_registers_and_runs(tmp_path, capsys):
-    parser = argparse.ArgumentParser(prog="lunarnav study")
-    sub = parser.add_subparsers(dest="study")
-    add_parser(sub)
-    args = parser.parse_args(["trn-requirements", "--out", str(tmp_path), "--json",
+    parser = build_parser()
+    args = parser.parse_args(["study", "trn-requirements", "--out", str(tmp_path), "--json",
                               "--trajectories", "high", "--types", "position", "--regions", "I",
                               "--schedules", "start,10s", "--no-plots"])
     assert args.func(args) == 0
@@ -245,7 +243,7 @@ def test_cli_registers_and_runs(tmp_path, capsys):
     assert [(c["region"], c["schedule"]) for c in cells] == [("I", "start"), ("I", "10s")]
     assert all(c["feasible"] and c["required_sigma"] > 0 for c in cells)
     assert (tmp_path / "budget_high_position_I_10s.csv").exists()
-    bad = parser.parse_args(["trn-requirements", "--out", str(tmp_path), "--regions", "IX"])
+    bad = parser.parse_args(["study", "trn-requirements", "--out", str(tmp_path), "--regions", "IX"])
     with pytest.raises(TrnStudyError, match="region"):
         bad.func(bad)
 

@@ -45,7 +45,6 @@ import sys
 
 import numpy as np
 from numba import njit
-from scipy.optimize import fsolve
 
 from lunarnav.constants import G0, GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import lvlh_dcm, moon_rotation_dcm, site_fixed_dcm
@@ -690,6 +689,8 @@ def _build_cached(traj, veh):
 
 
 def _fly(traj, veh):
+    from scipy.optimize import fsolve  # here: a cached nominal needs no scipy import
+
     des = _Design(traj, veh)
     x0 = np.array([des.dv_guess, des.alpha_guess])
     sol, info, ier, msg = fsolve(des.pdi_residual, x0, full_output=True, xtol=1e-12)

@@ -63,7 +63,7 @@ from lunarnav.models.measurements import (LANDMARK_BELOW, LANDMARK_BORESIGHT, al
                                           starcam_quat, trn_angles, trn_landmark, trn_position,
                                           velocimeter)
 from lunarnav.rotations import (attitude_error, dcm_apply_into, dcm_to_quat, quat_conj,
-                                quat_from_rotvec, quat_mul, rotvec_from_quat)
+                                quat_from_rotvec, quat_mul, rotvec_from_quat, step_rotvecs)
 from lunarnav.scenario import ScenarioError
 from lunarnav.states import NAV, NAV_FULL, TRUTH_FULL, param_offset
 from truth_sim.actuators import actuator_into
@@ -620,25 +620,10 @@ class SimulationSetup:
         return self.output_ticks * self.schedule.step
 
 
-def _zoh_torque(nominal, inertia):
-    """Nominal torque (N m, body) per tick: ``I dw/dt + w x I w`` from the nominal rates."""
-    w = nominal.omega_l
-    dt = nominal.dt
-    dw = np.zeros_like(w)
-    dw[:-1] = (w[1:] - w[:-1]) / dt
-    wm = w.copy()
-    wm[:-1] = 0.5 * (w[1:] + w[:-1])
-    return dw @ inertia.T + np.cross(wm, wm @ inertia.T)
-
-
 def _mean_rates(nominal):
     """Nominal mean body rate over the tick ending at each tick (rad/s); tick 0: the rate."""
-    q = nominal.q_i_l
-    out = np.empty((q.shape[0], 3))
-    out[0] = nominal.omega_l[0]
-    for k in range(1, q.shape[0]):
-        out[k] = rotvec_from_quat(quat_mul(q[k], quat_conj(q[k - 1]))) / nominal.dt
-    return out
+    q = np.ascontiguousarray(nominal.q_i_l)
+    return np.vstack([nominal.omega_l[:1], step_rotvecs(q) / nominal.dt])
 
 
 def _cov_sqrt(c):
@@ -688,7 +673,7 @@ def prepare(scenario, t_end=None, coast_ticks=20, burn_ticks=10, nominal=None):
         a=np.ascontiguousarray(nominal.a_thrust_i[:n_rows]),
         q=np.ascontiguousarray(nominal.q_i_l[:n_rows]),
         w_prev=np.ascontiguousarray(_mean_rates(nominal)[:n_rows]),
-        tff=np.ascontiguousarray(_zoh_torque(nominal, inertia)[:n_rows]),
+        tff=np.ascontiguousarray(nominal.torque_feedforward(inertia)[:n_rows]),
         site=np.ascontiguousarray(nominal.r_site_i[:n_rows]))
     cov_epoch = np.zeros(n + 1, dtype=np.bool_)
     cov_epoch[covariance_ticks(schedule, n_run, coast_ticks, burn_ticks)] = True

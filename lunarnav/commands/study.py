@@ -2,7 +2,9 @@
 
 * ``error-sources``: navigation position error by error source ("Table 5" design);
 * ``sensor-config``: navigation position error by sensor configuration ("Table 6" design);
-* ``trn-requirements``: required TRN instrument accuracy (Section VI), when available.
+* ``trn-requirements``: required TRN instrument accuracy (Section VI).
+
+Only the argument parsers live at module level: the models load when a study runs.
 """
 
 import json
@@ -29,14 +31,68 @@ def add_parser(subparsers):
                                      "altitudes 120, 20, 2 km and HIGH/LOW initial errors.")
     add_scenario_args(cfg, "out/study-sensor-config-<scenario>")
     cfg.set_defaults(func=run_sensor_config)
-    try:
-        from lincov import trn_study
-    except ImportError:  # pragma: no cover - optional module
-        trn_study = None
-    if trn_study is not None and hasattr(trn_study, "add_parser"):
-        trn_study.add_parser(sub)
+    _add_trn_parser(sub)
     p.set_defaults(func=lambda args: p.print_help() or 2)
     return p
+
+
+def _add_trn_parser(sub):
+    p = sub.add_parser(
+        "trn-requirements", help="required TRN instrument accuracy (Section VI, Figs. 9-12)",
+        description="For each trajectory, TRN type (position, angles), operating region I-V "
+                    "and schedule (one measurement at the region start, every 30 s, every "
+                    "10 s), the TRN accuracy giving a landing relative navigation error of "
+                    "100 m 3-sigma, or 'cannot meet' with the landing error of a perfect "
+                    "instrument. Writes the grids (CSV, Markdown, PNG) and the budgets of the "
+                    "feasible every-10-s cells.")
+    p.add_argument("--out", default=None, help="output directory (default: out/study-trn)")
+    p.add_argument("--json", action="store_true", help="print the cells as JSON on stdout")
+    p.add_argument("--trajectories", default=None,
+                   help="comma-separated scenario names or paths (default: high,low)")
+    p.add_argument("--types", default=None,
+                   help="comma-separated TRN types (default: position,angles)")
+    p.add_argument("--regions", default=None,
+                   help="comma-separated regions (default: I,II,III,IV,V)")
+    p.add_argument("--schedules", default=None,
+                   help="comma-separated schedules (default: start,30s,10s)")
+    p.add_argument("--requirement-m", type=float, default=None,
+                   help="landing relative navigation error requirement, m 3-sigma (default 100)")
+    p.add_argument("--rtol", type=float, default=None,
+                   help="relative convergence of the root finding (default 0.005)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes, one trajectory each (default 1)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG files")
+    p.set_defaults(func=run_trn_requirements)
+    return p
+
+
+def run_trn_requirements(args):
+    from lincov import trn_study as ts
+
+    def pick(text, default):
+        return default if text is None else tuple(x.strip() for x in str(text).split(",")
+                                                  if x.strip())
+
+    out = args.out or os.path.join("out", "study-trn")
+    study = ts.run_study(
+        trajectories=pick(args.trajectories, ts.TRAJECTORIES), types=pick(args.types, ts.TRN_TYPES),
+        regions=pick(args.regions, ts.REGIONS), schedules=pick(args.schedules, ts.SCHEDULES),
+        requirement_m=ts.REQUIREMENT_M if args.requirement_m is None else args.requirement_m,
+        rtol=ts.RTOL if args.rtol is None else args.rtol, budgets=True, workers=args.workers)
+    ts.write_outputs(study, out, plots=not args.no_plots)
+    if args.json:
+        print(json.dumps(study.to_json(), indent=2))
+    else:
+        trajs = []
+        for r in study.results:
+            if r.cell.trajectory not in trajs:
+                trajs.append(r.cell.trajectory)
+        for typ in ts.TRN_TYPES:
+            for tr in trajs:
+                if any(r.cell.type == typ and r.cell.trajectory == tr for r in study.results):
+                    print(ts.grid_markdown(study, tr, typ))
+        print(f"{len(study.results)} cells in {study.wall_s:.1f} s; written to {out}/")
+    return 0
 
 
 def _bar_plot(frame, path, title, label_cols, value_cols, ylabel):
