@@ -51,10 +51,38 @@ def test_serial_campaign_layout(serial_ref):
 def test_two_workers_bit_identical(high, serial_ref, tmp_path):
     ref, _ = serial_ref
     out = str(tmp_path / "pool")
-    with LocalProcessExecutor(2, preload=("truth_sim.simulator",)) as ex:
+    with LocalProcessExecutor(2, preload=("truth_sim.preload",)) as ex:
         s = cp.run_campaign(high, out, 7, runs=6, executor=ex, t_end=T_END, progress=False)
     assert s["runs_completed"] == 6
     pd.testing.assert_frame_equal(_frame(out), _frame(ref), check_exact=True)
+
+
+def _square(k):
+    return k * k
+
+
+def test_background_start_then_runs_or_close():
+    """start() returns while the pool comes up; map_runs waits for it; close() after a
+    start without runs shuts the workers down; an error of the start reaches map_runs."""
+    with LocalProcessExecutor(2) as ex:
+        ex.start()
+        ex.start()  # idempotent
+        assert sorted(ex.map_runs(_square, range(5))) == [(k, k * k) for k in range(5)]
+    assert ex._pool is None
+    ex = LocalProcessExecutor(1)
+    ex.start()
+    ex.close()
+    assert ex._pool is None and ex._starter is None
+
+    class Broken(LocalProcessExecutor):
+        def _make_pool(self):
+            raise OSError("no processes here")
+
+    ex = Broken(1)
+    ex.start()
+    with pytest.raises(OSError, match="no processes here"):
+        list(ex.map_runs(_square, [1]))
+    ex.close()
 
 
 def test_only_k_equals_campaign_run(serial_ref, tmp_path):

@@ -334,3 +334,37 @@ def test_kernel_is_deterministic_and_matches_short_reference(high):
     assert a.ok and b.ok
     np.testing.assert_array_equal(a.table, b.table)
     np.testing.assert_array_equal(a.counts, b.counts)
+
+
+def _warm_up_in_subprocess(cache_dir):
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys\nimport truth_sim.preload as p\nfrom truth_sim import simulator as s\n"
+            "print(p.KERNEL_LOADED, len(s._run_kernel.signatures), 'scipy.optimize' in sys.modules)")
+    env = dict(os.environ, LUNARNAV_CACHE_DIR=str(cache_dir))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.split()
+
+
+def test_warm_up_loads_the_kernel_from_a_cached_nominal(high, tmp_path, monkeypatch):
+    """The fork server's warm-up loads the run kernel from numba's cache; without a cached
+    nominal it flies nothing (scipy's solver is never imported) and loads no kernel."""
+    import pickle
+
+    from lunarnav.io import atomic_write_bytes
+    from truth_sim import reference
+
+    sim.simulate_run(sim.prepare(high, t_end=1.0), 0, 1)  # the kernel is in numba's cache
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert _warm_up_in_subprocess(empty) == ["False", "0", "False"]
+    monkeypatch.setenv("LUNARNAV_CACHE_DIR", str(tmp_path))
+    nom, path = reference._load_disk(high.trajectory, high.vehicle)
+    assert nom is None and path.startswith(str(tmp_path))
+    atomic_write_bytes(path, pickle.dumps(reference.build_nominal(high)))
+    assert reference.cached_nominal(high) is not None
+    assert _warm_up_in_subprocess(tmp_path) == ["True", "1", "False"]

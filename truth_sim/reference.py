@@ -663,20 +663,28 @@ def _cache_key(traj, veh):
     return h.hexdigest()[:40]
 
 
+def _load_disk(traj, veh):
+    """(nominal or None, cache file path or None): the on-disk cache entry of the configs."""
+    folder = _cache_dir()
+    if folder is None:
+        return None, None
+    path = os.path.join(folder, f"nominal-{_cache_key(traj, veh)}.pkl")
+    try:
+        with open(path, "rb") as fh:
+            nom = pickle.load(fh)
+        if isinstance(nom, NominalTrajectory) and nom.config == traj and nom.vehicle == veh:
+            return nom, path
+    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError):
+        pass
+    return None, path
+
+
 @functools.lru_cache(maxsize=16)
 def _build_cached(traj, veh):
     """The nominal from the on-disk cache when a valid entry exists, else flown and stored."""
-    folder = _cache_dir()
-    path = None
-    if folder is not None:
-        path = os.path.join(folder, f"nominal-{_cache_key(traj, veh)}.pkl")
-        try:
-            with open(path, "rb") as fh:
-                nom = pickle.load(fh)
-            if isinstance(nom, NominalTrajectory) and nom.config == traj and nom.vehicle == veh:
-                return nom
-        except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError):
-            pass
+    nom, path = _load_disk(traj, veh)
+    if nom is not None:
+        return nom
     nom = _fly(traj, veh)
     if path is not None:
         try:
@@ -777,6 +785,12 @@ def _fly(traj, veh):
 
 def _quat_x_axis(q):
     return quat_to_dcm(q)[0]
+
+
+def cached_nominal(scenario_or_configs):
+    """The nominal of a scenario if it is in the on-disk cache, else None (nothing flown)."""
+    traj, veh = _configs_of(scenario_or_configs)
+    return _load_disk(traj, veh)[0]
 
 
 def build_nominal(scenario_or_configs):

@@ -855,3 +855,29 @@ def simulate_run(setup, run_index, root_seed):
         status, tick, error = STATUS_EXCEPTION, -1, f"{type(exc).__name__}: {exc}"
     return RunResult(index=int(run_index), root_seed=int(root_seed), status=int(status),
                      tick=int(tick), error=error, table=out, counts=counts)
+
+
+def warm_up(scenario="high"):
+    """Load the simulator's compiled code into this process (numba's cache), ahead of runs.
+
+    Prepares ``scenario`` (shipped name or path) on its nominal from the on-disk cache
+    and flies one 0.1 s tick; the kernel's types do not depend on the scenario, so the
+    campaign's runs of any scenario then start without loading. A campaign's fork
+    server does this once and its workers fork warm (:mod:`truth_sim.preload`).
+    Without a cached nominal only numba itself is started (no trajectory is flown for a
+    warm-up). Returns True when the run kernel was loaded; never raises (a failure here
+    only means the first run loads the code itself).
+    """
+    try:
+        from lunarnav.scenario import load_scenario
+        from truth_sim.reference import cached_nominal
+
+        sc = load_scenario(scenario)
+        nominal = cached_nominal(sc)
+        if nominal is None:
+            rotvec_from_quat(np.array([0.0, 0.0, 0.0, 1.0]))
+            return False
+        setup = prepare(sc, t_end=sc.simulation.imu_step, nominal=nominal)
+        return simulate_run(setup, 0, 0).ok
+    except Exception:  # noqa: BLE001 - an optimization only
+        return False

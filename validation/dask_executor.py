@@ -551,7 +551,7 @@ def executor_from_options(args, default_workers):
         from validation.executors import LocalProcessExecutor
 
         return LocalProcessExecutor(default_workers,
-                                    preload=("truth_sim.simulator", "validation.campaign"))
+                                    preload=("truth_sim.preload", "validation.campaign"))
     if getattr(args, "workers", None) is not None:
         opt = "--scheduler" if scheduler is not None else "--dask-local"
         raise DaskSetupError(f"--workers sets local worker processes; with {opt} the Dask "

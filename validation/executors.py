@@ -11,6 +11,7 @@ its thread limits before numpy, BLAS and numba load.
 """
 
 import os
+import threading
 
 #: Environment variables pinning every numerical library to one thread per worker.
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
@@ -84,7 +85,9 @@ class LocalProcessExecutor(Executor):
     ``preload`` names modules the fork server imports once (workers then start without
     import time). At most ``2 * workers`` runs are in flight, so memory does not grow
     with the campaign. :meth:`start` launches the workers at once (the fork server
-    imports ``preload`` while the caller builds the nominal), instead of on the first run.
+    imports ``preload`` while the caller builds the nominal), instead of on the first run;
+    with ``preload=("truth_sim.preload", ...)`` the fork server also loads the compiled
+    simulator once, so the workers fork warm.
     """
 
     def __init__(self, workers=None, start_method=None, preload=()):
@@ -106,8 +109,24 @@ class LocalProcessExecutor(Executor):
         self._preload = tuple(preload)
         self._pool = None
         self._warm = None
+        self._starter = None
+        self._start_error = None
+
+    def _join_starter(self):
+        """Wait for a background :meth:`start`; returns the error it met (or None)."""
+        starter, self._starter = self._starter, None
+        if starter is not None:
+            starter.join()
+        err, self._start_error = self._start_error, None
+        return err
 
     def _ensure_pool(self):
+        err = self._join_starter()
+        if err is not None:
+            raise err
+        return self._make_pool()
+
+    def _make_pool(self):
         if self._pool is None:
             from concurrent.futures import ProcessPoolExecutor
 
@@ -116,11 +135,22 @@ class LocalProcessExecutor(Executor):
                                              initializer=_worker_init)
         return self._pool
 
-    def start(self):
-        """Start the worker processes now (each imports ``preload``); returns at once."""
-        pool = self._ensure_pool()
-        if self._warm is None:
+    def _start_now(self):
+        try:
+            pool = self._make_pool()
             self._warm = [pool.submit(_warm_worker, self._preload) for _ in range(self.workers)]
+        except BaseException as exc:  # re-raised by the next map_runs
+            self._start_error = exc
+
+    def start(self):
+        """Start the worker processes in the background (the fork server imports
+        ``preload``, then the workers fork); returns at once. Starting a process waits
+        for the fork server's imports, so this happens on a thread of its own while the
+        caller loads the scenario and prepares the campaign."""
+        if self._pool is None and self._starter is None:
+            self._starter = threading.Thread(target=self._start_now, name="lunarnav-pool-start",
+                                             daemon=True)
+            self._starter.start()
 
     def map_runs(self, fn, run_indices):
         from concurrent.futures import FIRST_COMPLETED, wait
@@ -141,6 +171,7 @@ class LocalProcessExecutor(Executor):
                 yield k, fut.result()
 
     def close(self):
+        self._join_starter()  # a failed start leaves nothing more to close
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
