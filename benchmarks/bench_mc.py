@@ -2,7 +2,8 @@
 
     python benchmarks/bench_mc.py                  # single-run timing, integration error
     python benchmarks/bench_mc.py --campaign 1000  # plus a full CLI campaign on all cores
-    python benchmarks/bench_mc.py --memory         # peak memory, 20 vs 100 runs
+    python benchmarks/bench_mc.py --startup 10     # plus start-up of 10 fresh campaigns
+    python benchmarks/bench_mc.py --memory         # peak memory, 20 vs 500 runs
 
 Figures printed:
 
@@ -15,6 +16,9 @@ Figures printed:
 * with ``--campaign N``: the wall time of ``lunarnav mc`` on all cores, the time from
   the command's start to its first finished run (numba cache warm) and to the start of
   that run's computation, runs per second;
+* with ``--startup N``: N fresh two-run campaigns, the time from the command to the
+  start of the first run's computation (best, median, worst) and the median's ratio to
+  the 2 s target;
 * with ``--memory``: peak resident memory of the parent and of the workers for two
   campaign sizes (streaming results keeps it flat).
 """
@@ -111,25 +115,31 @@ def _cli(args, env=None):
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
 
 
+def _timed_campaign(n_runs, folder):
+    """(wall s, s to the first finished run, that run's compute s, CLI JSON) of a campaign."""
+    out = os.path.join(folder, "c")
+    t0 = time.perf_counter()
+    p = _cli(["--scenario", "high", "--runs", str(n_runs), "--seed", "7", "--out", out,
+              "--json", "--no-progress"])
+    first = None
+    first_wall = None
+    runs_dir = os.path.join(out, "runs")
+    while p.poll() is None:
+        if first is None and os.path.isdir(runs_dir):
+            done = sorted(f for f in os.listdir(runs_dir) if f.endswith(".json"))
+            if done:
+                first = time.perf_counter() - t0
+                with open(os.path.join(runs_dir, done[0])) as fh:
+                    first_wall = json.load(fh)["wall_s"]
+        time.sleep(0.01)
+    wall = time.perf_counter() - t0
+    res = json.loads(p.stdout.read().decode().strip().splitlines()[-1])
+    return wall, first, first_wall, res
+
+
 def campaign(n_runs):
     with tempfile.TemporaryDirectory(prefix="bench-mc-") as d:
-        out = os.path.join(d, "c")
-        t0 = time.perf_counter()
-        p = _cli(["--scenario", "high", "--runs", str(n_runs), "--seed", "7", "--out", out,
-                  "--json", "--no-progress"])
-        first = None
-        first_wall = None
-        runs_dir = os.path.join(out, "runs")
-        while p.poll() is None:
-            if first is None and os.path.isdir(runs_dir):
-                done = sorted(f for f in os.listdir(runs_dir) if f.endswith(".json"))
-                if done:
-                    first = time.perf_counter() - t0
-                    with open(os.path.join(runs_dir, done[0])) as fh:
-                        first_wall = json.load(fh)["wall_s"]
-            time.sleep(0.05)
-        wall = time.perf_counter() - t0
-        res = json.loads(p.stdout.read().decode().strip().splitlines()[-1])
+        wall, first, first_wall, res = _timed_campaign(n_runs, d)
     print(f"campaign of {n_runs} runs on {os.cpu_count()} cores: {wall:.1f} s wall "
           f"({n_runs / wall:.2f} runs/s); first run finished {first:.2f} s after the command "
           f"started (it computed for {first_wall:.2f} s: computing began about "
@@ -140,8 +150,24 @@ def campaign(n_runs):
           f"{wall / (n_runs * FLOOR_S_PER_RUN / os.cpu_count()):.2f}")
 
 
+def startup(repeats, target_s=2.0):
+    """Second-invocation start-up: ``repeats`` fresh 2-run campaigns (numba cache warm)."""
+    began, finished = [], []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory(prefix="bench-mc-") as d:
+            _, first, first_wall, _ = _timed_campaign(2, d)
+        began.append(first - first_wall)
+        finished.append(first)
+    med = float(np.median(began))
+    print(f"start-up over {repeats} fresh campaigns: computing began {min(began):.2f} s best, "
+          f"{med:.2f} s median, {max(began):.2f} s worst after the command; first run finished "
+          f"{np.median(finished):.2f} s median; ratio of the median to the {target_s} s "
+          f"target: {med / target_s:.2f} (load average {os.getloadavg()[0]:.1f})")
+    return med
+
+
 def memory():
-    for n in (20, 100):
+    for n in (20, 500):
         with tempfile.TemporaryDirectory(prefix="bench-mc-") as d:
             code = ("import resource, sys; from lunarnav.cli import main; "
                     f"rc = main(['mc', '--scenario', 'high', '--runs', '{n}', '--seed', '1', "
@@ -157,12 +183,16 @@ def memory():
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--campaign", type=int, default=0, help="also time a CLI campaign of N runs")
-    ap.add_argument("--memory", action="store_true", help="peak memory, 20 vs 100 runs")
+    ap.add_argument("--startup", type=int, default=0, metavar="N",
+                    help="time the start of N fresh campaigns (second invocation)")
+    ap.add_argument("--memory", action="store_true", help="peak memory, 20 vs 500 runs")
     ap.add_argument("--no-accuracy", action="store_true", help="skip the integration-error figures")
     a = ap.parse_args()
     single_run()
     if not a.no_accuracy:
         integration_error()
+    if a.startup:
+        startup(a.startup)
     if a.campaign:
         campaign(a.campaign)
     if a.memory:

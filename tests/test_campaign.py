@@ -48,6 +48,28 @@ def test_serial_campaign_layout(serial_ref):
     assert len(df) == 6 * man["rows_per_run"]
 
 
+def test_results_gather_whole_runs_into_row_groups(serial_ref, tmp_path):
+    """results.parquet holds whole runs per row group (a footer that does not grow with
+    one group per run) and the same rows whatever the group size."""
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    ref, _ = serial_ref
+    out = str(tmp_path / "c")
+    shutil.copytree(ref, out)
+    rows = cp.read_manifest(out)["rows_per_run"]
+    records = {k: cp.verify_run(out, k, rows) for k in range(6)}
+    records[3] = dict(records[3], status=2)  # a failed run is left out
+    cp.consolidate(out, range(6), records, rows_per_row_group=2 * rows)
+    meta = pq.ParquetFile(os.path.join(out, cp.RESULTS)).metadata
+    assert [meta.row_group(g).num_rows for g in range(meta.num_row_groups)] == [2 * rows,
+                                                                               2 * rows, rows]
+    want = _frame(ref)
+    want = want[want["run"] != 3].reset_index(drop=True)
+    pd.testing.assert_frame_equal(_frame(out), want, check_exact=True)
+
+
 def test_two_workers_bit_identical(high, serial_ref, tmp_path):
     ref, _ = serial_ref
     out = str(tmp_path / "pool")

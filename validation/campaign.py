@@ -257,8 +257,19 @@ def _wipe(out_dir):
             os.unlink(p)
 
 
-def consolidate(out_dir, indices, records):
-    """Write ``results.parquet`` (successful runs in index order), streaming run files."""
+#: Rows per row group of ``results.parquet`` (whole runs are gathered up to at least this
+#: many): one row group per run would make the file's footer, which the writer keeps in
+#: memory, grow with the campaign; larger groups cost memory while they are encoded.
+ROWS_PER_ROW_GROUP = 16384
+
+
+def consolidate(out_dir, indices, records, rows_per_row_group=ROWS_PER_ROW_GROUP):
+    """Write ``results.parquet`` (successful runs in index order), streaming run files.
+
+    Runs are gathered into row groups of about ``rows_per_row_group`` rows; only one
+    group is held in memory at a time.
+    """
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
     ok = [k for k in sorted(indices) if records[k]["status"] == 0]
@@ -267,11 +278,18 @@ def consolidate(out_dir, indices, records):
     os.close(fd)
     try:
         writer = None
-        for k in ok:
-            t = pq.read_table(run_paths(out_dir, k)[0])
-            if writer is None:
-                writer = pq.ParquetWriter(tmp, t.schema)
-            writer.write_table(t)
+        group, rows = [], 0
+        for j, k in enumerate(ok):
+            with pq.ParquetFile(run_paths(out_dir, k)[0]) as pf:
+                t = pf.read()
+            group.append(t)
+            rows += t.num_rows
+            if rows >= rows_per_row_group or j == len(ok) - 1:
+                batch = pa.concat_tables(group)
+                if writer is None:
+                    writer = pq.ParquetWriter(tmp, batch.schema)
+                writer.write_table(batch, row_group_size=batch.num_rows)
+                group, rows, batch = [], 0, None
         if writer is None:
             from truth_sim.simulator import N_OUTPUT_COLUMNS, RunResult
 
@@ -404,8 +422,10 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
     return summary
 
 
-def load_results(out_dir):
-    """The consolidated results of a campaign as a pandas DataFrame."""
+def load_results(out_dir, columns=None):
+    """The consolidated results of a campaign as a pandas DataFrame (only ``columns`` if
+    given: a 1000-run campaign holds about 0.9 GB of float64 in all its columns)."""
     import pandas as pd
 
-    return pd.read_parquet(os.path.join(out_dir, RESULTS))
+    return pd.read_parquet(os.path.join(out_dir, RESULTS),
+                           columns=None if columns is None else list(columns))

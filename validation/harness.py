@@ -35,6 +35,10 @@ for _k, (_a, _mc) in enumerate(zip(_AX, ("dr", "cr", "alt"))):
     OUTPUTS[f"rel_pos_{_a}"] = (f"err_rel_{_mc}", ("nav_error", 9 + _k))
     OUTPUTS[f"disp_pos_{_a}"] = (f"disp_{_mc}", ("dispersion", _k))
     OUTPUTS[f"disp_vel_{_a}"] = (f"disp_v{_mc}", ("dispersion", 3 + _k))
+#: inertial position and velocity navigation errors (NEES against the onboard covariance)
+PV_COLUMNS = ("err_r_x", "err_r_y", "err_r_z", "err_v_x", "err_v_y", "err_v_z")
+#: the campaign columns the comparison reads
+MC_COLUMNS = ("run", "t") + tuple(col for col, _ in OUTPUTS.values()) + PV_COLUMNS
 
 
 def lincov_to(scenario, t_end=None, nominal=None):
@@ -69,7 +73,7 @@ def mc_arrays(results, times):
     for name, (col, _) in OUTPUTS.items():
         out[name] = df[col].to_numpy().reshape(n, times.size)
     pv = np.stack([df[c].to_numpy().reshape(n, times.size)
-                   for c in ("err_r_x", "err_r_y", "err_r_z", "err_v_x", "err_v_y", "err_v_z")],
+                   for c in PV_COLUMNS],
                   axis=2)
     return out, pv, good, np.setdiff1d(runs, good)
 
@@ -101,7 +105,7 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
     mc_dir = os.path.join(out_dir, "mc")
     camp = run_campaign(scenario, mc_dir, root_seed, runs=runs, executor=executor, t_end=t_end,
                         force=force, progress=progress)
-    results = load_results(mc_dir)
+    results = load_results(mc_dir, columns=MC_COLUMNS)
     res = lincov_to(_lincov_scenario or scenario, t_end)
     mc_t = np.unique(results["t"].to_numpy())
     common = res.t[np.isin(np.round(res.t, 6), np.round(mc_t, 6))]
