@@ -29,16 +29,22 @@ def _fsync_dir(folder):
         os.close(fd)
 
 
-def atomic_write_bytes(path, data):
-    """Write ``data`` (bytes) to ``path`` atomically (temporary file + fsync + rename)."""
+@contextlib.contextmanager
+def atomic_file(path):
+    """Context manager yielding a temporary path beside ``path``; at a normal exit the
+    file written there is fsynced and renamed to ``path``, after an error it is removed.
+
+    For writers that want a file name (pyarrow, matplotlib): ``with atomic_file(p) as tmp:
+    writer(tmp)``.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
     try:
         os.chmod(tmp, 0o666 & ~_umask())
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
+        yield tmp
+        with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
@@ -46,7 +52,14 @@ def atomic_write_bytes(path, data):
             os.unlink(tmp)
         raise
     _fsync_dir(path.parent)
-    return path
+
+
+def atomic_write_bytes(path, data):
+    """Write ``data`` (bytes) to ``path`` atomically (temporary file + fsync + rename)."""
+    with atomic_file(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+    return Path(path)
 
 
 def atomic_write_text(path, text):

@@ -46,24 +46,23 @@ def test_checker_sees_truth_imports(tmp_path):
     assert "truth_sim" in _imported_modules(f)
 
 
-def test_import_flight_sw_leaves_truth_sim_unloaded():
-    code = ("import sys, flight_sw, flight_sw.navigation, flight_sw.starcam, flight_sw.control\n"
-            "bad = sorted(m for m in sys.modules if m == 'truth_sim' or "
-            "m.startswith('truth_sim.'))\n"
-            "print(repr(bad))\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+def _loaded_after(code, packages):
+    """Top-level ``packages`` (or their submodules) loaded by ``code`` in a fresh interpreter."""
+    probe = (f"{code}\nimport sys\nprint(sorted({{m.split('.')[0] for m in sys.modules}}"
+             f" & set({list(packages)!r})))\n")
+    out = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "[]", out.stdout
+    return out.stdout.strip()
+
+
+def test_import_flight_sw_leaves_truth_sim_unloaded():
+    code = "import flight_sw, flight_sw.navigation, flight_sw.starcam, flight_sw.control"
+    assert _loaded_after(code, ["truth_sim"]) == "[]"
 
 
 def test_command_line_parser_loads_no_numerical_library():
     """Building every subcommand's parser imports no numpy/numba/scipy: ``lunarnav --help``
     answers at once, and a campaign's fork server starts while the parent is still importing."""
-    code = ("import sys\nfrom lunarnav.cli import build_parser\nbuild_parser()\n"
-            "print(repr(sorted(m for m in ('numpy', 'numba', 'scipy', 'pandas', 'matplotlib') "
-            "if m in sys.modules)))\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
-                         timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "[]", out.stdout
+    code = "from lunarnav.cli import build_parser\nbuild_parser()"
+    assert _loaded_after(code, ["numpy", "numba", "scipy", "pandas", "matplotlib"]) == "[]"

@@ -25,7 +25,6 @@ import json
 import os
 import shutil
 import sys
-import tempfile
 import time
 
 from lunarnav import io as _io
@@ -63,20 +62,9 @@ def _write_parquet_atomic(table, path):
     """Write a pyarrow table atomically; return the sha256 of the file written."""
     import pyarrow.parquet as pq
 
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".parquet", dir=folder)
-    os.close(fd)
-    try:
+    with _io.atomic_file(path) as tmp:
         pq.write_table(table, tmp)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
         digest = _sha256(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    _io._fsync_dir(folder)
     return digest
 
 
@@ -274,9 +262,7 @@ def consolidate(out_dir, indices, records, rows_per_row_group=ROWS_PER_ROW_GROUP
 
     ok = [k for k in sorted(indices) if records[k]["status"] == 0]
     path = os.path.join(out_dir, RESULTS)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".parquet", dir=out_dir)
-    os.close(fd)
-    try:
+    with _io.atomic_file(path) as tmp:
         writer = None
         group, rows = [], 0
         for j, k in enumerate(ok):
@@ -300,14 +286,6 @@ def consolidate(out_dir, indices, records, rows_per_row_group=ROWS_PER_ROW_GROUP
             pq.write_table(result_table(empty), tmp)
         else:
             writer.close()
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    _io._fsync_dir(out_dir)
     return path
 
 
