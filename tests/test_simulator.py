@@ -241,9 +241,9 @@ def test_truth_tick_models_match_equations():
                                    translational_command)
     from lunarnav.rotations import dcm_apply_into, dT_apply_into
     from truth_sim.actuators import actuator_into, thrust_accel_l, torque_l
-    from truth_sim.imu import accel_output, gyro_output, imu_output_into
+    from truth_sim.imu import accel_output, gyro_output, imu_increments_into, imu_output_into
 
-    assert sim.actuator_into is actuator_into and sim.imu_output_into is imu_output_into
+    assert sim.actuator_into is actuator_into and sim.imu_increments_into is imu_increments_into
     assert sim.dcm_apply_into is dcm_apply_into and sim.control_into is control_into
     rng = np.random.default_rng(23)
     for _ in range(20):

@@ -90,7 +90,7 @@ def test_full_state_offsets_match_layout():
 
 
 def test_parameter_blocks_used_by_the_models():
-    """The (f, eps, b) order assumed by imu_increments and the actuator models."""
+    """The (f, eps, b) order assumed by the IMU and actuator models."""
     for g in ("accel", "gyro", "thrust", "torque"):
         off = [states.param_offset(f"{g}_{k}") for k in ("f", "eps", "b")]
         assert off[1] == off[0] + 3 and off[2] == off[0] + 6
@@ -289,71 +289,68 @@ def test_gyro_output_and_partials(seed):
 
 
 # ------------------------------------------------------------------ IMU increments
+def _increments(q0, q1, a_ng, p, n_a, n_g, dt, use_accel=True):
+    work, dv, dth = np.empty(6), np.full(3, np.nan), np.full(3, np.nan)
+    imu.imu_increments_into(q0, q1, a_ng, p, 0, 9, n_a, n_g, dt, use_accel, work, dv, dth)
+    return dv, dth
+
+
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("rate", (0.3, 1e-4, 0.0))
-def test_body_increments_against_quadrature(seed, rate):
-    """dv_l = int_0^dt T_i^l(s) a_ng ds with the attitude of quat_propagate (quadrature),
-    for a fast rotation, one in the small-angle series branch and no rotation."""
+def test_imu_increments_error_free_against_quadrature(seed, rate):
+    """Error-free increments: dth = the rotation vector of the attitude change and
+    dv = int_0^dt T_i^l(s) a_ng ds (quadrature, attitude of quat_propagate) to within
+    the midpoint rule's bound |w|^2 dt^3 |a| / 12; a fast rotation, a slow one, none."""
     rng = np.random.default_rng(seed)
-    q = _unit_quat(rng)
+    q0 = _unit_quat(rng)
     a_ng = rng.normal(size=3) * 3.0
     omega = rng.normal(size=3)
     omega *= rate / np.linalg.norm(omega)
     dt = 0.5
-    dv, dth = imu.body_increments(q, a_ng, omega, dt)
+    q1 = quat_propagate(q0, omega, dt)
+    z3 = np.zeros(3)
+    dv, dth = _increments(q0, q1, a_ng, np.zeros(18), z3, z3, dt)
     ref = np.array([
-        integrate.quad(lambda s, k=k: (quat_to_dcm(quat_propagate(q, omega, s)) @ a_ng)[k],
+        integrate.quad(lambda s, k=k: (quat_to_dcm(quat_propagate(q0, omega, s)) @ a_ng)[k],
                        0.0, dt, epsabs=1e-15, epsrel=1e-13)[0] for k in range(3)])
-    np.testing.assert_allclose(dv, ref, rtol=0, atol=1e-13 * np.linalg.norm(a_ng) * dt + 1e-15)
-    np.testing.assert_allclose(dth, omega * dt, rtol=0, atol=1e-16)
-
-
-def test_body_increments_series_branch_boundary():
-    """Either side of the |w| dt = 1e-2 switch (series / closed form) the increment matches
-    int_0^dt expm(-[w x] s) ds T_i^l a, the top-right block of expm([[-W, I], [0, 0]] dt)."""
-    q = np.array([0.1, -0.3, 0.2, 0.9])
-    q /= np.linalg.norm(q)
-    a = np.array([1.0, -2.0, 3.0])
-    u = np.array([0.6, 0.0, 0.8])
-    for x in (1e-2 * (1 - 1e-9), 1e-2 * (1 + 1e-9), 2e-3, 5e-2):
-        omega = u * x
-        blk = np.zeros((6, 6))
-        blk[:3, :3] = -_skew(omega)
-        blk[:3, 3:] = np.eye(3)
-        g = expm(blk)[:3, 3:]
-        dv, _ = imu.body_increments(q, a, omega, 1.0)
-        np.testing.assert_allclose(dv, g @ (quat_to_dcm(q) @ a), rtol=0, atol=1e-14)
+    bound = rate ** 2 * dt ** 3 * np.linalg.norm(a_ng) / 12.0
+    err = np.linalg.norm(dv - ref)
+    assert err <= bound + 1e-13, (err, bound)
+    if rate == 0.3:
+        assert err > 0.05 * bound  # the bound is the midpoint rule's, not a loose one
+    np.testing.assert_allclose(dth, omega * dt, rtol=0, atol=1e-15)
+    dv0, dth0 = _increments(q0, q1, a_ng, np.zeros(18), z3, z3, dt, use_accel=False)
+    np.testing.assert_array_equal(dv0, 0.0)
+    np.testing.assert_array_equal(dth0, dth)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_imu_increments_error_and_noise_model(seed):
+    """Eqs. 26-27 on the increments: scale factor and misalignment act on them, the bias
+    integrates to b dt and the noise to sqrt(S dt) z; the slow-motion limit is eq. 27."""
     rng = np.random.default_rng(seed)
-    q = _unit_quat(rng)
-    a_ng = rng.normal(size=3) * 3.0
-    omega = rng.normal(size=3) * 0.05
+    q0 = _unit_quat(rng)
+    omega = 0.01 * rng.normal(size=3)
+    a_ng = rng.normal(size=3) * 2.0
     dt = 0.1
+    q1 = quat_propagate(q0, omega, dt)
     p_a = np.concatenate(_params(rng, 1e-3, 1e-4, 1e-3))
     p_g = np.concatenate(_params(rng, 1e-4, 1e-4, 1e-6))
+    p = np.concatenate([p_a, p_g])
     s_a = np.full(3, 1.7e-4**2)  # m^2/s^3 (spec: 0.00017 m/s/sqrt(s))
     s_g = np.full(3, (0.00005 * math.pi / 180) ** 2)  # rad^2/s (0.00005 deg/sqrt(s))
     z_a, z_g = rng.standard_normal(3), rng.standard_normal(3)
-    zero9, zero3 = np.zeros(9), np.zeros(3)
-    dv_t, dth_t = imu.body_increments(q, a_ng, omega, dt)
-    # error-free, noise-free IMU returns the true increments
-    dv0, dth0 = imu.imu_increments(q, a_ng, omega, dt, zero9, zero9, z_a, z_g, zero3, zero3)
-    np.testing.assert_array_equal(dv0, dv_t)
-    np.testing.assert_array_equal(dth0, dth_t)
-    # parameters act as eqs. 26-27 on the increments; bias integrates to b dt
-    dv1, dth1 = imu.imu_increments(q, a_ng, omega, dt, p_a, p_g, zero3, zero3, s_a, s_g)
+    z3 = np.zeros(3)
+    dv_t, dth_t = _increments(q0, q1, a_ng, np.zeros(18), z3, z3, dt)
+    dv1, dth1 = _increments(q0, q1, a_ng, p, z3, z3, dt)
     ref_v = (1 + p_a[:3]) * ((np.eye(3) - _skew(p_a[3:6])) @ dv_t) + p_a[6:] * dt
     ref_t = (1 + p_g[:3]) * ((np.eye(3) - _skew(p_g[3:6])) @ dth_t) + p_g[6:] * dt
     np.testing.assert_allclose(dv1, ref_v, rtol=0, atol=1e-15)
     np.testing.assert_allclose(dth1, ref_t, rtol=0, atol=1e-17)
-    # with slow motion the increments are the integrals of eqs. 26-27's outputs
     np.testing.assert_allclose(
-        dth1, imu.gyro_output(omega, p_g[:3], p_g[3:6], p_g[6:], zero3) * dt, rtol=0, atol=1e-17)
-    # noise: random-walk increment of variance S dt per axis
-    dv2, dth2 = imu.imu_increments(q, a_ng, omega, dt, p_a, p_g, z_a, z_g, s_a, s_g)
+        dth1, imu.gyro_output(omega, p_g[:3], p_g[3:6], p_g[6:], z3) * dt, rtol=0, atol=1e-15)
+    dv2, dth2 = _increments(q0, q1, a_ng, p, np.sqrt(s_a / dt) * z_a, np.sqrt(s_g / dt) * z_g,
+                            dt)
     np.testing.assert_allclose(dv2 - dv1, np.sqrt(s_a * dt) * z_a, rtol=1e-9, atol=0)
     np.testing.assert_allclose(dth2 - dth1, np.sqrt(s_g * dt) * z_g, rtol=1e-6, atol=0)
 
@@ -502,15 +499,19 @@ def test_kernels_equal_py_func(seed):
         (imu.accel_output_partials, (q, v3[1], f, eps, b, v3[2])),
         (imu.gyro_output, (om, f, eps, b, v3[2])),
         (imu.gyro_output_partials, (om, f, eps, b, v3[2])),
-        (imu.body_increments, (q, v3[1], om, 0.1)),
-        (imu.body_increments, (q, v3[1], om * 1e-3, 0.1)),
-        (imu.imu_increments, (q, v3[1], om, 0.1, rng.normal(size=9) * 1e-3,
-                              rng.normal(size=9) * 1e-3, v3[4], v3[5], np.full(3, 3e-8),
-                              np.full(3, 7e-13))),
     ]
     for fn, args in cases:
         name = getattr(fn, "__name__", str(fn))
         _assert_same(fn(*args), fn.py_func(*args), name)
+    q1 = quat_propagate(q, om, 0.1)
+    p18 = rng.normal(size=18) * 1e-3
+    for use_accel in (True, False):
+        outs = []
+        for fn in (imu.imu_increments_into, imu.imu_increments_into.py_func):
+            work, dv, dth = np.empty(6), np.empty(3), np.empty(3)
+            fn(q, q1, v3[1], p18, 0, 9, v3[4], v3[5], 0.1, use_accel, work, dv, dth)
+            outs.append((dv, dth))
+        _assert_same(outs[0], outs[1], "imu_increments_into")
     # truth_rk4_step positions are ~1.7e6 m: compare them relative to their size
     y = dynamics.truth_rk4_step(*cases[8][1])
     y_py = dynamics.truth_rk4_step.py_func(*cases[8][1])

@@ -31,20 +31,18 @@ from truth_sim.dynamics import (
 from truth_sim.imu import (
     accel_output,
     accel_output_partials,
-    body_increments,
     gyro_output,
     gyro_output_partials,
-    imu_increments,
+    imu_increments_into,
 )
 
 __all__ = [
     "accel_output",
     "accel_output_partials",
     "attitude_error_rate_partials",
-    "body_increments",
     "gyro_output",
     "gyro_output_partials",
-    "imu_increments",
+    "imu_increments_into",
     "rotational_accel",
     "rotational_accel_partials",
     "site_rate",

@@ -9,32 +9,33 @@ Eq. 27: ``omega~^l = [I + Diag f_g] dT(eps_g) omega^l + b_g + eta_gyro``
 body-frame error ``dtheta`` of ``q_i_l = dq(dtheta) (x) q_ref``, so
 ``T_i^l = (I - [dtheta x]) T_ref_i^l``; they are evaluated at ``dtheta = 0``.
 
-Sampling model of the integrated outputs (:func:`imu_increments`), over one IMU
-interval ``[t, t + dt]``:
+Sampling model of the integrated outputs (:func:`imu_increments_into`, what the Monte
+Carlo samples each IMU interval ``[t, t + dt]``):
 
-* the true rate ``omega_l`` and the inertial non-gravitational acceleration ``a_ng_i``
-  are constant over the interval, the attitude starts at ``q_i_l`` and turns with
-  ``omega_l`` (exactly as lunarnav.rotations.quat_propagate), so the true increments
-  are ``dtheta = omega_l dt`` and ``dv = int_0^dt T_i^l(s) a_ng_i ds`` in closed form
-  (:func:`body_increments`);
+* the gyro measures the rotation vector ``phi = rotvec(q(t+dt) (x) q(t)^*)`` of the
+  interval's attitude change, i.e. eq. 27 at the mean rate ``phi/dt``, times ``dt``;
+* the accelerometer measures eq. 26 at the mid-interval attitude ``q(phi/2) (x) q(t)``
+  with the interval's (constant) non-gravitational acceleration, times ``dt``: the
+  midpoint rule for ``int T_i^l(s) a_ng^i ds``, whose error is below
+  ``|omega|^2 dt^3 |a_ng| / 12``;
 * the error parameters are constant over the interval, so the scale factor and
-  misalignment act on the true increments and the bias adds ``b dt``;
+  misalignment act on the increments and the bias adds ``b dt``;
 * the white noises ``w_accel`` and ``eta_gyro`` (eqs. 28-29) have spectral densities
   ``S_accel`` (m^2/s^3, accelerometer velocity random walk) and ``S_gyro`` (rad^2/s,
   gyro angle random walk) per axis; their integral over ``dt`` is Gaussian with
-  variance ``S dt`` per axis, independent between intervals: ``sqrt(S dt) z``.
+  variance ``S dt`` per axis, independent between intervals: the caller passes the
+  rate-domain samples ``sqrt(S/dt) z``.
 
 :func:`imu_output_into` is the single implementation of the sensor error model of
 eqs. 26-27 (the allocation-free form the Monte Carlo tick loop calls);
 :func:`accel_output` and :func:`gyro_output` call it.
 """
 
-import math
-
 import numpy as np
 from numba import njit
 
-from lunarnav.rotations import dT_apply_into, dT_small, dcm_apply_into, quat_to_dcm, skew
+from lunarnav.rotations import (dT_apply_into, dT_small, dcm_apply_into, quat_conj,
+                                quat_from_rotvec, quat_mul, quat_to_dcm, rotvec_from_quat, skew)
 from truth_sim.actuators import param_block
 
 
@@ -141,70 +142,31 @@ def gyro_output_partials(omega_l, f, eps, b, eta):
 
 # ------------------------------------------------------------------ integrated outputs
 @njit(cache=True)
-def body_increments(q_i_l, a_ng_i, omega_l, dt):
-    """True IMU increments over ``[t, t + dt]`` for constant ``omega_l`` and ``a_ng_i``.
-
-    ``T_i^l(s) = dcm_from_rotvec(omega_l s) T_i^l(t)`` (the exact motion of
-    lunarnav.rotations.quat_propagate), hence with ``W = [omega_l x]``, ``w = |omega_l|``::
-
-        dv_l = [dt I - (1 - cos(w dt))/w^2 W + (dt - sin(w dt)/w)/w^2 W^2] T_i^l(t) a_ng_i
-
-    (series for small ``w dt``) and ``dtheta_l = omega_l dt``.
+def imu_increments_into(q0, q1, a_ng_i, p, off_accel, off_gyro, noise_accel, noise_gyro, dt,
+                        use_accel, work, dv_out, dth_out):
+    """Measured IMU increments over one interval (eqs. 26-29, sampling model above).
 
     Parameters
     ----------
-    q_i_l : (4,) attitude at the start of the interval
-    a_ng_i : (3,) non-gravitational acceleration, inertial (m/s^2)
-    omega_l : (3,) angular velocity, body axes (rad/s)
+    q0, q1 : (4,) attitude ``q_i_l`` at the start and the end of the interval
+    a_ng_i : (3,) non-gravitational acceleration over the interval, inertial (m/s^2)
+    p : parameter array holding the accelerometer and gyro ``(f, eps, b)`` blocks at
+        ``off_accel`` and ``off_gyro`` (lunarnav.states order), SI
+    noise_accel, noise_gyro : (3,) white-noise samples in rate units, ``sqrt(S/dt) z``
     dt : interval (s)
-
-    Returns
-    -------
-    dv_l : (3,) velocity increment in body axes (m/s); dtheta_l : (3,) rad.
+    use_accel : bool; False leaves the accelerometer unsampled (``dv_out`` = 0)
+    work : (6,) scratch
+    dv_out, dth_out : (3,) outputs, body axes (m/s, rad)
     """
-    wn2 = omega_l[0] ** 2 + omega_l[1] ** 2 + omega_l[2] ** 2
-    wn = math.sqrt(wn2)
-    x = wn * dt
-    if x < 1e-2:
-        x2 = x * x
-        # (1 - cos x)/x^2 and (x - sin x)/x^3, series to x^4 (error < 1e-16)
-        c1 = dt * dt * (0.5 - x2 / 24.0 + x2 * x2 / 720.0)
-        c2 = dt * dt * dt * (1.0 / 6.0 - x2 / 120.0 + x2 * x2 / 5040.0)
+    phi = rotvec_from_quat(quat_mul(q1, quat_conj(q0)))
+    a_l = work[0:3]
+    rate = work[3:6]
+    if use_accel:
+        q_mid = quat_mul(quat_from_rotvec(0.5 * phi), q0)
+        dcm_apply_into(q_mid, a_ng_i, False, a_l)
+        imu_output_into(a_l, p, off_accel, noise_accel, dt, dv_out)
     else:
-        c1 = (1.0 - math.cos(x)) / wn2
-        c2 = (dt - math.sin(x) / wn) / wn2
-    sk = skew(omega_l)
-    g = dt * np.eye(3) - c1 * sk + c2 * (sk @ sk)
-    dv_l = g @ (quat_to_dcm(q_i_l) @ a_ng_i)
-    return dv_l, omega_l * dt
-
-
-@njit(cache=True)
-def imu_increments(q_i_l, a_ng_i, omega_l, dt, p_accel, p_gyro, z_accel, z_gyro,
-                   s_accel, s_gyro):
-    """Measured IMU increments (delta-v, delta-theta) over one interval (eqs. 26-29).
-
-    See the module docstring for the sampling model::
-
-        dv~ = (I + Diag f_a) dT(eps_a) dv_l + b_a dt + sqrt(S_accel dt) z_accel
-        dth~ = (I + Diag f_g) dT(eps_g) dtheta_l + b_g dt + sqrt(S_gyro dt) z_gyro
-
-    Parameters
-    ----------
-    q_i_l, a_ng_i, omega_l, dt : as in :func:`body_increments`
-    p_accel, p_gyro : (9,) parameter blocks ``(f, eps, b)`` of the accelerometer and the
-        gyro (lunarnav.states order), SI
-    z_accel, z_gyro : (3,) independent standard normal draws
-    s_accel : (3,) accelerometer white-noise density per axis (m^2/s^3)
-    s_gyro : (3,) gyro white-noise density per axis (rad^2/s)
-
-    Returns
-    -------
-    dv_meas_l : (3,) m/s, body axes; dtheta_meas_l : (3,) rad, body axes.
-    """
-    dv_l, dth_l = body_increments(q_i_l, a_ng_i, omega_l, dt)
-    dv = ((1.0 + p_accel[0:3]) * (dT_small(p_accel[3:6]) @ dv_l) + p_accel[6:9] * dt
-          + np.sqrt(s_accel * dt) * z_accel)
-    dth = ((1.0 + p_gyro[0:3]) * (dT_small(p_gyro[3:6]) @ dth_l) + p_gyro[6:9] * dt
-           + np.sqrt(s_gyro * dt) * z_gyro)
-    return dv, dth
+        dv_out[:] = 0.0
+    for i in range(3):
+        rate[i] = phi[i] / dt
+    imu_output_into(rate, p, off_gyro, noise_gyro, dt, dth_out)

@@ -25,11 +25,9 @@ Clock and rates (integer master clock, ``flight_sw.schedule``)
   ``tau = d/|v_i|``, the altimeter terrain with ``tau = d/|v_rel|``), the map tier is
   redrawn at ``schedule.map_near_tick`` and the terrain sigma switches at
   ``schedule.terrain_near_tick``;
-* IMU increments (eqs. 26-29): the gyro measures the rotation vector of the tick's
-  attitude change ``phi = rotvec(q(t+dt) (x) q(t)^*)`` (rate ``phi/dt``); the
-  accelerometer samples eq. 26 at the mid-tick attitude ``q(phi/2) (x) q(t)`` times
-  ``dt`` (it is not sampled while the navigation does not use it, in coast); the
-  white noises integrate to ``sqrt(S dt) z``;
+* IMU increments (eqs. 26-29): :func:`truth_sim.imu.imu_increments_into` over the
+  tick's attitude change (the accelerometer is not sampled while the navigation does not
+  use it, in coast);
 * measurements at their schedule ticks, after the propagation to that tick.
 
 Flight software per tick: control (eqs. 63-65) from the estimate at the start of the
@@ -62,12 +60,12 @@ from lunarnav.models.markov import markov_phi_q
 from lunarnav.models.measurements import (LANDMARK_BELOW, LANDMARK_BORESIGHT, altimeter,
                                           starcam_quat, trn_angles, trn_landmark, trn_position,
                                           velocimeter)
-from lunarnav.rotations import (attitude_error, dcm_apply_into, dcm_to_quat, quat_conj,
+from lunarnav.rotations import (attitude_error, dcm_apply_into, dcm_to_quat,
                                 quat_from_rotvec, quat_mul, rotvec_from_quat, step_rotvecs)
 from lunarnav.scenario import ScenarioError
 from lunarnav.states import NAV, NAV_FULL, TRUTH_FULL, param_offset
 from truth_sim.actuators import actuator_into
-from truth_sim.imu import imu_output_into
+from truth_sim.imu import imu_increments_into
 
 # ---------------------------------------------------------------- layout constants
 _T_RO, _T_R, _T_V, _T_Q, _T_W = 0, 3, 6, 9, 13
@@ -383,7 +381,9 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
     a_thr_l = np.zeros(3)
     tq = np.empty(3)
     a_ng_i = np.empty(3)
-    a_l = np.empty(3)
+    imu_work = np.empty(6)
+    nz_acc = np.empty(3)
+    nz_gyr = np.empty(3)
     dv_m = np.zeros(3)
     dth_m = np.empty(3)
     rate = np.empty(3)
@@ -447,19 +447,11 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
                 w_al[i] = sq_alpha * zb[_Z_ALPHA + 3 * j + i]
             rotational_rk4_step(q_t, w_t, tq, tru.inertia, tru.inertia_inv, w_al, h, work)
         # ------------------------------------------------ truth: IMU (eqs. 26-29)
-        phi_v = rotvec_from_quat(quat_mul(q_t, quat_conj(q0)))
-        q_mid = quat_mul(quat_from_rotvec(0.5 * phi_v), q0)
-        if ua:
-            dcm_apply_into(q_mid, a_ng_i, False, a_l)
-            for i in range(3):
-                nz3[i] = sq_acc * zb[9 + i]
-            imu_output_into(a_l, pt, _P_ACC, nz3, dt, dv_m)
-        else:  # not sampled: the navigation does not use the accelerometer now
-            dv_m[:] = 0.0
         for i in range(3):
-            rate[i] = phi_v[i] / dt
-            nz3[i] = sq_gyr * zb[12 + i]
-        imu_output_into(rate, pt, _P_GYR, nz3, dt, dth_m)
+            nz_acc[i] = sq_acc * zb[9 + i]
+            nz_gyr[i] = sq_gyr * zb[12 + i]
+        imu_increments_into(q0, q_t, a_ng_i, pt, _P_ACC, _P_GYR, nz_acc, nz_gyr, dt, ua, imu_work,
+                            dv_m, dth_m)
         # ------------------------------------------------ truth: translation, site, Markov
         for i in range(3):
             r0[i] = x[_T_R + i]
