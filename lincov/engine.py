@@ -179,7 +179,7 @@ def source_masks(model, sources):
     return out
 
 
-def _reset_state(c, idx, var):
+def reset_state(c, idx, var):
     """Fresh independent draw of the states ``idx`` (zero cross-covariances)."""
     c[idx, :] = 0.0
     c[:, idx] = 0.0
@@ -403,7 +403,7 @@ class _Budget:
             for idx, var in ((rs.truth_struct, rs.var_truth if own else None),
                              (rs.nav_struct, None)):
                 p = self.pos[s, idx]
-                _reset_state(view, p[p >= 0], var)
+                reset_state(view, p[p >= 0], var)
 
     def select_into(self, cols, sel, out, i):
         """``out[k, i] = S C_k S^T`` for every source ``k`` (in :attr:`names` order)."""
@@ -559,11 +559,11 @@ def propagate_covariances(model, schedule, ticks, masks=None, check_consistency=
         n_steps += 1
         # resets at tier switches: fresh independent draws, owned by one source
         for rs in model.resets.get(b, ()):
-            _reset_state(c, rs.truth_struct, rs.var_truth)
-            _reset_state(c, rs.nav_struct, None)
+            reset_state(c, rs.truth_struct, rs.var_truth)
+            reset_state(c, rs.nav_struct, None)
             if budget is not None:
                 budget.reset(rs)
-            _reset_state(p_hat, rs.nav_index, rs.var_filter)
+            reset_state(p_hat, rs.nav_index, rs.var_filter)
         # measurements at tick b
         for e in range(meas_start[j], meas_stop[j]):
             sensor = int(schedule.meas_sensor[e])

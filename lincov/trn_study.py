@@ -49,7 +49,6 @@ Public API::
 """
 
 import dataclasses
-import json
 import math
 import os
 import time
@@ -58,7 +57,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flight_sw.schedule import TRN_ANGLES, TRN_POSITION, build_schedule
-from lincov.engine import GROUPS, SOURCES, event_ticks, source_masks
+from lincov.engine import GROUPS, SOURCES, event_ticks, reset_state, source_masks
 from lincov.model import ND_N, ND_T, LinearModel
 from lunarnav.constants import RHO_MOON, UNIT_TO_SI
 from lunarnav.covariance import (discretize, joseph_update, kalman_gain, markov_q,
@@ -277,14 +276,6 @@ class _CellPlan:
     meas: tuple                   # ((tick, (sensor, ...)), ...) for ticks after t0
 
 
-def _reset(c, idx, var):
-    """Fresh independent draw of the states ``idx`` (as the engine's tier resets)."""
-    c[idx, :] = 0.0
-    c[:, idx] = 0.0
-    if var is not None:
-        c[idx, idx] = var
-
-
 class TrajectoryStudy:
     """The TRN requirement study on one trajectory (one base scenario).
 
@@ -481,13 +472,13 @@ class TrajectoryStudy:
                 for g, mk in masks.items():
                     propagate(c_src[g], nd, phi_dd, phi_dp, phi_p, q_src[g], q_p * mk["markov"])
             for rs in resets.get(b, ()):
-                _reset(c, rs.truth_struct, rs.var_truth)
-                _reset(c, rs.nav_struct, None)
+                reset_state(c, rs.truth_struct, rs.var_truth)
+                reset_state(c, rs.nav_struct, None)
                 for g, mk in masks.items():
                     own = rs.owner in mk["resets"]
-                    _reset(c_src[g], rs.truth_struct, rs.var_truth if own else None)
-                    _reset(c_src[g], rs.nav_struct, None)
-                _reset(p_hat, rs.nav_index, rs.var_filter)
+                    reset_state(c_src[g], rs.truth_struct, rs.var_truth if own else None)
+                    reset_state(c_src[g], rs.nav_struct, None)
+                reset_state(p_hat, rs.nav_index, rs.var_filter)
             for sensor in meas.get(b, ()):
                 mm = self._measurement(b, sensor)
                 if trial is not None and sensor == trial[0]:
@@ -588,17 +579,17 @@ class TrajectoryStudy:
         t_struct = self.model.truth_in_struct[ND_T + idx]
         n_struct = self.model.nav_in_struct[ND_N + idx]
         n_index = ND_N + idx
-        _reset(c, t_struct, None)
+        reset_state(c, t_struct, None)
         c[t_struct, t_struct] = var_t
-        _reset(c, n_struct, None)
-        _reset(p_hat, n_index, None)
+        reset_state(c, n_struct, None)
+        reset_state(p_hat, n_index, None)
         p_hat[n_index, n_index] = var_f
         src = {}
         if masks:
             for g, cs in c_src.items():
                 cs = cs.copy()
-                _reset(cs, t_struct, None)
-                _reset(cs, n_struct, None)
+                reset_state(cs, t_struct, None)
+                reset_state(cs, n_struct, None)
                 if masks[g]["markov"][idx].any():
                     cs[t_struct, t_struct] = var_t
                 src[g] = cs

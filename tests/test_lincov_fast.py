@@ -8,7 +8,7 @@ and one full 165 x 165 covariance per budget source (``_propagate_ref``).
 import numpy as np
 import pytest
 
-from lincov.engine import (SOURCES, _reset_state, prepare, propagate_covariances, source_masks)
+from lincov.engine import (SOURCES, reset_state, prepare, propagate_covariances, source_masks)
 from lunarnav import covariance as cv
 from lunarnav.scenario import load_scenario
 from truth_sim.reference import build_nominal
@@ -91,13 +91,13 @@ def _loop_ref(model, schedule, ticks, masks):
             qs = cv.process_noise(s.f_dd, (bw * s.s_w[mk["cols"]]) @ bw.T, dt)
             _propagate_ref(c_src[name], nd, phi_dd, phi_dp, phi_p, qs, q_p * mk["markov"])
         for rs in model.resets.get(b, ()):
-            _reset_state(c, rs.truth_struct, rs.var_truth)
-            _reset_state(c, rs.nav_struct, None)
+            reset_state(c, rs.truth_struct, rs.var_truth)
+            reset_state(c, rs.nav_struct, None)
             for name, mk in masks.items():
                 own = rs.owner in mk["resets"]
-                _reset_state(c_src[name], rs.truth_struct, rs.var_truth if own else None)
-                _reset_state(c_src[name], rs.nav_struct, None)
-            _reset_state(p_hat, rs.nav_index, rs.var_filter)
+                reset_state(c_src[name], rs.truth_struct, rs.var_truth if own else None)
+                reset_state(c_src[name], rs.nav_struct, None)
+            reset_state(p_hat, rs.nav_index, rs.var_filter)
         for e in range(m_start[j], m_stop[j]):
             sensor = int(schedule.meas_sensor[e])
             m = model.measurement(b, sensor)
