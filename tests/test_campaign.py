@@ -70,6 +70,32 @@ def test_results_gather_whole_runs_into_row_groups(serial_ref, tmp_path):
     pd.testing.assert_frame_equal(_frame(out), want, check_exact=True)
 
 
+def test_ensemble_statistics_equal_direct_computation(serial_ref):
+    """Checkpoint statistics = pandas on the results; checkpoints after the campaign's end
+    are left out; the summary carries them and the text table names every checkpoint."""
+    out, summary = serial_ref
+    assert list(summary["ensemble"]) == ["end"]  # a 60 s campaign holds no nominal event
+    events = {"pdi": 30.0, "braking_end": 45.1, "landing": 1.0e9}
+    ens = cp.ensemble_statistics(out, events)
+    assert list(ens) == ["pdi", "braking_end"]
+    df = _frame(out)
+    for name, t in (("pdi", 30.0), ("braking_end", 46.0)):
+        assert ens[name]["t"] == t and ens[name]["runs"] == 6
+        rows = df[df["t"] == t]
+        for col in cp.ENSEMBLE_COLUMNS:
+            e = ens[name]["columns"][col]
+            assert e["mean"] == pytest.approx(rows[col].mean(), rel=1e-12, abs=1e-12)
+            assert e["three_sigma"] == pytest.approx(3 * rows[col].std(ddof=1), rel=1e-12)
+        sg = rows["sig_alt"].to_numpy()
+        assert ens[name]["columns"]["err_alt"]["filter_sigma_rms"] == pytest.approx(
+            np.sqrt(np.mean(sg ** 2)), rel=1e-12)
+        assert "filter_sigma_rms" not in ens[name]["columns"]["disp_alt"]
+    text = cp.format_ensemble(ens)
+    assert "pdi (t = 30.0 s, 6 runs)" in text and "braking_end (t = 46.0 s" in text
+    with open(os.path.join(out, cp.SUMMARY)) as fh:
+        assert json.load(fh)["ensemble"] == summary["ensemble"]
+
+
 def test_two_workers_bit_identical(high, serial_ref, tmp_path):
     ref, _ = serial_ref
     out = str(tmp_path / "pool")

@@ -8,7 +8,8 @@ Layout of a campaign directory ``DIR``::
     runs/run_000007.parquet   one file per successful run (tidy rows, float64)
     runs/run_000007.json      its record: status, error, seed, rows, sha256 of the Parquet
     results.parquet      all successful runs in index order (written at the end)
-    summary.json         counts and the failed runs (index, seed, error)
+    summary.json         counts, the failed runs (index, seed, error) and the ensemble
+                         statistics at PDI, end of braking and landing
 
 Every file is written to a temporary name in the same directory and renamed into
 place, so a file that exists is complete; a run counts as done only when its JSON
@@ -289,6 +290,92 @@ def consolidate(out_dir, indices, records, rows_per_row_group=ROWS_PER_ROW_GROUP
     return path
 
 
+#: Nominal events at which the campaign summary gives ensemble statistics.
+CHECKPOINTS = ("pdi", "braking_end", "landing")
+#: Columns summarized: navigation error, relative (to the site) navigation error and
+#: dispersion in LVLH (position m, velocity m/s), with the filter's own sigma.
+ENSEMBLE_COLUMNS = tuple(f"{w}_{a}" for w in ("err", "err_rel", "disp")
+                         for a in ("dr", "cr", "alt")) + tuple(
+    f"{w}_{a}" for w in ("err", "disp") for a in ("vdr", "vcr", "valt"))
+_SIGMA_OF = {f"err_{a}": f"sig_{a}" for a in ("dr", "cr", "alt", "vdr", "vcr", "valt")}
+_SIGMA_OF.update({f"err_rel_{a}": f"sig_rel_{a}" for a in ("dr", "cr", "alt")})
+
+
+def ensemble_statistics(out_dir, events):
+    """Ensemble statistics of a finished campaign at its checkpoints.
+
+    For each of :data:`CHECKPOINTS` inside the campaign (else the last output time) and
+    each of :data:`ENSEMBLE_COLUMNS`: mean, sample standard deviation, 3-sigma and, for
+    navigation errors, the RMS of the filter's own sigma over the runs. Reads only those
+    columns at those times from ``results.parquet`` (row group by row group).
+
+    Returns ``{checkpoint: {"t": s, "runs": n, "columns": {col: {...}}}}`` ({} without runs).
+    """
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    path = os.path.join(out_dir, RESULTS)
+    pf = pq.ParquetFile(path)
+    if pf.metadata.num_rows == 0:
+        return {}
+    t_all = np.unique(pf.read_row_group(0, columns=["t"]).column("t").to_numpy())
+    points = {}
+    for name in CHECKPOINTS:
+        t_ev = float(events[name])
+        if t_ev <= t_all[-1] + 1e-9:
+            points[name] = float(t_all[np.argmin(np.abs(t_all - t_ev))])
+    if not points:
+        points["end"] = float(t_all[-1])
+    cols = list(ENSEMBLE_COLUMNS) + sorted(set(_SIGMA_OF.values()))
+    table = pq.read_table(path, columns=["t"] + cols,
+                          filters=[("t", "in", sorted(set(points.values())))])
+    t = table.column("t").to_numpy()
+    out = {}
+    for name, tc in points.items():
+        sel = t == tc
+        stats = {}
+        for col in ENSEMBLE_COLUMNS:
+            x = table.column(col).to_numpy()[sel]
+            sd = float(np.std(x, ddof=1)) if x.size > 1 else None
+            entry = {"mean": float(np.mean(x)), "sigma": sd,
+                     "three_sigma": None if sd is None else 3.0 * sd}
+            if col in _SIGMA_OF:
+                sg = table.column(_SIGMA_OF[col]).to_numpy()[sel]
+                entry["filter_sigma_rms"] = float(np.sqrt(np.mean(sg ** 2)))
+            stats[col] = entry
+        out[name] = {"t": tc, "runs": int(np.count_nonzero(sel)), "columns": stats}
+    return out
+
+
+_ROWS = (("nav position (m)", "err", ("dr", "cr", "alt")),
+         ("nav velocity (m/s)", "err", ("vdr", "vcr", "valt")),
+         ("nav position rel. site (m)", "err_rel", ("dr", "cr", "alt")),
+         ("dispersion position (m)", "disp", ("dr", "cr", "alt")),
+         ("dispersion velocity (m/s)", "disp", ("vdr", "vcr", "valt")))
+
+
+def format_ensemble(ensemble):
+    """Text tables of :func:`ensemble_statistics`: 3-sigma (and the filter's own 3-sigma)
+    per checkpoint, LVLH downrange / cross-track / altitude."""
+    def num(v):
+        return "-" if v is None else f"{v:.4g}"
+
+    lines = []
+    for name, point in ensemble.items():
+        lines.append(f"{name} (t = {point['t']:.1f} s, {point['runs']} runs), 3-sigma: "
+                     "downrange, cross-track, altitude [filter's own]")
+        for label, what, axes in _ROWS:
+            cells = []
+            for a in axes:
+                e = point["columns"][f"{what}_{a}"]
+                cell = num(e["three_sigma"])
+                if "filter_sigma_rms" in e:
+                    cell += f" [{num(3.0 * e['filter_sigma_rms'])}]"
+                cells.append(cell)
+            lines.append(f"  {label:<28s} " + ", ".join(cells))
+    return "\n".join(lines)
+
+
 def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=None, t_end=None,
                  force=False, progress=True):
     """Run (or resume) a campaign and write its directory.
@@ -389,15 +476,24 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
         if bar is not None:
             bar.close()
     results = consolidate(out_dir, indices, records)
+    ensemble = ensemble_statistics(out_dir, _events(out_dir))
     failures = [{"index": k, "seed": records[k]["seed"], "error": records[k]["error"],
                  "status": records[k]["status"]} for k in indices if records[k]["status"] != 0]
     summary = {"runs_completed": len(indices) - len(failures), "runs_failed": len(failures),
                "runs_reused": reused, "wall_s": round(time.perf_counter() - t_start, 3),
-               "results": results}
+               "results": results, "ensemble": ensemble}
     atomic_write_json(os.path.join(out_dir, SUMMARY),
                       dict(summary, failures=failures, indices=[indices[0], indices[-1]]
                            if indices else [], n_runs=len(indices)))
     return summary
+
+
+def _events(out_dir):
+    """The nominal's event times (s), from the campaign's nominal file."""
+    import pickle
+
+    with open(os.path.join(out_dir, NOMINAL_FILE), "rb") as fh:
+        return dict(pickle.load(fh).events)
 
 
 def load_results(out_dir, columns=None):

@@ -7,7 +7,8 @@ cores (one BLAS/numba thread per worker), shows a progress bar on stderr and wri
 interruption completes the campaign without redoing finished runs. ``--only K[,K...]``
 rebuilds single runs (bit-identical to the same runs of the full campaign);
 ``--sources gravity,initial_state`` keeps only those error sources on;
-``--json`` prints ``{"runs_completed", "runs_failed", "wall_s"}``. ``--dask-local N`` or
+``--json`` prints ``{"runs_completed", "runs_failed", "wall_s"}``; otherwise the
+ensemble 3-sigma at PDI, end of braking and landing is printed (also in summary.json). ``--dask-local N`` or
 ``--scheduler tcp://HOST:8786`` run the campaign on Dask (docs/distributed.md).
 """
 
@@ -139,7 +140,11 @@ def run(args):
     if args.json:
         print(json.dumps({k: summary[k] for k in ("runs_completed", "runs_failed", "wall_s")}))
     else:
+        from validation.campaign import format_ensemble
+
         print(f"{summary['runs_completed']} runs completed, {summary['runs_failed']} failed "
               f"({summary['runs_reused']} found done) in {summary['wall_s']:.1f} s; "
               f"results: {summary['results']}")
+        if summary["ensemble"]:
+            print(format_ensemble(summary["ensemble"]))
     return 0
