@@ -92,13 +92,13 @@ class TrnStudyError(ValueError):
     """A TRN-requirement request is invalid (unknown region, type, negative sigma, ...)."""
 
 
-def _check_choice(what, value, choices):
+def check_choice(what, value, choices):
     if value not in choices:
         raise TrnStudyError(f"{what}: unknown value {value!r}; expected one of "
                             f"{', '.join(map(str, choices))}")
 
 
-def _check_sigma(sigma, what="sigma"):
+def check_sigma(sigma, what="sigma"):
     try:
         s = float(sigma)
     except (TypeError, ValueError):
@@ -124,9 +124,9 @@ class Cell:
     def __post_init__(self):
         if not isinstance(self.trajectory, str) or not self.trajectory:
             raise TrnStudyError(f"trajectory: expected a scenario name, got {self.trajectory!r}")
-        _check_choice("type", self.type, TRN_TYPES)
-        _check_choice("region", self.region, REGIONS)
-        _check_choice("schedule", self.schedule, SCHEDULES)
+        check_choice("type", self.type, TRN_TYPES)
+        check_choice("region", self.region, REGIONS)
+        check_choice("schedule", self.schedule, SCHEDULES)
 
 
 @dataclass(frozen=True)
@@ -225,7 +225,7 @@ def cell_scenario(cell, sigma=None, scenario=None):
         raise TrnStudyError(f"cell: expected a Cell or CellResult, got {cell!r}")
     if sigma is None:
         raise TrnStudyError("sigma: a Cell has no accuracy of its own; pass sigma= (m or rad)")
-    s = _check_sigma(sigma)
+    s = check_sigma(sigma)
     base = _base_scenario(scenario if scenario is not None else cell.trajectory)
     return base.with_overrides(_trn_overrides(cell.type, cell.region, cell.schedule, s))
 
@@ -296,7 +296,7 @@ class TrajectoryStudy:
         base = _base_scenario(scenario)
         regions = tuple(regions)
         for r in regions:
-            _check_choice("region", r, REGIONS)
+            check_choice("region", r, REGIONS)
         if not regions:
             raise TrnStudyError("regions: at least one region is needed")
         self.base = base
@@ -502,16 +502,16 @@ class TrajectoryStudy:
     # ------------------------------------------------------------ scenarios
     def scenario_for(self, type_, region, schedule, sigma):
         """The cell's scenario at accuracy ``sigma`` (SI), from this study's base."""
-        _check_choice("type", type_, TRN_TYPES)
-        _check_choice("region", region, REGIONS)
-        _check_choice("schedule", schedule, SCHEDULES)
-        s = _check_sigma(sigma)
+        check_choice("type", type_, TRN_TYPES)
+        check_choice("region", region, REGIONS)
+        check_choice("schedule", schedule, SCHEDULES)
+        s = check_sigma(sigma)
         return self.base.with_overrides(_trn_overrides(type_, region, schedule, s))
 
     def plan(self, type_, region, schedule):
-        _check_choice("type", type_, TRN_TYPES)
-        _check_choice("region", region, REGIONS)
-        _check_choice("schedule", schedule, SCHEDULES)
+        check_choice("type", type_, TRN_TYPES)
+        check_choice("region", region, REGIONS)
+        check_choice("schedule", schedule, SCHEDULES)
         key = (type_, region, schedule)
         if key not in self._plans:
             raise TrnStudyError(f"region {region} was not prepared by this study (regions: "
@@ -878,7 +878,7 @@ def _as_tuple(value, choices, what):
         raise TrnStudyError(f"{what}: at least one value is needed")
     if choices is not None:
         for v in vals:
-            _check_choice(what, v, choices)
+            check_choice(what, v, choices)
     return vals
 
 
@@ -1077,4 +1077,5 @@ def write_outputs(study, out_dir, plots=True):
 __all__ = ["REQUIREMENT_M", "TRAJECTORIES", "TRN_TYPES", "REGIONS", "SCHEDULES", "SIGMA_UNITS",
            "PERFECT_FRACTION", "BUDGET_GROUPS", "TrnStudyError", "Cell", "CellResult",
            "TrajectoryStudy", "StudyResult", "run_study", "cell_scenario", "group_masks",
-           "write_outputs", "plot_grids", "plot_budget", "grid_markdown"]
+           "write_outputs", "plot_grids", "plot_budget", "grid_markdown", "check_choice",
+           "check_sigma"]

@@ -2,7 +2,8 @@
 
 * ``error-sources``: navigation position error by error source ("Table 5" design);
 * ``sensor-config``: navigation position error by sensor configuration ("Table 6" design);
-* ``trn-requirements``: required TRN instrument accuracy (Section VI).
+* ``trn-requirements``: required TRN instrument accuracy (Section VI);
+* ``trn-check``: Monte Carlo check of one TRN cell at its required accuracy.
 
 Only the argument parsers live at module level: the models load when a study runs.
 """
@@ -32,6 +33,7 @@ def add_parser(subparsers):
     add_scenario_args(cfg, "out/study-sensor-config-<scenario>")
     cfg.set_defaults(func=run_sensor_config)
     _add_trn_parser(sub)
+    _add_trn_check_parser(sub)
     p.set_defaults(func=lambda args: p.print_help() or 2)
     return p
 
@@ -64,6 +66,71 @@ def _add_trn_parser(sub):
     p.add_argument("--no-plots", action="store_true", help="skip the PNG files")
     p.set_defaults(func=run_trn_requirements)
     return p
+
+
+def _add_trn_check_parser(sub):
+    p = sub.add_parser(
+        "trn-check", help="Monte Carlo check of one TRN requirement cell",
+        description="Solve one cell of the TRN requirement study (or take --sigma), fly its "
+                    "scenario at that accuracy through the Monte Carlo validation harness and "
+                    "compare the landing relative navigation error with LinCov: confirmed, "
+                    "lincov optimistic / conservative, or inconclusive.")
+    p.add_argument("--trajectory", required=True, help="high, low or a scenario TOML path")
+    p.add_argument("--type", dest="trn_type", required=True, help="position or angles")
+    p.add_argument("--region", required=True, help="I, II, III, IV or V")
+    p.add_argument("--schedule", required=True, help="start, 30s or 10s")
+    p.add_argument("--sigma", type=float, default=None,
+                   help="TRN accuracy to fly, m (position) or rad (angles); default the "
+                        "cell's required accuracy")
+    p.add_argument("--runs", default="500", help="Monte Carlo runs (default 500)")
+    p.add_argument("--seed", default="21", help="root seed (default 21)")
+    p.add_argument("--workers", default=None, help="worker processes (default: all cores)")
+    p.add_argument("--out", default=None,
+                   help="output directory (default out/trn-check-<traj>-<type>-<region>-<schedule>)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=run_trn_check)
+    return p
+
+
+def run_trn_check(args):
+    from lincov import trn_study as ts
+    from lunarnav.commands.mc import _nonneg_int
+
+    ts.check_choice("type", args.trn_type, ts.TRN_TYPES)
+    ts.check_choice("region", args.region, ts.REGIONS)
+    ts.check_choice("schedule", args.schedule, ts.SCHEDULES)
+    if args.sigma is not None:
+        ts.check_sigma(args.sigma, "--sigma")
+    runs = _nonneg_int(args.runs, "--runs")
+    if runs < 2:
+        raise ValueError(f"--runs must be >= 2 for a comparison, got {runs}")
+    seed = _nonneg_int(args.seed, "--seed")
+    if args.workers is None:
+        workers = os.cpu_count() or 1
+    else:
+        workers = _nonneg_int(args.workers, "--workers")
+    if workers < 1:
+        raise ValueError("--workers must be >= 1")
+    from lunarnav.scenario import available_scenarios
+
+    if not os.path.exists(args.trajectory) and args.trajectory not in available_scenarios():
+        raise ValueError(f"--trajectory: {args.trajectory!r} is neither a shipped scenario "
+                         f"({', '.join(available_scenarios())}) nor an existing file")
+    from validation.executors import LocalProcessExecutor, limit_threads
+    from validation.trn_check import check_cell, format_check
+
+    limit_threads()
+    name = os.path.splitext(os.path.basename(args.trajectory))[0]
+    out = args.out or os.path.join(
+        "out", f"trn-check-{name}-{args.trn_type}-{args.region}-{args.schedule}")
+    with LocalProcessExecutor(workers, preload=("truth_sim.preload", "validation.campaign")) as ex:
+        ex.start()
+        res = check_cell(args.trajectory, args.trn_type, args.region, args.schedule, out,
+                         runs=runs, seed=seed, sigma=args.sigma, executor=ex,
+                         progress=not args.no_progress)
+    print(json.dumps(res, indent=2) if args.json else format_check(res))
+    return 0
 
 
 def run_trn_requirements(args):
