@@ -86,6 +86,11 @@ _CODE = {"position": TRN_POSITION, "angles": TRN_ANGLES}
 _PARAMS = {"position": PARAM_GROUPS["trnpos"], "angles": PARAM_GROUPS["trnang"]}
 _ARCSEC = UNIT_TO_SI["arcsec"]
 _MAX_EVALS = 40
+#: Above this nonlinearity index of a feasible angles cell (the smallest ``phi^2 / sigma``
+#: over its fixes, :attr:`CellResult.nonlinearity`) the cell is marked "outside the linear
+#: regime": of the Monte Carlo checks in docs/trn_study.md, the four angles cells with an
+#: index of 0.088 and more missed 100 m (by 10 % to 4x), the three at 0.005 and less met it.
+NONLINEAR_LIMIT = 0.05
 
 
 class TrnStudyError(ValueError):
@@ -149,6 +154,23 @@ class CellResult:
     requirement_m: float
     evaluations: tuple = ()
     runtime_s: float = 0.0
+    los_phi_rad: tuple = ()
+
+    @property
+    def nonlinearity(self):
+        """Smallest ``phi^2 / sigma`` over the cell's angles fixes (None without fixes or when
+        infeasible): the measurement's second-order terms against its noise at the fix
+        closest to the linear regime. A first fix with a large prior is nonlinear in every
+        cell; the filter recovers when a later fix is linear."""
+        if not self.los_phi_rad or not self.feasible or not math.isfinite(self.required_sigma):
+            return None
+        return min(self.los_phi_rad) ** 2 / self.required_sigma
+
+    @property
+    def linear(self):
+        """False when :attr:`nonlinearity` exceeds :data:`NONLINEAR_LIMIT`."""
+        n = self.nonlinearity
+        return n is None or n <= NONLINEAR_LIMIT
 
     @property
     def unit(self):
@@ -161,7 +183,8 @@ class CellResult:
                 "feasible": bool(self.feasible),
                 "required_sigma": None if self.required_sigma is None
                 or not math.isfinite(self.required_sigma) else float(self.required_sigma),
-                "landing_error_perfect_m": float(self.landing_error_perfect_m)}
+                "landing_error_perfect_m": float(self.landing_error_perfect_m),
+                "nonlinearity": self.nonlinearity}
 
     def label(self):
         """Grid text: ``3.2 m`` / ``1.2e-04 rad`` or ``cannot meet (123 m)``."""
@@ -171,7 +194,8 @@ class CellResult:
             return "any accuracy"
         if self.cell.type == "position":
             return f"{self.required_sigma:.3g} m"
-        return f"{self.required_sigma:.3g} rad ({self.required_sigma / _ARCSEC:.3g} arcsec)"
+        mark = "" if self.linear else " (nonlinear)"
+        return f"{self.required_sigma:.3g} rad ({self.required_sigma / _ARCSEC:.3g} arcsec){mark}"
 
 
 # ===================================================================== scenario of a cell
@@ -437,14 +461,15 @@ class TrajectoryStudy:
             self._states[t0] = (t0, c.copy(), p_hat.copy(), {g: v.copy() for g, v in c_src.items()})
             tick = t0
 
-    def _loop(self, ticks, meas, c, p_hat, c_src, masks, trial=None, history=None):
+    def _loop(self, ticks, meas, c, p_hat, c_src, masks, trial=None, history=None, on_fix=None):
         """The covariance loop of :func:`lincov.engine.propagate_covariances` over ``ticks``.
 
         Same kernels, same order of operations; the discretized intervals and measurement
         partials come from caches shared by every cell. ``trial``: None (the shared
         scenario's values) or ``(sensor code, idx, var_t, var_f, r_t, r_f)`` replacing the
-        TRN Markov variances (truth, filter) and the TRN noise covariances. Updates and
-        returns ``(c, p_hat, c_src)``.
+        TRN Markov variances (truth, filter) and the TRN noise covariances. ``on_fix``:
+        optional ``f(tick, measurement, c)`` before each update of the trial's TRN sensor.
+        Updates and returns ``(c, p_hat, c_src)``.
         """
         m = self.model
         nd, nd_nav = m.nd, m.nd_nav
@@ -483,6 +508,8 @@ class TrajectoryStudy:
                 mm = self._measurement(b, sensor)
                 if trial is not None and sensor == trial[0]:
                     r_truth, r_filter = trial[4], trial[5]
+                    if on_fix is not None:
+                        on_fix(b, mm, c)
                 else:
                     r_truth, r_filter = mm.r_truth, mm.r_filter
                 k_hat, _, _ = kalman_gain(p_hat, mm.h_nav, r_filter)
@@ -606,7 +633,28 @@ class TrajectoryStudy:
         rel = self.model.sel_err[9:12]
         return float(3.0 * math.sqrt(max(float(np.trace(rel @ c @ rel.T)), 0.0)))
 
-    def _continue(self, type_, region, schedule, sigma, masks=None, history=None):
+    def los_uncertainty(self, type_, region, schedule, sigma):
+        """Prior line-of-sight uncertainty of each angles fix of a cell at accuracy ``sigma``.
+
+        For each update of the cell's angles TRN: ``(t s, phi rad)`` with ``phi`` the
+        square root of the largest eigenvalue of ``H C H^T``, the covariance of the
+        measured angles that the true navigation error ``C`` produces before the fix. The
+        linear theory holds while ``phi`` is small: the measurement's second-order terms
+        grow as ``phi^2`` (compare with ``sigma``). Position TRN (linear in position): [].
+        """
+        if type_ != "angles":
+            return []
+        out = []
+
+        def probe(tick, mm, c):
+            h = mm.h_aug
+            out.append((tick * self.schedule.step,
+                        float(np.sqrt(max(np.linalg.eigvalsh(h @ c @ h.T)[-1], 0.0)))))
+
+        self._continue(type_, region, schedule, sigma, on_fix=probe)
+        return out
+
+    def _continue(self, type_, region, schedule, sigma, masks=None, history=None, on_fix=None):
         """From the shared state at the cell's start to landing at accuracy ``sigma``."""
         plan = self.plan(type_, region, schedule)
         sc = self.scenario_for(type_, region, schedule, sigma)
@@ -617,7 +665,7 @@ class TrajectoryStudy:
         if history is not None:
             history.add(self, plan.t0, c, c_src)
         c, p_hat, c_src = self._loop(ticks, dict(plan.meas), c, p_hat, c_src, masks or {},
-                                     trial=trial, history=history)
+                                     trial=trial, history=history, on_fix=on_fix)
         if int(ticks[-1]) != self.schedule.n_ticks:
             raise RuntimeError("the continuation did not reach landing")
         return c, c_src
@@ -653,10 +701,13 @@ class TrajectoryStudy:
         l0 = f(s0)
 
         def result(feasible, sigma, l_at):
+            los = ()
+            if feasible and math.isfinite(sigma):
+                los = tuple(p for _, p in self.los_uncertainty(type_, region, schedule, sigma))
             return CellResult(cell=cell, feasible=feasible, required_sigma=sigma,
                               landing_error_perfect_m=l0, landing_error_m=l_at,
                               sigma_perfect=s0, requirement_m=req, evaluations=tuple(evals),
-                              runtime_s=time.perf_counter() - t_start)
+                              runtime_s=time.perf_counter() - t_start, los_phi_rad=los)
 
         if l0 >= req:
             return result(False, None, l0)
@@ -943,8 +994,13 @@ def grid_markdown(study, trajectory, type_):
     head = (f"## {type_.capitalize()} TRN, {trajectory} trajectory\n\nRequired instrument "
             f"accuracy {unit} for a landing relative navigation error of "
             f"{study.requirement_m:g} m 3-sigma. Rows: schedule; columns: region. "
-            "\"cannot meet (X m)\": even a perfect instrument leaves X m 3-sigma.\n\n")
-    return head + markdown_table(pd.DataFrame(text))
+            "\"cannot meet (X m)\": even a perfect instrument leaves X m 3-sigma.")
+    if type_ == "angles":
+        head += (" \"(nonlinear)\": no fix of the cell is in the linear regime (the "
+                 "line-of-sight uncertainty phi before each fix gives phi^2 / sigma > "
+                 f"{NONLINEAR_LIMIT:g}); the Monte Carlo checks of such cells missed the "
+                 "requirement (check one with `lunarnav study trn-check`).")
+    return head + "\n\n" + markdown_table(pd.DataFrame(text))
 
 
 def plot_grids(study, path):
@@ -1078,4 +1134,4 @@ __all__ = ["REQUIREMENT_M", "TRAJECTORIES", "TRN_TYPES", "REGIONS", "SCHEDULES",
            "PERFECT_FRACTION", "BUDGET_GROUPS", "TrnStudyError", "Cell", "CellResult",
            "TrajectoryStudy", "StudyResult", "run_study", "cell_scenario", "group_masks",
            "write_outputs", "plot_grids", "plot_budget", "grid_markdown", "check_choice",
-           "check_sigma"]
+           "check_sigma", "NONLINEAR_LIMIT"]
