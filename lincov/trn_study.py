@@ -86,11 +86,6 @@ _CODE = {"position": TRN_POSITION, "angles": TRN_ANGLES}
 _PARAMS = {"position": PARAM_GROUPS["trnpos"], "angles": PARAM_GROUPS["trnang"]}
 _ARCSEC = UNIT_TO_SI["arcsec"]
 _MAX_EVALS = 40
-#: Above this nonlinearity index of a feasible angles cell (the smallest ``phi^2 / sigma``
-#: over its fixes, :attr:`CellResult.nonlinearity`) the cell is marked "outside the linear
-#: regime": of the Monte Carlo checks in docs/trn_study.md, the four angles cells with an
-#: index of 0.088 and more missed 100 m (by 10 % to 4x), the three at 0.005 and less met it.
-NONLINEAR_LIMIT = 0.05
 
 
 class TrnStudyError(ValueError):
@@ -154,23 +149,6 @@ class CellResult:
     requirement_m: float
     evaluations: tuple = ()
     runtime_s: float = 0.0
-    los_phi_rad: tuple = ()
-
-    @property
-    def nonlinearity(self):
-        """Smallest ``phi^2 / sigma`` over the cell's angles fixes (None without fixes or when
-        infeasible): the measurement's second-order terms against its noise at the fix
-        closest to the linear regime. A first fix with a large prior is nonlinear in every
-        cell; the filter recovers when a later fix is linear."""
-        if not self.los_phi_rad or not self.feasible or not math.isfinite(self.required_sigma):
-            return None
-        return min(self.los_phi_rad) ** 2 / self.required_sigma
-
-    @property
-    def linear(self):
-        """False when :attr:`nonlinearity` exceeds :data:`NONLINEAR_LIMIT`."""
-        n = self.nonlinearity
-        return n is None or n <= NONLINEAR_LIMIT
 
     @property
     def unit(self):
@@ -183,8 +161,7 @@ class CellResult:
                 "feasible": bool(self.feasible),
                 "required_sigma": None if self.required_sigma is None
                 or not math.isfinite(self.required_sigma) else float(self.required_sigma),
-                "landing_error_perfect_m": float(self.landing_error_perfect_m),
-                "nonlinearity": self.nonlinearity}
+                "landing_error_perfect_m": float(self.landing_error_perfect_m)}
 
     def label(self):
         """Grid text: ``3.2 m`` / ``1.2e-04 rad`` or ``cannot meet (123 m)``."""
@@ -194,8 +171,7 @@ class CellResult:
             return "any accuracy"
         if self.cell.type == "position":
             return f"{self.required_sigma:.3g} m"
-        mark = "" if self.linear else " (nonlinear)"
-        return f"{self.required_sigma:.3g} rad ({self.required_sigma / _ARCSEC:.3g} arcsec){mark}"
+        return f"{self.required_sigma:.3g} rad ({self.required_sigma / _ARCSEC:.3g} arcsec)"
 
 
 # ===================================================================== scenario of a cell
@@ -639,8 +615,9 @@ class TrajectoryStudy:
         For each update of the cell's angles TRN: ``(t s, phi rad)`` with ``phi`` the
         square root of the largest eigenvalue of ``H C H^T``, the covariance of the
         measured angles that the true navigation error ``C`` produces before the fix. The
-        linear theory holds while ``phi`` is small: the measurement's second-order terms
-        grow as ``phi^2`` (compare with ``sigma``). Position TRN (linear in position): [].
+        linear theory needs ``phi`` small: the measurement's second-order terms grow as
+        ``phi^2`` (compare with ``sigma``). A diagnostic: no threshold on it separated the
+        Monte Carlo checks of docs/trn_study.md. Position TRN (linear in position): [].
         """
         if type_ != "angles":
             return []
@@ -701,13 +678,10 @@ class TrajectoryStudy:
         l0 = f(s0)
 
         def result(feasible, sigma, l_at):
-            los = ()
-            if feasible and math.isfinite(sigma):
-                los = tuple(p for _, p in self.los_uncertainty(type_, region, schedule, sigma))
             return CellResult(cell=cell, feasible=feasible, required_sigma=sigma,
                               landing_error_perfect_m=l0, landing_error_m=l_at,
                               sigma_perfect=s0, requirement_m=req, evaluations=tuple(evals),
-                              runtime_s=time.perf_counter() - t_start, los_phi_rad=los)
+                              runtime_s=time.perf_counter() - t_start)
 
         if l0 >= req:
             return result(False, None, l0)
@@ -996,10 +970,10 @@ def grid_markdown(study, trajectory, type_):
             f"{study.requirement_m:g} m 3-sigma. Rows: schedule; columns: region. "
             "\"cannot meet (X m)\": even a perfect instrument leaves X m 3-sigma.")
     if type_ == "angles":
-        head += (" \"(nonlinear)\": no fix of the cell is in the linear regime (the "
-                 "line-of-sight uncertainty phi before each fix gives phi^2 / sigma > "
-                 f"{NONLINEAR_LIMIT:g}); the Monte Carlo checks of such cells missed the "
-                 "requirement (check one with `lunarnav study trn-check`).")
+        head += (" These are linear (LinCov) results: where the line of sight to the "
+                 "landmark is uncertain the nonlinear closed loop can miss them (Monte Carlo "
+                 "checks in docs/trn_study.md); confirm a cell with "
+                 "`lunarnav study trn-check`.")
     return head + "\n\n" + markdown_table(pd.DataFrame(text))
 
 
@@ -1134,4 +1108,4 @@ __all__ = ["REQUIREMENT_M", "TRAJECTORIES", "TRN_TYPES", "REGIONS", "SCHEDULES",
            "PERFECT_FRACTION", "BUDGET_GROUPS", "TrnStudyError", "Cell", "CellResult",
            "TrajectoryStudy", "StudyResult", "run_study", "cell_scenario", "group_masks",
            "write_outputs", "plot_grids", "plot_budget", "grid_markdown", "check_choice",
-           "check_sigma", "NONLINEAR_LIMIT"]
+           "check_sigma"]

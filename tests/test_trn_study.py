@@ -1,6 +1,5 @@
 """TRN requirement study (Section VI): shortcut = full run, root finding, feasibility, outputs."""
 
-import dataclasses
 import json
 import math
 
@@ -9,8 +8,8 @@ import pytest
 
 from flight_sw.schedule import TRN_ANGLES, TRN_POSITION, build_schedule
 from lincov.engine import run_lincov
-from lincov.trn_study import (NONLINEAR_LIMIT, PERFECT_FRACTION, REGIONS, SCHEDULES, Cell,
-                              StudyResult, TrajectoryStudy, TrnStudyError, cell_scenario,
+from lincov.trn_study import (PERFECT_FRACTION, REGIONS, SCHEDULES, Cell, StudyResult,
+                              TrajectoryStudy, TrnStudyError, cell_scenario,
                               run_study, write_outputs)
 from lunarnav.cli import build_parser
 from lunarnav.constants import RHO_MOON
@@ -91,8 +90,8 @@ def test_solver_meets_requirement_within_tolerance(study, solved):
 
 
 def test_line_of_sight_uncertainty_of_the_fixes(study):
-    """One phi per angles fix of the cell (none for position TRN); phi shrinks from the
-    first fix on, and the index and the grid mark follow NONLINEAR_LIMIT."""
+    """One phi per angles fix of the cell (none for position TRN), in time order; the
+    first fix meets the largest prior line-of-sight uncertainty."""
     assert study.los_uncertainty("position", "I", "10s", 20.0) == []
     los = study.los_uncertainty("angles", "I", "10s", 2e-3)
     plan = study.plan("angles", "I", "10s")
@@ -100,16 +99,11 @@ def test_line_of_sight_uncertainty_of_the_fixes(study):
     assert len(los) == n_fix == 6
     t = [x for x, _ in los]
     assert t == sorted(t) and all(p > 0 for _, p in los)
-    assert los[-1][1] < los[0][1]
-    res = study.solve("angles", "III", "10s")
-    assert res.los_phi_rad == tuple(p for _, p in study.los_uncertainty(
-        "angles", "III", "10s", res.required_sigma))
-    assert res.nonlinearity == pytest.approx(min(res.los_phi_rad) ** 2 / res.required_sigma)
-    cell = dataclasses.replace(res, los_phi_rad=(0.3, 0.1, 0.2))
-    assert cell.nonlinearity == pytest.approx(0.01 / res.required_sigma)
-    assert cell.linear == (cell.nonlinearity <= NONLINEAR_LIMIT)
-    assert ("(nonlinear)" in cell.label()) == (not cell.linear)
-    assert dataclasses.replace(res, los_phi_rad=()).nonlinearity is None
+    assert los[1][1] < los[0][1]
+    # a finer instrument leaves a smaller uncertainty at the later fixes
+    fine = study.los_uncertainty("angles", "I", "10s", 2e-4)
+    assert fine[0][1] == pytest.approx(los[0][1], rel=0.05)
+    assert all(f < c for (_, f), (_, c) in zip(fine[1:], los[1:]))
 
 
 def test_solver_angles_and_perfect_limit(study):
@@ -248,7 +242,7 @@ def test_write_outputs(study, solved, tmp_path):
         assert n in names, n
     data = json.loads((tmp_path / "trn_cells.json").read_text())
     keys = {"trajectory", "type", "region", "schedule", "feasible", "required_sigma",
-            "landing_error_perfect_m", "nonlinearity"}
+            "landing_error_perfect_m"}
     assert [set(c) for c in data["cells"]] == [keys] * 3
     assert data["cells"][1]["required_sigma"] is None
     md = (tmp_path / "trn_requirements.md").read_text()
