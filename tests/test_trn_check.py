@@ -28,6 +28,12 @@ def test_check_cell_compares_the_landing_relative_error(tmp_path):
     assert lo < res["mc_3sigma_m"] < hi
     assert list(res["components"]) == list(REL_OUTPUTS)
     assert res["verdict"] == "inconclusive"  # below the runs needed to show 10 %
+    from validation.statistics import runs_to_resolve
+
+    open_ratios = [c["ratio"] for c in res["components"].values()
+                   if not (c["equivalent"] or c["outside"])]
+    assert res["runs_to_resolve"] == max(runs_to_resolve(r, about_zero=True) for r in open_ratios)
+    assert res["runs_to_resolve"] > 30
     assert json.loads((tmp_path / RESULT_FILE).read_text()) == res
 
 

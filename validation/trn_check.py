@@ -13,7 +13,8 @@ landing relative navigation error (LVLH downrange, cross-track, altitude) with L
 * ``confirmed``: every component's Monte Carlo sigma shown within +-10 % of LinCov's;
 * ``lincov optimistic`` / ``lincov conservative``: a component shown outside 10 %, the
   Monte Carlo larger / smaller (a "cannot trust this cell" answer);
-* ``inconclusive``: neither shown (too few runs: see statistics.md for the sizing).
+* ``inconclusive``: neither shown (too few runs); ``runs_to_resolve`` then gives the
+  campaign size that would resolve the observed ratios (statistics.md, sizing).
 
 The 3-sigma root-sum-square of the three components (sigmas about zero, the harness's
 convention) is reported with the 95 % bounds of its components combined (a conservative
@@ -45,6 +46,18 @@ def verdict_of(rows):
     if len(out):
         return "lincov optimistic" if float(out["ratio"].max()) > 1.0 else "lincov conservative"
     return "inconclusive"
+
+
+def _runs_to_resolve(rows):
+    """Runs that would resolve every undecided component at its observed ratio (None if
+    all are resolved or a ratio sits on a band edge)."""
+    from validation.statistics import runs_to_resolve
+
+    open_rows = rows[~(rows["equivalent"].astype(bool) | rows["outside"].astype(bool))]
+    if not len(open_rows):
+        return None
+    need = [runs_to_resolve(float(r), about_zero=True) for r in open_rows["ratio"]]
+    return None if any(n is None for n in need) else int(max(need))
 
 
 def check_cell(trajectory, type_, region, schedule, out_dir, runs=500, seed=21, sigma=None,
@@ -112,6 +125,7 @@ def check_cell(trajectory, type_, region, schedule, out_dir, runs=500, seed=21, 
                               "equivalent": bool(r.equivalent), "outside": bool(r.outside)}
                        for name, r in rows.iterrows()},
         "verdict": verdict_of(rows), "runs": int(summary["runs"]), "seed": int(seed),
+        "runs_to_resolve": _runs_to_resolve(rows),
         "report": os.path.join(out_dir, "report.md"),
     }
     atomic_write_json(os.path.join(out_dir, RESULT_FILE), out)
@@ -128,5 +142,8 @@ def format_check(res):
     for name, c in res["components"].items():
         lines.append(f"  {name:<20s} MC/LinCov {c['ratio']:.3f} "
                      f"[{c['ratio_ci'][0]:.3f}, {c['ratio_ci'][1]:.3f}]")
-    lines.append(f"  verdict: {res['verdict']}; report: {res['report']}")
+    more = ""
+    if res.get("runs_to_resolve"):
+        more = f" (about {res['runs_to_resolve']} runs would resolve the observed ratios)"
+    lines.append(f"  verdict: {res['verdict']}{more}; report: {res['report']}")
     return "\n".join(lines)
