@@ -41,8 +41,8 @@ from lunarnav.frames import moon_rotation_dcm
 from lunarnav.linalg import mm as _mm, mv as _mv
 from lunarnav.models.gravity import gravity_accel, gravity_gradient
 from lunarnav.models.integrators import rk4_translational
-from lunarnav.rotations import (cross, quat_from_rotvec, quat_mul, quat_normalize, quat_rate,
-                                quat_to_dcm, skew)
+from lunarnav.rotations import (cross, quat_from_rotvec, quat_from_rotvec_scalars, quat_mul,
+                                quat_mul_scalars, quat_normalize, quat_rate, quat_to_dcm, skew)
 from lunarnav.states import NAV, NAV_FULL, N_PARAM, param_offset
 
 # full-state offsets (82)
@@ -97,8 +97,10 @@ def compensate_accel(a_meas_l, f, eps, b):
     a_meas_l : (3,) accelerometer output (m/s^2), body axes
     f, eps, b : (3,) estimated scale factor (1), misalignment (rad), bias (m/s^2)
     """
-    u = (1.0 - f) * a_meas_l - b
-    return u + cross(eps, u)
+    out = np.empty(3)
+    out[0], out[1], out[2] = _compensate3(a_meas_l[0], a_meas_l[1], a_meas_l[2], f[0], f[1],
+                                          f[2], eps[0], eps[1], eps[2], b[0], b[1], b[2])
+    return out
 
 
 @njit(cache=True)
@@ -442,26 +444,6 @@ def _compensate3(m0, m1, m2, f0, f1, f2, e0, e1, e2, b0, b1, b2):
 
 
 @njit(cache=True)
-def _quat_from_rotvec3(t0, t1, t2):
-    """:func:`lunarnav.rotations.quat_from_rotvec` on scalars (same operations)."""
-    a = math.sqrt(t0 ** 2 + t1 ** 2 + t2 ** 2)
-    if a < 1e-8:
-        s = 0.5 - a * a / 48.0
-        w = 1.0 - a * a / 8.0
-    else:
-        s = math.sin(0.5 * a) / a
-        w = math.cos(0.5 * a)
-    return s * t0, s * t1, s * t2, w
-
-
-@njit(cache=True)
-def _quat_mul3(q0, q1, q2, q3, p0, p1, p2, p3):
-    """:func:`lunarnav.rotations.quat_mul` on scalars (same operations)."""
-    return (q3 * p0 + p3 * q0 - (q1 * p2 - q2 * p1), q3 * p1 + p3 * q1 - (q2 * p0 - q0 * p2),
-            q3 * p2 + p3 * q2 - (q0 * p1 - q1 * p0), q3 * p3 - (q0 * p0 + q1 * p1 + q2 * p2))
-
-
-@njit(cache=True)
 def compensate_into(meas_l, x_nav_full, offset, b_scale, out):
     """Compensate an IMU output with the estimates at ``x_nav_full[offset:offset + 9]``.
 
@@ -505,8 +487,8 @@ def propagate_nav_into(x_nav_full, dv_l, dtheta_l, dt, inv_tau, inv_d, mu, j2, r
     # 2. attitude
     q0, q1, q2, q3 = (x_nav_full[_F_Q], x_nav_full[_F_Q + 1], x_nav_full[_F_Q + 2],
                       x_nav_full[_F_Q + 3])
-    dq = _quat_from_rotvec3(d0, d1, d2)
-    qn = _quat_mul3(dq[0], dq[1], dq[2], dq[3], q0, q1, q2, q3)
+    dq = quat_from_rotvec_scalars(d0, d1, d2)
+    qn = quat_mul_scalars(dq[0], dq[1], dq[2], dq[3], q0, q1, q2, q3)
     s = 1.0 / math.sqrt(qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3])
     # 3.-4. external acceleration: decaying eps_grav mean, compensated dv at mid-attitude
     vx, vy, vz = x_nav_full[_F_V], x_nav_full[_F_V + 1], x_nav_full[_F_V + 2]
@@ -531,8 +513,8 @@ def propagate_nav_into(x_nav_full, dv_l, dtheta_l, dt, inv_tau, inv_d, mu, j2, r
         c2 = x_nav_full[ab + 2] * np.exp(hd * inv_tau[_P_AB + 2])
         u = _compensate3(dv_l[0], dv_l[1], dv_l[2], g0, g1, g2, h0, h1, h2, c0 * dt, c1 * dt,
                          c2 * dt)
-        hq = _quat_from_rotvec3(0.5 * d0, 0.5 * d1, 0.5 * d2)
-        qm = _quat_mul3(hq[0], hq[1], hq[2], hq[3], q0, q1, q2, q3)
+        hq = quat_from_rotvec_scalars(0.5 * d0, 0.5 * d1, 0.5 * d2)
+        qm = quat_mul_scalars(hq[0], hq[1], hq[2], hq[3], q0, q1, q2, q3)
         x, y, z, w = qm[0], qm[1], qm[2], qm[3]
         # columns of T = quat_to_dcm(q_mid); T^T dvc as lunarnav.linalg.mv sums it
         t00 = w * w + x * x - y * y - z * z

@@ -46,13 +46,18 @@ def cross(a, b):
 
 
 @njit(cache=True)
+def quat_mul_scalars(q0, q1, q2, q3, p0, p1, p2, p3):
+    """:func:`quat_mul` on scalar components (allocation-free): returns a 4-tuple."""
+    return (q3 * p0 + p3 * q0 - (q1 * p2 - q2 * p1), q3 * p1 + p3 * q1 - (q2 * p0 - q0 * p2),
+            q3 * p2 + p3 * q2 - (q0 * p1 - q1 * p0), q3 * p3 - (q0 * p0 + q1 * p1 + q2 * p2))
+
+
+@njit(cache=True)
 def quat_mul(q, p):
     """Quaternion product ``q (x) p`` with ``dcm(q (x) p) = dcm(q) @ dcm(p)``."""
     out = np.empty(4)
-    out[0] = q[3] * p[0] + p[3] * q[0] - (q[1] * p[2] - q[2] * p[1])
-    out[1] = q[3] * p[1] + p[3] * q[1] - (q[2] * p[0] - q[0] * p[2])
-    out[2] = q[3] * p[2] + p[3] * q[2] - (q[0] * p[1] - q[1] * p[0])
-    out[3] = q[3] * p[3] - (q[0] * p[0] + q[1] * p[1] + q[2] * p[2])
+    out[0], out[1], out[2], out[3] = quat_mul_scalars(q[0], q[1], q[2], q[3],
+                                                      p[0], p[1], p[2], p[3])
     return out
 
 
@@ -151,20 +156,24 @@ def dcm_to_quat(t):
 
 
 @njit(cache=True)
-def quat_from_rotvec(theta):
-    """Exact quaternion of the rotation vector ``theta`` (rad): ``(sin(|t|/2) t/|t|, cos(|t|/2))``."""
-    a = math.sqrt(theta[0] ** 2 + theta[1] ** 2 + theta[2] ** 2)
-    q = np.empty(4)
+def quat_from_rotvec_scalars(t0, t1, t2):
+    """:func:`quat_from_rotvec` on scalar components (allocation-free): returns a 4-tuple."""
+    a = math.sqrt(t0 ** 2 + t1 ** 2 + t2 ** 2)
     if a < 1e-8:
         # second-order series keeps |q| = 1 to round-off
         s = 0.5 - a * a / 48.0
-        q[3] = 1.0 - a * a / 8.0
+        w = 1.0 - a * a / 8.0
     else:
         s = math.sin(0.5 * a) / a
-        q[3] = math.cos(0.5 * a)
-    q[0] = s * theta[0]
-    q[1] = s * theta[1]
-    q[2] = s * theta[2]
+        w = math.cos(0.5 * a)
+    return s * t0, s * t1, s * t2, w
+
+
+@njit(cache=True)
+def quat_from_rotvec(theta):
+    """Exact quaternion of the rotation vector ``theta`` (rad): ``(sin(|t|/2) t/|t|, cos(|t|/2))``."""
+    q = np.empty(4)
+    q[0], q[1], q[2], q[3] = quat_from_rotvec_scalars(theta[0], theta[1], theta[2])
     return q
 
 

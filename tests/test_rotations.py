@@ -181,6 +181,7 @@ def test_kernels_equal_py_func(seed):
         (rot.rotvec_from_quat, (q,)), (rot.dq_small, (1e-3 * v,)), (rot.dT_small, (1e-3 * v,)),
         (rot.dcm_from_rotvec, (v,)), (rot.quat_propagate, (q, w, 0.7)), (rot.quat_rate, (q, w)),
         (rot.attitude_error, (q, p)),
+        (rot.quat_mul_scalars, tuple(q) + tuple(p)), (rot.quat_from_rotvec_scalars, tuple(v)),
     ]
     for fn, args in cases:
         np.testing.assert_allclose(fn(*args), fn.py_func(*args), rtol=0, atol=1e-12,
