@@ -437,20 +437,6 @@ def joseph_update(p, k, h, r):
 
 
 @njit(cache=True)
-def _nonzero_rows(k):
-    n, m = k.shape
-    out = np.empty(n, dtype=np.int64)
-    c = 0
-    for i in range(n):
-        for a in range(m):
-            if k[i, a] != 0.0:
-                out[c] = i
-                c += 1
-                break
-    return out[:c]
-
-
-@njit(cache=True)
 def joseph_update_sparse(p, k, h, r):
     """In-place :func:`joseph_update` exploiting the zero rows of ``K`` and columns of ``H``.
 
@@ -466,7 +452,7 @@ def joseph_update_sparse(p, k, h, r):
     """
     n = p.shape[0]
     m = h.shape[0]
-    rows = _nonzero_rows(k)
+    rows = nonzero_columns(k.T)
     cols = nonzero_columns(h)
     nk = rows.size
     nh = cols.size
@@ -672,7 +658,7 @@ def joseph_stack(cs, idx, na, pos, todo, k, h, r, r_on, flags):
     """
     n_src = cs.shape[0]
     n, m = k.shape
-    krows = _nonzero_rows(k)
+    krows = nonzero_columns(k.T)
     for s in range(n_src):
         flags[s] = 0
         if not todo[s]:
