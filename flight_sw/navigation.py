@@ -444,6 +444,22 @@ def _compensate3(m0, m1, m2, f0, f1, f2, e0, e1, e2, b0, b1, b2):
 
 
 @njit(cache=True)
+def _mid_block(x_nav_full, inv_tau, p_off, hd):
+    """The 9 parameters ``(f, eps, b)`` of an IMU block at parameter offset ``p_off``
+    (``accel_f`` or ``gyro_f``), decayed by ``exp(hd / tau)`` (the mid-interval estimate)."""
+    o = _F_P + p_off
+    return (x_nav_full[o] * np.exp(hd * inv_tau[p_off]),
+            x_nav_full[o + 1] * np.exp(hd * inv_tau[p_off + 1]),
+            x_nav_full[o + 2] * np.exp(hd * inv_tau[p_off + 2]),
+            x_nav_full[o + 3] * np.exp(hd * inv_tau[p_off + 3]),
+            x_nav_full[o + 4] * np.exp(hd * inv_tau[p_off + 4]),
+            x_nav_full[o + 5] * np.exp(hd * inv_tau[p_off + 5]),
+            x_nav_full[o + 6] * np.exp(hd * inv_tau[p_off + 6]),
+            x_nav_full[o + 7] * np.exp(hd * inv_tau[p_off + 7]),
+            x_nav_full[o + 8] * np.exp(hd * inv_tau[p_off + 8]))
+
+
+@njit(cache=True)
 def compensate_into(meas_l, x_nav_full, offset, b_scale, out):
     """Compensate an IMU output with the estimates at ``x_nav_full[offset:offset + 9]``.
 
@@ -468,20 +484,9 @@ def propagate_nav_into(x_nav_full, dv_l, dtheta_l, dt, inv_tau, inv_d, mu, j2, r
     is bit-identical to :func:`propagate_nav`); ``out`` may be ``x_nav_full`` itself (every
     input element is read before the element it produces is written).
     """
-    gf = _F_P + _P_GF
-    ge = _F_P + _P_GE
-    gb = _F_P + _P_GB
     hd = -0.5 * dt
     # 1. compensation parameters at mid-interval (only the IMU ones are needed)
-    f0 = x_nav_full[gf] * np.exp(hd * inv_tau[_P_GF])
-    f1 = x_nav_full[gf + 1] * np.exp(hd * inv_tau[_P_GF + 1])
-    f2 = x_nav_full[gf + 2] * np.exp(hd * inv_tau[_P_GF + 2])
-    e0 = x_nav_full[ge] * np.exp(hd * inv_tau[_P_GE])
-    e1 = x_nav_full[ge + 1] * np.exp(hd * inv_tau[_P_GE + 1])
-    e2 = x_nav_full[ge + 2] * np.exp(hd * inv_tau[_P_GE + 2])
-    b0 = x_nav_full[gb] * np.exp(hd * inv_tau[_P_GB])
-    b1 = x_nav_full[gb + 1] * np.exp(hd * inv_tau[_P_GB + 1])
-    b2 = x_nav_full[gb + 2] * np.exp(hd * inv_tau[_P_GB + 2])
+    f0, f1, f2, e0, e1, e2, b0, b1, b2 = _mid_block(x_nav_full, inv_tau, _P_GF, hd)
     d0, d1, d2 = _compensate3(dtheta_l[0], dtheta_l[1], dtheta_l[2], f0, f1, f2, e0, e1, e2,
                               b0 * dt, b1 * dt, b2 * dt)
     # 2. attitude
@@ -499,18 +504,7 @@ def propagate_nav_into(x_nav_full, dv_l, dtheta_l, dt, inv_tau, inv_d, mu, j2, r
         a_ext[k] = x_nav_full[_F_E + 3 + k] * (1.0 - 0.5 * kd if kd < 1e-8
                                                else -math.expm1(-kd) / kd)
     if use_accel:
-        af = _F_P + _P_AF
-        ae = _F_P + _P_AE
-        ab = _F_P + _P_AB
-        g0 = x_nav_full[af] * np.exp(hd * inv_tau[_P_AF])
-        g1 = x_nav_full[af + 1] * np.exp(hd * inv_tau[_P_AF + 1])
-        g2 = x_nav_full[af + 2] * np.exp(hd * inv_tau[_P_AF + 2])
-        h0 = x_nav_full[ae] * np.exp(hd * inv_tau[_P_AE])
-        h1 = x_nav_full[ae + 1] * np.exp(hd * inv_tau[_P_AE + 1])
-        h2 = x_nav_full[ae + 2] * np.exp(hd * inv_tau[_P_AE + 2])
-        c0 = x_nav_full[ab] * np.exp(hd * inv_tau[_P_AB])
-        c1 = x_nav_full[ab + 1] * np.exp(hd * inv_tau[_P_AB + 1])
-        c2 = x_nav_full[ab + 2] * np.exp(hd * inv_tau[_P_AB + 2])
+        g0, g1, g2, h0, h1, h2, c0, c1, c2 = _mid_block(x_nav_full, inv_tau, _P_AF, hd)
         u = _compensate3(dv_l[0], dv_l[1], dv_l[2], g0, g1, g2, h0, h1, h2, c0 * dt, c1 * dt,
                          c2 * dt)
         hq = quat_from_rotvec_scalars(0.5 * d0, 0.5 * d1, 0.5 * d2)
