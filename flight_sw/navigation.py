@@ -40,7 +40,7 @@ from numba import njit
 from lunarnav.frames import moon_rotation_dcm
 from lunarnav.linalg import mm as _mm, mv as _mv
 from lunarnav.models.gravity import gravity_accel, gravity_gradient
-from lunarnav.models.integrators import rk4_translational
+from lunarnav.models.integrators import rk4_translational, rk4_translational_into
 from lunarnav.rotations import (cross, quat_from_rotvec, quat_from_rotvec_scalars, quat_mul,
                                 quat_mul_scalars, quat_normalize, quat_rate, quat_to_dcm, skew)
 from lunarnav.states import NAV, NAV_FULL, N_PARAM, param_offset
@@ -382,58 +382,6 @@ def propagate_nav(x_nav_full, dv_l, dtheta_l, dt, inv_tau, inv_d, mu, j2, r_ref,
 
 
 # ---------------------------------------------------------------- allocation-free variants
-@njit(cache=True)
-def gravity_accel3(x, y, z, mu, j2, r_ref):
-    """:func:`lunarnav.models.gravity.gravity_accel` on scalars: ``(ax, ay, az)`` (m/s^2).
-
-    The same operations in the same order (bit-identical), without an array.
-    """
-    r2 = x * x + y * y + z * z
-    r = np.sqrt(r2)
-    r3 = r2 * r
-    k = 1.5 * j2 * mu * r_ref * r_ref / (r2 * r3)
-    zz = 5.0 * z * z / r2
-    return (-mu * x / r3 - k * x * (1.0 - zz), -mu * y / r3 - k * y * (1.0 - zz),
-            -mu * z / r3 - k * z * (3.0 - zz))
-
-
-@njit(cache=True)
-def rk4_translational_into(r_i, v_i, a_ext_i, dt, mu, j2, r_ref, r_out, v_out):
-    """:func:`lunarnav.models.integrators.rk4_translational` into ``r_out``, ``v_out`` (3,).
-
-    Bit-identical to the allocating version; the outputs may be the inputs (all inputs
-    are read before anything is written).
-    """
-    rx, ry, rz = r_i[0], r_i[1], r_i[2]
-    vx, vy, vz = v_i[0], v_i[1], v_i[2]
-    ax, ay, az = a_ext_i[0], a_ext_i[1], a_ext_i[2]
-    hh = 0.5 * dt
-    g = gravity_accel3(rx, ry, rz, mu, j2, r_ref)
-    k1x, k1y, k1z = g[0] + ax, g[1] + ay, g[2] + az
-    # stage 2: r + h/2 k1r (k1r = v), v + h/2 k1v
-    r2x, r2y, r2z = rx + hh * vx, ry + hh * vy, rz + hh * vz
-    v2x, v2y, v2z = vx + hh * k1x, vy + hh * k1y, vz + hh * k1z
-    g = gravity_accel3(r2x, r2y, r2z, mu, j2, r_ref)
-    k2x, k2y, k2z = g[0] + ax, g[1] + ay, g[2] + az
-    # stage 3 (k2r = v2)
-    r3x, r3y, r3z = rx + hh * v2x, ry + hh * v2y, rz + hh * v2z
-    v3x, v3y, v3z = vx + hh * k2x, vy + hh * k2y, vz + hh * k2z
-    g = gravity_accel3(r3x, r3y, r3z, mu, j2, r_ref)
-    k3x, k3y, k3z = g[0] + ax, g[1] + ay, g[2] + az
-    # stage 4 (k3r = v3)
-    r4x, r4y, r4z = rx + dt * v3x, ry + dt * v3y, rz + dt * v3z
-    v4x, v4y, v4z = vx + dt * k3x, vy + dt * k3y, vz + dt * k3z
-    g = gravity_accel3(r4x, r4y, r4z, mu, j2, r_ref)
-    k4x, k4y, k4z = g[0] + ax, g[1] + ay, g[2] + az
-    c = dt / 6.0
-    r_out[0] = rx + c * (vx + 2.0 * v2x + 2.0 * v3x + v4x)
-    r_out[1] = ry + c * (vy + 2.0 * v2y + 2.0 * v3y + v4y)
-    r_out[2] = rz + c * (vz + 2.0 * v2z + 2.0 * v3z + v4z)
-    v_out[0] = vx + c * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
-    v_out[1] = vy + c * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
-    v_out[2] = vz + c * (k1z + 2.0 * k2z + 2.0 * k3z + k4z)
-
-
 @njit(cache=True)
 def _compensate3(m0, m1, m2, f0, f1, f2, e0, e1, e2, b0, b1, b2):
     """:func:`compensate_accel` on scalars (same operations): ``u + eps x u``."""

@@ -199,8 +199,8 @@ def test_propagate_nav_into_bit_identical(use_accel):
 
 
 def test_rk4_and_compensation_into_match_originals():
-    from flight_sw.navigation import compensate_gyro, compensate_into, rk4_translational_into
-    from lunarnav.models.integrators import rk4_translational
+    from flight_sw.navigation import compensate_gyro, compensate_into
+    from lunarnav.models.integrators import rk4_translational, rk4_translational_into
 
     rng = np.random.default_rng(22)
     for _ in range(20):

@@ -50,12 +50,12 @@ from flight_sw.ekf import (altimeter_update_inplace, band_sigma, covariance_tick
                            propagate_covariance, starcam_update_inplace,
                            trn_angles_update_inplace, trn_position_update_inplace,
                            velocimeter_update_inplace)
-from flight_sw.navigation import (compensate_into, propagate_nav_into, reciprocal_rates,
-                                  rk4_translational_into)
+from flight_sw.navigation import compensate_into, propagate_nav_into, reciprocal_rates
 from flight_sw.schedule import (ALTIMETER, STARCAM, TRN_ANGLES, TRN_POSITION, VELOCIMETER,
                                 build_schedule)
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import lvlh_dcm, moon_rotation_dcm, site_dcm
+from lunarnav.models.integrators import rk4_translational_into
 from lunarnav.models.markov import markov_phi_q
 from lunarnav.models.measurements import (LANDMARK_BELOW, LANDMARK_BORESIGHT, altimeter,
                                           starcam_quat, trn_angles, trn_landmark, trn_position,

@@ -18,18 +18,22 @@ def gravity_potential(r_i, mu, j2, r_ref):
 
 
 @njit(cache=True)
-def gravity_accel(r_i, mu, j2, r_ref):
-    """Acceleration ``a_grav^i(r^i)`` (m/s^2), shape (3,)."""
-    x, y, z = r_i[0], r_i[1], r_i[2]
+def gravity_accel_scalars(x, y, z, mu, j2, r_ref):
+    """:func:`gravity_accel` on scalars, allocation-free: ``(ax, ay, az)`` (m/s^2)."""
     r2 = x * x + y * y + z * z
     r = np.sqrt(r2)
     r3 = r2 * r
     k = 1.5 * j2 * mu * r_ref * r_ref / (r2 * r3)
     zz = 5.0 * z * z / r2
+    return (-mu * x / r3 - k * x * (1.0 - zz), -mu * y / r3 - k * y * (1.0 - zz),
+            -mu * z / r3 - k * z * (3.0 - zz))
+
+
+@njit(cache=True)
+def gravity_accel(r_i, mu, j2, r_ref):
+    """Acceleration ``a_grav^i(r^i)`` (m/s^2), shape (3,)."""
     a = np.empty(3)
-    a[0] = -mu * x / r3 - k * x * (1.0 - zz)
-    a[1] = -mu * y / r3 - k * y * (1.0 - zz)
-    a[2] = -mu * z / r3 - k * z * (3.0 - zz)
+    a[0], a[1], a[2] = gravity_accel_scalars(r_i[0], r_i[1], r_i[2], mu, j2, r_ref)
     return a
 
 
