@@ -38,7 +38,7 @@ import numpy as np
 from numba import njit
 
 from lunarnav.frames import moon_rotation_dcm
-from lunarnav.linalg import mm as _mm, mv as _mv
+from lunarnav.linalg import mm as _mm, mv as _mv, set_block
 from lunarnav.models.gravity import gravity_accel, gravity_gradient
 from lunarnav.models.integrators import rk4_translational, rk4_translational_into
 from lunarnav.rotations import (cross, quat_from_rotvec, quat_from_rotvec_scalars, quat_mul,
@@ -72,13 +72,6 @@ assert NAV["eps_map"].start == 75 and NAV["eps_grav"].start == 78 and NAV.size =
 
 
 # ---------------------------------------------------------------- small helpers
-@njit(cache=True)
-def _block(h, r0, c0, b):
-    for i in range(b.shape[0]):
-        for j in range(b.shape[1]):
-            h[r0 + i, c0 + j] = b[i, j]
-
-
 @njit(cache=True)
 def _norm(v):
     return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
@@ -209,26 +202,26 @@ def nav_jacobian(x_nav_full, a_meas_l, w_meas_l, inv_tau, inv_d, mu, j2, r_ref,
     d_d = np.zeros((_N_KIN, _N_KIN))
     d_p = np.zeros((_N_KIN, N_PARAM))
     d_e = np.zeros((_N_KIN, _N_ENV))
-    _block(d_d, _E_RO, _E_RO, skew(w_moon))
-    _block(d_d, _E_R, _E_V, np.eye(3))
-    _block(d_d, _E_V, _E_R, gravity_gradient(r, mu, j2, r_ref))
-    _block(d_e, _E_V, 3, np.eye(3))
+    set_block(d_d, _E_RO, _E_RO, skew(w_moon))
+    set_block(d_d, _E_R, _E_V, np.eye(3))
+    set_block(d_d, _E_V, _E_R, gravity_gradient(r, mu, j2, r_ref))
+    set_block(d_e, _E_V, 3, np.eye(3))
     gf, ge, gb = p[_P_GF:_P_GF + 3], p[_P_GE:_P_GE + 3], p[_P_GB:_P_GB + 3]
     w_c = compensate_gyro(w_meas_l, gf, ge, gb)
-    _block(d_d, _E_TH, _E_TH, -skew(w_c))
+    set_block(d_d, _E_TH, _E_TH, -skew(w_c))
     _, g_f, g_e, g_b = compensate_gyro_partials(w_meas_l, gf, ge, gb)
-    _block(d_p, _E_TH, _P_GF, g_f)
-    _block(d_p, _E_TH, _P_GE, g_e)
-    _block(d_p, _E_TH, _P_GB, g_b)
+    set_block(d_p, _E_TH, _P_GF, g_f)
+    set_block(d_p, _E_TH, _P_GE, g_e)
+    set_block(d_p, _E_TH, _P_GB, g_b)
     if use_accel:
         af, ae, ab = p[_P_AF:_P_AF + 3], p[_P_AE:_P_AE + 3], p[_P_AB:_P_AB + 3]
         T_l_i = quat_to_dcm(q).T.copy()
         a_c = compensate_accel(a_meas_l, af, ae, ab)
-        _block(d_d, _E_V, _E_TH, -_mm(T_l_i, skew(a_c)))
+        set_block(d_d, _E_V, _E_TH, -_mm(T_l_i, skew(a_c)))
         _, a_f, a_e, a_b = compensate_accel_partials(a_meas_l, af, ae, ab)
-        _block(d_p, _E_V, _P_AF, _mm(T_l_i, a_f))
-        _block(d_p, _E_V, _P_AE, _mm(T_l_i, a_e))
-        _block(d_p, _E_V, _P_AB, _mm(T_l_i, a_b))
+        set_block(d_p, _E_V, _P_AF, _mm(T_l_i, a_f))
+        set_block(d_p, _E_V, _P_AE, _mm(T_l_i, a_e))
+        set_block(d_p, _E_V, _P_AB, _mm(T_l_i, a_b))
     vn = _norm(v)
     diag_p = -inv_tau.copy()
     diag_e = -vn * inv_d
@@ -268,13 +261,13 @@ def nav_input_jacobian(x_nav_full, a_meas_l, w_meas_l, use_accel):
     g = np.zeros((_N_KIN, 6))
     d_w, _, _, _ = compensate_gyro_partials(w_meas_l, p[_P_GF:_P_GF + 3].copy(),
                                             p[_P_GE:_P_GE + 3].copy(), p[_P_GB:_P_GB + 3].copy())
-    _block(g, _E_TH, 3, d_w)
+    set_block(g, _E_TH, 3, d_w)
     if use_accel:
         q = x_nav_full[_F_Q:_F_Q + 4].copy()
         d_a, _, _, _ = compensate_accel_partials(a_meas_l, p[_P_AF:_P_AF + 3].copy(),
                                                  p[_P_AE:_P_AE + 3].copy(),
                                                  p[_P_AB:_P_AB + 3].copy())
-        _block(g, _E_V, 0, _mm(quat_to_dcm(q).T.copy(), d_a))
+        set_block(g, _E_V, 0, _mm(quat_to_dcm(q).T.copy(), d_a))
     return g
 
 

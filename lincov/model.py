@@ -40,6 +40,7 @@ from flight_sw.schedule import (ALTIMETER, STARCAM, TRN_ANGLES, TRN_POSITION, VE
                                 SENSORS)
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import lvlh_dcm, site_dcm
+from lunarnav.linalg import add_block, set_block
 from lunarnav.models import measurements as meas
 from lunarnav.models.gravity import gravity_gradient
 from lunarnav.rotations import quat_to_dcm, skew
@@ -494,20 +495,6 @@ def _add3(dst, r0, c0, m):
 
 
 @njit(cache=True)
-def _addk(dst, r0, c0, m):
-    for i in range(m.shape[0]):
-        for j in range(m.shape[1]):
-            dst[r0 + i, c0 + j] += m[i, j]
-
-
-@njit(cache=True)
-def _setk(dst, r0, c0, m):
-    for i in range(m.shape[0]):
-        for j in range(m.shape[1]):
-            dst[r0 + i, c0 + j] = m[i, j]
-
-
-@njit(cache=True)
 def _assemble_step(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, K_r, K_v, K_theta, K_omega,
                    inertia, omega_skew, inv_tau_h, inv_d_h, s_accel, s_gyro, s_nongrav, cols):
     """Closed-loop partials of one interval (see :meth:`LinearModel.step`), structured order.
@@ -527,11 +514,11 @@ def _assemble_step(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, K_r, K_v, K_
     fp = np.zeros((ND, NP_T + NP_N))
     b = np.zeros((ND, 18))
     # ---- truth translational
-    _setk(f, _T_RO, _T_RO, omega_skew)
-    _setk(f, _T_R, _T_V, eye)
-    _setk(f, _T_V, _T_R, gravity_gradient(r, GM_MOON, J2_MOON, R_J2_MOON))
-    _setk(fp, _T_V, c_grav, eye)
-    _setk(b, _T_V, ni_ng, eye)
+    set_block(f, _T_RO, _T_RO, omega_skew)
+    set_block(f, _T_R, _T_V, eye)
+    set_block(f, _T_V, _T_R, gravity_gradient(r, GM_MOON, J2_MOON, R_J2_MOON))
+    set_block(fp, _T_V, c_grav, eye)
+    set_block(b, _T_V, ni_ng, eye)
     z33 = np.zeros((3, 3))
     d_th, d_acom, d_f, d_eps, d_b = z33, z33, z33, z33, z33
     c_r, c_v, c_th = z33, z33, z33
@@ -545,13 +532,13 @@ def _assemble_step(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, K_r, K_v, K_
         _add3(fp, _T_V, c_tf, d_f)
         _add3(fp, _T_V, c_te, d_eps)
         _add3(fp, _T_V, c_tb, d_b)
-        _setk(b, _T_V, ni_thr, d_b)
+        set_block(b, _T_V, ni_thr, d_b)
     # ---- truth rotational
-    _setk(f, _T_TH, _T_TH, -skew(w))
-    _setk(f, _T_TH, _T_W, eye)
+    set_block(f, _T_TH, _T_TH, -skew(w))
+    set_block(f, _T_TH, _T_W, eye)
     w_w, w_t, w_alpha = rotational_accel_partials(w, z3, inertia, z3)
     _add3(f, _T_W, _T_W, w_w)
-    _setk(b, _T_W, ni_ang, w_alpha)
+    set_block(b, _T_W, ni_ang, w_alpha)
     q_tc, q_tf, q_te, q_tb = torque_partials(t_nom, z3, z3, z3, z3)
     m_t = w_t @ q_tc
     k_th, k_om = attitude_command_partials(q, w, q, w, K_theta, K_omega)
@@ -570,40 +557,40 @@ def _assemble_step(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, K_r, K_v, K_
     _add3(fp, _T_W, c_qf, w_t @ q_tf)
     _add3(fp, _T_W, c_qe, w_t @ q_te)
     _add3(fp, _T_W, c_qb, w_t @ q_tb)
-    _setk(b, _T_W, ni_tor, w_t @ q_tb)
-    _setk(b, _T_W, ni_gyr, mkg @ y_b)
+    set_block(b, _T_W, ni_tor, w_t @ q_tb)
+    set_block(b, _T_W, ni_gyr, mkg @ y_b)
     # ---- navigation (the filter's own models)
     d_d, d_p, d_e, _, _, _ = nav_jacobian(xn, a_l, w, inv_tau_h, inv_d_h, GM_MOON, J2_MOON,
                                           R_J2_MOON, OMEGA_MOON, accel_on)
     n_in = nav_input_jacobian(xn, a_l, w, accel_on)
     n_a = np.ascontiguousarray(n_in[:, 0:3])
     n_w = np.ascontiguousarray(n_in[:, 3:6])
-    _addk(f, _N_RO, _N_RO, d_d)
-    _addk(fp, _N_RO, NP_T, d_p)
-    _addk(fp, _N_RO, NP_T + 63, d_e)
+    add_block(f, _N_RO, _N_RO, d_d)
+    add_block(fp, _N_RO, NP_T, d_p)
+    add_block(fp, _N_RO, NP_T + 63, d_e)
     # IMU output dispersions
     x_th, x_a, x_f, x_e, x_b = accel_output_partials(q, a_i, z3, z3, z3, z3)
     if accel_on:
         na_xa = n_a @ x_a
         nad = na_xa @ d_acom
-        _addk(f, _N_RO, _T_TH, n_a @ x_th + na_xa @ d_th)
-        _addk(f, _N_RO, _N_R, nad @ c_r)
-        _addk(f, _N_RO, _N_V, nad @ c_v)
-        _addk(f, _N_RO, _N_TH, nad @ c_th)
-        _addk(fp, _N_RO, c_tf, na_xa @ d_f)
-        _addk(fp, _N_RO, c_te, na_xa @ d_eps)
-        _addk(fp, _N_RO, c_tb, na_xa @ d_b)
-        _addk(fp, _N_RO, c_af, n_a @ x_f)
-        _addk(fp, _N_RO, c_ae, n_a @ x_e)
-        _addk(fp, _N_RO, c_ab, n_a @ x_b)
-        _setk(b, _N_RO, ni_ng, na_xa)
-        _setk(b, _N_RO, ni_thr, na_xa @ d_b)
-        _setk(b, _N_RO, ni_acc, n_a)
-    _addk(f, _N_RO, _T_W, n_w @ y_w)
-    _addk(fp, _N_RO, c_gf, n_w @ y_f)
-    _addk(fp, _N_RO, c_ge, n_w @ y_e)
-    _addk(fp, _N_RO, c_gb, n_w @ y_b)
-    _setk(b, _N_RO, ni_gyr, n_w)
+        add_block(f, _N_RO, _T_TH, n_a @ x_th + na_xa @ d_th)
+        add_block(f, _N_RO, _N_R, nad @ c_r)
+        add_block(f, _N_RO, _N_V, nad @ c_v)
+        add_block(f, _N_RO, _N_TH, nad @ c_th)
+        add_block(fp, _N_RO, c_tf, na_xa @ d_f)
+        add_block(fp, _N_RO, c_te, na_xa @ d_eps)
+        add_block(fp, _N_RO, c_tb, na_xa @ d_b)
+        add_block(fp, _N_RO, c_af, n_a @ x_f)
+        add_block(fp, _N_RO, c_ae, n_a @ x_e)
+        add_block(fp, _N_RO, c_ab, n_a @ x_b)
+        set_block(b, _N_RO, ni_ng, na_xa)
+        set_block(b, _N_RO, ni_thr, na_xa @ d_b)
+        set_block(b, _N_RO, ni_acc, n_a)
+    add_block(f, _N_RO, _T_W, n_w @ y_w)
+    add_block(fp, _N_RO, c_gf, n_w @ y_f)
+    add_block(fp, _N_RO, c_ge, n_w @ y_e)
+    add_block(fp, _N_RO, c_gb, n_w @ y_b)
+    set_block(b, _N_RO, ni_gyr, n_w)
     # ---- onboard model (navigation layout)
     fh_dp = np.empty((d_p.shape[0], d_p.shape[1] + d_e.shape[1]))
     fh_dp[:, :d_p.shape[1]] = d_p

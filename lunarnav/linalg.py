@@ -31,3 +31,19 @@ def mm(a, b):
                 s += a[i, k] * b[k, j]
             out[i, j] = s
     return out
+
+
+@njit(cache=True)
+def set_block(dst, r0, c0, m):
+    """``dst[r0:r0+p, c0:c0+q] = m`` for (p, q) ``m``, in place."""
+    for i in range(m.shape[0]):
+        for j in range(m.shape[1]):
+            dst[r0 + i, c0 + j] = m[i, j]
+
+
+@njit(cache=True)
+def add_block(dst, r0, c0, m):
+    """``dst[r0:r0+p, c0:c0+q] += m`` for (p, q) ``m``, in place."""
+    for i in range(m.shape[0]):
+        for j in range(m.shape[1]):
+            dst[r0 + i, c0 + j] += m[i, j]
