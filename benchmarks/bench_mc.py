@@ -20,7 +20,10 @@ Figures printed:
   start of the first run's computation (best, median, worst) and the median's ratio to
   the 2 s target;
 * with ``--memory``: peak resident memory of the parent and of the workers for two
-  campaign sizes (streaming results keeps it flat).
+  campaign sizes (streaming results keeps it flat);
+* with ``--after-edit``: the first start after a model edit (a copy of the packages with
+  a comment added to the gravity model: a new code identity, so every kernel compiles
+  afresh), then the same start again with the cache warm.
 """
 
 import argparse
@@ -180,6 +183,52 @@ def memory():
                   f"largest worker {int(child_kb) / 1024:.0f} MB")
 
 
+_EDIT_PROBE = """
+import json, time
+t0 = time.perf_counter()
+from lunarnav.scenario import load_scenario
+from truth_sim.reference import build_nominal
+from truth_sim.simulator import prepare, simulate_run
+from lincov import run_lincov
+sc = load_scenario("high")
+t1 = time.perf_counter(); nom = build_nominal(sc); t2 = time.perf_counter()
+setup = prepare(sc, nominal=nom); t3 = time.perf_counter()
+simulate_run(setup, 0, 1); t4 = time.perf_counter()
+simulate_run(setup, 1, 1); t5 = time.perf_counter()
+run_lincov(sc); t6 = time.perf_counter()
+run_lincov(sc); t7 = time.perf_counter()
+print(json.dumps({"imports": t1 - t0, "nominal": t2 - t1, "prepare": t3 - t2,
+                  "first run": t4 - t3, "second run": t5 - t4, "first lincov": t6 - t5,
+                  "second lincov": t7 - t6, "total": t7 - t0}))
+"""
+
+
+def after_edit():
+    """Start-up after an edit of a callee model: cold (new identity), then warm."""
+    import shutil
+
+    from lunarnav import provenance
+
+    with tempfile.TemporaryDirectory(prefix="bench-edit-") as d:
+        src = os.path.join(d, "src")
+        skip = shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc")
+        for pkg, root in provenance.package_roots().items():
+            shutil.copytree(root, os.path.join(src, pkg), ignore=skip)
+        with open(os.path.join(src, "lunarnav", "models", "gravity.py"), "a") as fh:
+            fh.write("# edited\n")
+        env = dict(os.environ, PYTHONPATH=src, LUNARNAV_NUMBA_CACHE_DIR=os.path.join(d, "nb"),
+                   LUNARNAV_CACHE_DIR=os.path.join(d, "nominal"))
+        for label in ("after the edit (compiles)", "again (cache warm)"):
+            t0 = time.perf_counter()
+            out = subprocess.run([sys.executable, "-c", _EDIT_PROBE], cwd=src, env=env,
+                                 capture_output=True, text=True, check=True)
+            wall = time.perf_counter() - t0
+            f = json.loads(out.stdout.strip().splitlines()[-1])
+            parts = ", ".join(f"{k} {v:.1f} s" for k, v in f.items() if k != "total")
+            print(f"{label}: {wall:.1f} s for nominal + two runs + two LinCov runs ({parts})")
+    print(f"  load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--campaign", type=int, default=0, help="also time a CLI campaign of N runs")
@@ -187,6 +236,8 @@ def main():
                     help="time the start of N fresh campaigns (second invocation)")
     ap.add_argument("--memory", action="store_true", help="peak memory, 20 vs 500 runs")
     ap.add_argument("--no-accuracy", action="store_true", help="skip the integration-error figures")
+    ap.add_argument("--after-edit", action="store_true",
+                    help="first start after a model edit (compiles every kernel), then again")
     a = ap.parse_args()
     single_run()
     if not a.no_accuracy:
@@ -197,6 +248,8 @@ def main():
         campaign(a.campaign)
     if a.memory:
         memory()
+    if a.after_edit:
+        after_edit()
 
 
 if __name__ == "__main__":

@@ -5,6 +5,8 @@ What the lander's computer does (paper Sec. III). It uses the shared models of
 truth simulator.
 """
 
+import lunarnav  # noqa: F401  first: numba's cache is keyed by the code identity (lunarnav.provenance)
+
 from flight_sw.control import (attitude_command, attitude_command_partials,
                                attitude_error_command, translational_command,
                                translational_command_partials)

@@ -7,6 +7,8 @@ Public API::
     res.event_values("nav_error", "r")      # 3-sigma RSS at PDI / end of braking / landing
 """
 
+import lunarnav  # noqa: F401  first: numba's cache is keyed by the code identity (lunarnav.provenance)
+
 from lincov.engine import GROUPS, SOURCES, LinCovResult, run_lincov
 
 __all__ = ["run_lincov", "LinCovResult", "SOURCES", "GROUPS"]

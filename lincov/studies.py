@@ -79,9 +79,13 @@ def history_frame(res):
 
 def summary(res):
     """The JSON summary of ``lunarnav lincov``."""
+    from lunarnav.provenance import code_hash
+
     ev = res.nominal.events
     return {
         "scenario": res.scenario.name,
+        "scenario_hash": res.scenario.content_hash,
+        "code_hash": code_hash(),
         "runtime_s": res.runtime_s,
         "events": {k: float(ev[e]) for k, e in CHECKPOINTS.items()},
         "nav_position_3sigma_m": res.event_values("nav_error", "r"),

@@ -1,5 +1,6 @@
 """Campaigns: determinism across workers, --only, kill and resume, damaged files, CLI input."""
 
+import hashlib
 import json
 import os
 import signal
@@ -12,6 +13,7 @@ import pandas as pd
 import pytest
 
 from lunarnav.cli import main
+from lunarnav.provenance import code_hash
 from lunarnav.scenario import load_scenario
 from validation import campaign as cp
 from validation.executors import LocalProcessExecutor, SerialExecutor
@@ -43,7 +45,7 @@ def test_serial_campaign_layout(serial_ref):
     assert sorted(df["run"].unique()) == list(range(6))
     man = cp.read_manifest(out)
     assert man["root_seed"] == 7 and man["t_end"] == T_END and len(man["scenario_hash"]) == 64
-    assert "numpy" in man["versions"] and man["code_version"]
+    assert "numpy" in man["versions"] and man["code_hash"] == code_hash()
     assert df.dtypes.drop("run").eq(np.float64).all()
     assert len(df) == 6 * man["rows_per_run"]
 
@@ -236,6 +238,28 @@ def test_other_campaign_in_out_dir_refused_unless_force(tmp_path, capsys):
     assert main(base + ["--seed", "2", "--force", "--json"]) == 0
     assert cp.read_manifest(out)["root_seed"] == 2
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["runs_completed"] == 1
+
+
+def test_campaign_of_other_code_is_not_resumed(tmp_path, monkeypatch, high):
+    """Runs made by other code are never mixed into a campaign: the resume is refused,
+    naming both code identities; --force discards them and flies again."""
+    from lunarnav import provenance
+
+    out = str(tmp_path / "c")
+    cp.run_campaign(high, out, 3, runs=2, executor=SerialExecutor(), t_end=5.0, progress=False)
+    made_by = cp.read_manifest(out)["code_hash"]
+    assert made_by == code_hash()
+    other = hashlib.sha256(b"edited model").hexdigest()
+    monkeypatch.setattr(provenance, "_CODE_HASH", other)
+    with pytest.raises(cp.CampaignError) as err:
+        cp.run_campaign(high, out, 3, runs=2, executor=SerialExecutor(), t_end=5.0,
+                        progress=False)
+    msg = str(err.value)
+    assert made_by[:12] in msg and other[:12] in msg and "--force" in msg
+    again = cp.run_campaign(high, out, 3, runs=2, executor=SerialExecutor(), t_end=5.0,
+                            progress=False, force=True)
+    assert again["runs_reused"] == 0 and again["runs_completed"] == 2
+    assert cp.read_manifest(out)["code_hash"] == other
 
 
 def test_sources_selection_changes_scenario(high):

@@ -8,6 +8,7 @@ import pytest
 from lincov import studies
 from lincov.engine import run_lincov
 from lunarnav.cli import main
+from lunarnav.provenance import code_hash
 from lunarnav.scenario import load_scenario
 from truth_sim.reference import build_nominal
 
@@ -67,10 +68,13 @@ def test_budget_groups_partition_the_sources():
 def test_lincov_cli_json_and_files(tmp_path, capsys):
     assert main(["lincov", "--scenario", "high", "--out", str(tmp_path), "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert set(s) == {"scenario", "runtime_s", "events", "nav_position_3sigma_m",
-                      "nav_velocity_3sigma_mps", "nav_attitude_3sigma_rad",
-                      "relative_position_3sigma_m", "dispersion_position_3sigma_m"}
-    for key in list(s)[3:]:
+    assert set(s) == {"scenario", "scenario_hash", "code_hash", "runtime_s", "events",
+                      "nav_position_3sigma_m", "nav_velocity_3sigma_mps",
+                      "nav_attitude_3sigma_rad", "relative_position_3sigma_m",
+                      "dispersion_position_3sigma_m"}
+    assert s["code_hash"] == code_hash()
+    assert s["scenario_hash"] == load_scenario("high").content_hash
+    for key in list(s)[5:]:
         assert set(s[key]) == {"pdi", "braking_end", "landing"}
     for f in ("history.csv", "summary.md", "histories.png"):
         assert (tmp_path / f).stat().st_size > 0

@@ -179,7 +179,7 @@ def test_comparison_input_errors():
 
 # --------------------------------------------------------------------------- report
 PROV = {"root_seed": 918273, "scenario": "high", "scenario_hash": "sha256:5f3a9c1e77",
-        "code_version": "0.1.0+gdeadbeef"}
+        "code_hash": "3c1f0e9ab27d"}
 
 
 @pytest.fixture(scope="module")
@@ -227,7 +227,7 @@ def test_provenance_in_both_reports(written):
     c, out, _ = written
     for f in ("report.md", "report.html"):
         text = (out / f).read_text()
-        for v in ("918273", "sha256:5f3a9c1e77", "0.1.0+gdeadbeef", "numpy=", "date"):
+        for v in ("918273", "sha256:5f3a9c1e77", "3c1f0e9ab27d", "numpy=", "date"):
             assert v in text, (f, v)
         assert "1000" in text and c.verdict.upper() in text
     s = json.loads((out / "summary.json").read_text())

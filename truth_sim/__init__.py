@@ -10,6 +10,8 @@ Importing this package compiles nothing; kernels compile (or load from the numba
 cache) on first call.
 """
 
+import lunarnav  # noqa: F401  first: numba's cache is keyed by the code identity (lunarnav.provenance)
+
 from truth_sim.actuators import (
     thrust_accel_i,
     thrust_accel_l,

@@ -41,7 +41,6 @@ import hashlib
 import math
 import os
 import pickle
-import sys
 
 import numpy as np
 from numba import njit
@@ -644,22 +643,13 @@ def _cache_dir():
 
 
 def _cache_key(traj, veh):
-    """Hash of the configs and of every source file that shapes the nominal."""
+    """Hash of the configs, the code identity and the numerical packages' versions."""
     import numba
 
-    import lunarnav.constants
-    import lunarnav.frames
-    import lunarnav.models.gravity
-    import lunarnav.models.integrators
-    import lunarnav.nominal
-    import lunarnav.rotations
+    from lunarnav.provenance import code_hash
 
     h = hashlib.sha256(repr((traj, veh)).encode())
-    for mod in (sys.modules[__name__], lunarnav.nominal, lunarnav.constants, lunarnav.frames,
-                lunarnav.rotations, lunarnav.models.gravity, lunarnav.models.integrators):
-        with open(mod.__file__, "rb") as fh:
-            h.update(fh.read())
-    h.update(f"{np.__version__} {numba.__version__}".encode())
+    h.update(f"{code_hash()} {np.__version__} {numba.__version__}".encode())
     return h.hexdigest()[:40]
 
 
@@ -679,9 +669,10 @@ def _load_disk(traj, veh):
     return None, path
 
 
-@functools.lru_cache(maxsize=16)
-def _build_cached(traj, veh):
-    """The nominal from the on-disk cache when a valid entry exists, else flown and stored."""
+@functools.lru_cache(maxsize=4)
+def _build_cached(traj, veh, code):
+    """The nominal from the on-disk cache when a valid entry exists, else flown and stored
+    (``code``: the code identity, part of the in-process key as of the disk key)."""
     nom, path = _load_disk(traj, veh)
     if nom is not None:
         return nom
@@ -811,4 +802,6 @@ def build_nominal(scenario_or_configs):
     traj, veh = _configs_of(scenario_or_configs)
     if not isinstance(traj, TrajectoryConfig) or not isinstance(veh, VehicleConfig):
         raise TypeError("build_nominal needs a TrajectoryConfig and a VehicleConfig")
-    return _build_cached(traj, veh)
+    from lunarnav.provenance import code_hash
+
+    return _build_cached(traj, veh, code_hash())

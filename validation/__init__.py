@@ -13,6 +13,8 @@ The core takes plain arrays, independent of the engines that produce them:
 See ``docs/validation.md`` for what each test means and how to read a report.
 """
 
+import lunarnav  # noqa: F401  first: numba's cache is keyed by the code identity (lunarnav.provenance)
+
 __all__ = [
     "CHECKPOINTS", "HEADLINE", "PHASES", "CheckpointSummary", "Comparison", "build_comparison",
     "summary_json", "write_report",

@@ -37,8 +37,9 @@ NOMINAL_FILE = "nominal.pkl"
 RUNS_DIR = "runs"
 RESULTS = "results.parquet"
 SUMMARY = "summary.json"
-#: Keys of the manifest that identify a campaign (a resumed campaign must match them).
-IDENTITY_KEYS = ("scenario_hash", "root_seed", "t_end")
+#: Keys of the manifest that identify a campaign (a resumed campaign must match them):
+#: runs of other code (``code_hash``, :func:`lunarnav.provenance.code_hash`) are never mixed in.
+IDENTITY_KEYS = ("scenario_hash", "root_seed", "t_end", "code_hash")
 
 
 class CampaignError(ValueError):
@@ -84,23 +85,6 @@ def package_versions():
     return out
 
 
-def code_version():
-    """``git describe --always --dirty`` of the source tree, else the package version."""
-    import subprocess
-
-    here = os.path.dirname(os.path.abspath(__file__))
-    try:
-        res = subprocess.run(["git", "describe", "--always", "--dirty", "--tags"], cwd=here,
-                             capture_output=True, text=True, timeout=5)
-        if res.returncode == 0 and res.stdout.strip():
-            return res.stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        pass
-    from lunarnav import __version__
-
-    return f"lunarnav {__version__}"
-
-
 def read_manifest(out_dir):
     """The manifest of a campaign directory, or None."""
     path = os.path.join(out_dir, MANIFEST)
@@ -117,11 +101,15 @@ def run_paths(out_dir, index):
 
 
 # ---------------------------------------------------------------- one run (worker side)
+#: The prepared setup of the campaign a worker flies: one entry at most, keyed by the
+#: campaign's directory, scenario, end time and the code identity.
 _SETUPS = {}
 
 
 def _setup_for(out_dir, scenario_hash, t_end):
-    key = (os.path.abspath(out_dir), scenario_hash, t_end)
+    from lunarnav.provenance import code_hash
+
+    key = (os.path.abspath(out_dir), scenario_hash, t_end, code_hash())
     setup = _SETUPS.get(key)
     if setup is None:
         import pickle
@@ -216,8 +204,10 @@ def verify_run(out_dir, index, expected_rows):
 
 # ---------------------------------------------------------------- the campaign
 def _identity(scenario, root_seed, t_end):
+    from lunarnav.provenance import code_hash
+
     return {"scenario_hash": scenario.content_hash, "root_seed": int(root_seed),
-            "t_end": None if t_end is None else float(t_end)}
+            "t_end": None if t_end is None else float(t_end), "code_hash": code_hash()}
 
 
 def _prepare_dir(out_dir, identity, force):
@@ -225,6 +215,14 @@ def _prepare_dir(out_dir, identity, force):
     if man is not None:
         same = all(man.get(k) == identity[k] for k in IDENTITY_KEYS)
         if not same:
+            if not force and all(man.get(k) == identity[k] for k in IDENTITY_KEYS
+                                 if k != "code_hash"):
+                there = man.get("code_hash") or "unknown (written before code identities)"
+                raise CampaignError(
+                    f"--out {out_dir} holds runs made by other code (code identity {there[:12]} "
+                    f"there, {identity['code_hash'][:12]} here): results of different code are "
+                    "not mixed; use another --out, or --force to discard those runs and fly "
+                    "the campaign again")
             if not force:
                 diff = ", ".join(f"{k}: {man.get(k)!r} there, {identity[k]!r} here"
                                  for k in IDENTITY_KEYS if man.get(k) != identity[k])
@@ -440,7 +438,7 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
         atomic_write_bytes(nom_path, pickle.dumps(nominal, protocol=pickle.HIGHEST_PROTOCOL))
         man = dict(identity)
         man.update({"scenario_name": scenario.name, "rows_per_run": expected_rows,
-                    "versions": package_versions(), "code_version": code_version(),
+                    "versions": package_versions(),
                     "seeding": "run k: numpy.random.SeedSequence(root_seed, spawn_key=(k,)), "
                                "PCG64", "layout": "one row per run and output time"})
         atomic_write_json(os.path.join(out_dir, MANIFEST), man)

@@ -35,7 +35,6 @@ use (:func:`__getattr__`), so that the command line stays fast without the extra
 """
 
 import hashlib
-import importlib.util
 import os
 import shutil
 import time
@@ -43,12 +42,11 @@ import uuid
 import warnings
 from collections import deque
 
+from lunarnav import provenance as _provenance
 from validation.executors import THREAD_VARS, Executor, limit_threads
 
 #: How to get the optional dependency (part of every "not installed" message).
 EXTRA_HINT = "install the optional extra: pip install 'lunarnav[distributed]'"
-#: Packages whose sources make a run (hashed to check that workers run the same code).
-CODE_PACKAGES = ("lunarnav", "truth_sim", "flight_sw", "validation")
 #: Name of the worker plugin pinning the numerical libraries to one thread.
 PIN_PLUGIN_NAME = "lunarnav-pin-threads"
 
@@ -89,34 +87,9 @@ def _distributed():
 
 
 # ---------------------------------------------------------------- code identity
-_CODE_HASH = None
-
-
-def code_hash():
-    """sha256 of the project's Python sources and scenario files (sorted paths + bytes).
-
-    Cached per process. Two processes with the same hash fly bit-identical runs given
-    the same numerical packages and CPU family.
-    """
-    global _CODE_HASH
-    if _CODE_HASH is None:
-        h = hashlib.sha256()
-        for pkg in CODE_PACKAGES:
-            spec = importlib.util.find_spec(pkg)
-            roots = list(spec.submodule_search_locations or []) if spec else []
-            for root in roots:
-                files = []
-                for folder, dirs, names in os.walk(root):
-                    dirs[:] = sorted(d for d in dirs if d != "__pycache__")
-                    files += [os.path.join(folder, n) for n in names
-                              if n.endswith((".py", ".toml"))]
-                for path in sorted(files):
-                    h.update(f"{pkg}/{os.path.relpath(path, root)}\0".encode())
-                    with open(path, "rb") as fh:
-                        h.update(fh.read())
-                    h.update(b"\0")
-        _CODE_HASH = h.hexdigest()
-    return _CODE_HASH
+#: The code identity compared between client and workers (all the project's packages and
+#: shipped data: :func:`lunarnav.provenance.code_hash`).
+code_hash = _provenance.code_hash
 
 
 def _worker_address():

@@ -97,7 +97,8 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
     ``_lincov_scenario`` (tests only) gives LinCov a different scenario than the Monte
     Carlo, to show that the harness sees a modelling mismatch.
     """
-    from validation.campaign import code_version, load_results, package_versions, run_campaign
+    from lunarnav.provenance import code_hash
+    from validation.campaign import load_results, package_versions, run_campaign
     from validation.compare import build_comparison
     from validation.report import summary_json, write_report
 
@@ -125,7 +126,7 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
     wall = time.perf_counter() - t0
     prov = {"scenario": scenario.name, "scenario_hash": scenario.content_hash,
             "root_seed": int(root_seed), "runs": int(good.size), "runs_failed": int(failed.size),
-            "code_version": code_version(), "versions": package_versions(),
+            "code_hash": code_hash(), "versions": package_versions(),
             "t_end_s": float(t_end) if t_end is not None else None,
             "mc_wall_s": camp.get("wall_s"), "lincov_runtime_s": res.runtime_s,
             "validation_wall_s": wall}

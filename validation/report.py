@@ -41,7 +41,7 @@ __all__ = ["write_report", "summary_json"]
 MAX_PLOTTED_RUNS = 50
 
 #: provenance keys shown first, in this order
-PROVENANCE_KEYS = ("root_seed", "scenario", "scenario_hash", "code_version", "runs", "date",
+PROVENANCE_KEYS = ("root_seed", "scenario", "scenario_hash", "code_hash", "runs", "date",
                    "versions")
 
 _PACKAGES = ("lunarnav", "numpy", "scipy", "numba", "pandas", "matplotlib")
@@ -88,7 +88,7 @@ def _versions():
 
 def _provenance(comparison, provenance):
     if not isinstance(provenance, dict):
-        raise ValueError("provenance must be a dict (root_seed, scenario_hash, code_version, ...)")
+        raise ValueError("provenance must be a dict (root_seed, scenario_hash, code_hash, ...)")
     prov = dict(provenance)
     if "runs" in prov and int(prov["runs"]) != comparison.runs:
         raise ValueError(f"provenance says {prov['runs']} runs but the comparison has "

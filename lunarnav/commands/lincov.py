@@ -22,7 +22,9 @@ def add_parser(subparsers):
 
 
 def summary_markdown(s):
-    lines = [f"# LinCov: {s['scenario']}", "", f"runtime {s['runtime_s']:.2f} s", "",
+    lines = [f"# LinCov: {s['scenario']}", "",
+             f"runtime {s['runtime_s']:.2f} s; scenario {s['scenario_hash'][:12]}, "
+             f"code {s['code_hash'][:12]}", "",
              "| 3-sigma | PDI | end of braking | landing |", "| --- | --- | --- | --- |"]
     for key, label in (("nav_position_3sigma_m", "navigation position (m)"),
                        ("nav_velocity_3sigma_mps", "navigation velocity (m/s)"),
