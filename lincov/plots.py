@@ -1,12 +1,12 @@
-"""Plots of LinCov results (matplotlib, Agg backend)."""
+"""Plots of LinCov results.
 
-import matplotlib
+Each function returns a :class:`matplotlib.figure.Figure` built without pyplot (no
+backend is chosen or changed); pass ``ax=`` (or ``axes=``) to draw into an existing
+figure instead. :func:`lunarnav.io.save_figure` writes a figure as PNG.
+"""
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from lunarnav.io import save_figure  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 _EVENTS = (("pdi", "PDI"), ("braking_end", "end of braking"), ("vertical_descent", "vertical descent"))
 
@@ -20,9 +20,16 @@ def _mark_events(ax, nominal, t0=0.0):
                         va="top", ha="right", fontsize=7, color="0.4")
 
 
-def plot_histories(frame, nominal, path, title):
-    """3-sigma navigation error and dispersion (position, velocity, attitude) against time."""
-    fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
+def plot_histories(frame, nominal, title=None, axes=None):
+    """3-sigma navigation error and dispersion (position, velocity, attitude) against time.
+
+    ``frame``: :func:`lincov.studies.history_frame`; ``axes``: three axes to draw into
+    (default: a new figure). Returns the Figure.
+    """
+    if axes is None:
+        fig = Figure(figsize=(8, 9))
+        axes = fig.subplots(3, 1, sharex=True)
+    fig = axes[0].figure
     t = frame["t"].to_numpy()
     for ax, (blk, unit, lab) in zip(axes, (("pos", "m", "position (m)"),
                                            ("vel", "mps", "velocity (m/s)"),
@@ -35,15 +42,21 @@ def plot_histories(frame, nominal, path, title):
         ax.grid(True, which="both", alpha=0.3)
         _mark_events(ax, nominal)
     axes[0].legend(fontsize=8)
-    axes[0].set_title(title)
+    if title:
+        axes[0].set_title(title)
     axes[-1].set_xlabel("time from deorbit (s)")
     fig.tight_layout()
-    return save_figure(fig, path)
+    return fig
 
 
-def plot_budget(frame, groups, path, title, against="time", nominal=None):
-    """Contribution of each group and the total against time or altitude (log scale)."""
-    fig, ax = plt.subplots(figsize=(8, 5))
+def plot_budget(frame, groups, title=None, against="time", nominal=None, ax=None):
+    """Contribution of each group and the total against time or altitude (log scale).
+
+    ``frame``: :func:`lincov.studies.budget_frame`. Returns the Figure.
+    """
+    if ax is None:
+        ax = Figure(figsize=(8, 5)).add_subplot()
+    fig = ax.figure
     if against == "altitude":
         x = frame["altitude_m"].to_numpy() / 1e3
         ax.set_xlabel("altitude (km)")
@@ -61,6 +74,7 @@ def plot_budget(frame, groups, path, title, against="time", nominal=None):
     ax.set_ylabel("3-sigma position error (m)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    ax.set_title(title)
+    if title:
+        ax.set_title(title)
     fig.tight_layout()
-    return save_figure(fig, path)
+    return fig

@@ -62,6 +62,7 @@ from lincov.model import ND_N, ND_T, LinearModel
 from lunarnav.constants import RHO_MOON, UNIT_TO_SI
 from lunarnav.covariance import (discretize, joseph_update, kalman_gain, markov_q,
                                  process_noise, propagate)
+from lunarnav.errors import InputError
 from lunarnav.scenario import TRN_REGIONS, Scenario, load_scenario
 from lunarnav.states import PARAM_GROUPS, TRUTH, param_offset
 
@@ -88,7 +89,7 @@ _ARCSEC = UNIT_TO_SI["arcsec"]
 _MAX_EVALS = 40
 
 
-class TrnStudyError(ValueError):
+class TrnStudyError(InputError):
     """A TRN-requirement request is invalid (unknown region, type, negative sigma, ...)."""
 
 
@@ -977,22 +978,17 @@ def grid_markdown(study, trajectory, type_):
     return head + "\n\n" + markdown_table(pd.DataFrame(text))
 
 
-def plot_grids(study, path):
-    """The four grids as one PNG of tables; infeasible cells shaded."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from lunarnav.io import save_figure
+def plot_grids(study):
+    """The four grids as one Figure of tables; infeasible cells shaded."""
+    from matplotlib.figure import Figure
 
     trajs = []
     for r in study.results:
         if r.cell.trajectory not in trajs:
             trajs.append(r.cell.trajectory)
     types = [t for t in TRN_TYPES if any(r.cell.type == t for r in study.results)]
-    fig, axes = plt.subplots(len(types), len(trajs), figsize=(7.5 * len(trajs), 2.4 * len(types)),
-                             squeeze=False)
+    fig = Figure(figsize=(7.5 * len(trajs), 2.4 * len(types)))
+    axes = fig.subplots(len(types), len(trajs), squeeze=False)
     for i, typ in enumerate(types):
         for j, tr in enumerate(trajs):
             ax = axes[i][j]
@@ -1013,19 +1009,17 @@ def plot_grids(study, path):
             ax.set_title(f"{typ} TRN, {tr} trajectory: required {unit} "
                          f"({study.requirement_m:g} m 3-sigma at landing)", fontsize=9)
     fig.tight_layout()
-    return save_figure(fig, path)
+    return fig
 
 
-def plot_budget(frame, result, path, window=None):
-    """Relative navigation error budget against altitude (Figs. A1-A10 design)."""
-    import matplotlib
+def plot_budget(frame, result, window=None, ax=None):
+    """Relative navigation error budget against altitude (Figs. A1-A10 design); returns
+    the Figure (``ax``: draw into these axes)."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from lunarnav.io import save_figure
-
-    fig, ax = plt.subplots(figsize=(8, 5))
+    if ax is None:
+        ax = Figure(figsize=(8, 5)).add_subplot()
+    fig = ax.figure
     x = np.maximum(frame["altitude_m"].to_numpy(), 10.0) / 1e3     # clip at 10 m (log axis)
     ax.loglog(x, frame["total"], color="k", lw=2, label="total")
     labels = {"map": "map error", "map_tie": "map-tie", "inertial_instruments":
@@ -1050,7 +1044,7 @@ def plot_budget(frame, result, path, window=None):
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return save_figure(fig, path)
+    return fig
 
 
 def write_outputs(study, out_dir, plots=True):
@@ -1060,7 +1054,7 @@ def write_outputs(study, out_dir, plots=True):
     """
     import pandas as pd
 
-    from lunarnav.io import atomic_write_json, atomic_write_text, write_csv
+    from lunarnav.io import atomic_write_json, atomic_write_text, save_figure, write_csv
 
     os.makedirs(out_dir, exist_ok=True)
     paths = []
@@ -1088,7 +1082,7 @@ def write_outputs(study, out_dir, plots=True):
     paths.append(write_csv(pd.DataFrame(rows), os.path.join(out_dir, "trn_cells.csv")))
     paths.append(atomic_write_json(os.path.join(out_dir, "trn_cells.json"), study.to_json()))
     if plots:
-        paths.append(plot_grids(study, os.path.join(out_dir, "trn_requirements.png")))
+        paths.append(save_figure(plot_grids(study), os.path.join(out_dir, "trn_requirements.png")))
     for (tr, typ, reg), frame in study.budgets.items():
         stem = f"budget_{tr}_{typ}_{reg}_10s"
         paths.append(write_csv(frame, os.path.join(out_dir, stem + ".csv")))
@@ -1097,7 +1091,8 @@ def write_outputs(study, out_dir, plots=True):
             alt = frame["altitude_m"].to_numpy()
             inside = frame["trn_window"].to_numpy(dtype=bool)
             window = (alt[inside].min(), alt[inside].max()) if inside.any() else None
-            paths.append(plot_budget(frame, res, os.path.join(out_dir, stem + ".png"), window))
+            paths.append(save_figure(plot_budget(frame, res, window),
+                                     os.path.join(out_dir, stem + ".png")))
     return [str(p) for p in paths]
 
 

@@ -1,13 +1,20 @@
-"""The ``lunarnav`` command line.
+"""The ``lunarnav`` command line (also ``python -m lunarnav``).
 
 Each subcommand lives in its own module and registers itself through
 ``add_parser(subparsers)`` and ``run(args) -> int``; heavy imports happen inside
-``run`` so that ``lunarnav --help`` stays fast.
+``run`` so that ``lunarnav --help`` stays fast. Exit codes: see
+:mod:`lunarnav.commands._common` and the README.
 """
 
 import argparse
 import importlib
+import os
 import sys
+import traceback
+
+from lunarnav import __version__
+from lunarnav.commands._common import EXIT_FAULT, EXIT_USAGE, HelpFormatter
+from lunarnav.errors import InputError
 
 #: subcommand name -> module providing ``add_parser`` and ``run``
 COMMANDS = {
@@ -20,12 +27,24 @@ COMMANDS = {
     "validate": "lunarnav.commands.validate",
 }
 
+EPILOG = """exit codes:
+  0  done; verdict agree / confirmed (inconclusive: 0 and a warning)
+  1  verdict disagree / lincov optimistic / lincov conservative (--no-fail: 0)
+  2  bad input (option, scenario field, campaign folder)
+  3  more Monte Carlo runs failed than --max-failed allows
+  4  distributed workers lost (the same command resumes)
+  70 unexpected error (traceback shown)
+
+example:
+  lunarnav lincov --scenario high --set sensors.altimeter.max_altitude_km=2"""
+
 
 def build_parser():
     parser = argparse.ArgumentParser(
         prog="lunarnav",
         description="Monte Carlo and linear covariance analysis of lunar powered descent navigation.",
-    )
+        epilog=EPILOG, formatter_class=HelpFormatter)
+    parser.add_argument("--version", action="version", version=f"lunarnav {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name, modname in COMMANDS.items():
@@ -34,19 +53,33 @@ def build_parser():
     return parser
 
 
+def _stdout_closed():
+    """The reader of stdout went away (``| head``): send the rest of the output nowhere."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+
+
 def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
-    from lunarnav.scenario import ScenarioError
-
     try:
-        return int(args.func(args) or 0)
-    except ScenarioError as exc:
-        print(f"lunarnav {args.command}: scenario error: {exc}", file=sys.stderr)
-        return 2
-    except (ValueError, FileNotFoundError) as exc:
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()
+        return code
+    except BrokenPipeError:
+        _stdout_closed()
+        return 0
+    except (InputError, FileNotFoundError) as exc:
         print(f"lunarnav {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"lunarnav {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception:
+        traceback.print_exc()
+        print(f"lunarnav {args.command}: unexpected error (exit code {EXIT_FAULT}); the "
+              "traceback above says where", file=sys.stderr)
+        return EXIT_FAULT
 
 
 if __name__ == "__main__":

@@ -79,16 +79,20 @@ def write_csv(frame, path, **kw):
     return atomic_write_text(path, buf.getvalue())
 
 
-def save_figure(fig, path, dpi=120):
-    """Save a matplotlib figure as PNG atomically and close it."""
-    import matplotlib.pyplot as plt
+def figure_png(fig, dpi=120):
+    """A matplotlib Figure as PNG bytes, through the Agg canvas (no pyplot, no backend
+    switch)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
+    FigureCanvasAgg(fig)
     buf = io.BytesIO()
-    try:
-        fig.savefig(buf, format="png", dpi=dpi)
-    finally:
-        plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()
+
+
+def save_figure(fig, path, dpi=120):
+    """Save a matplotlib Figure as PNG atomically; returns the path."""
+    return atomic_write_bytes(path, figure_png(fig, dpi))
 
 
 def markdown_table(frame, floatfmt="{:.4g}"):

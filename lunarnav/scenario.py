@@ -37,10 +37,11 @@ from pathlib import Path
 import numpy as np
 
 from lunarnav import constants
+from lunarnav.errors import InputError
 from lunarnav.states import N_PARAM, PARAM_BLOCKS, param_offset
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputError):
     """A scenario value is missing, unknown, of the wrong type or out of range.
 
     The message names the field (dotted TOML path) and the problem. When several

@@ -145,7 +145,7 @@ def test_only_k_equals_campaign_run(serial_ref, tmp_path):
     pd.testing.assert_frame_equal(a, b, check_exact=True)
 
 
-def test_corrupted_run_file_is_detected_and_rerun(high, serial_ref, tmp_path):
+def test_corrupted_run_file_is_detected_and_rerun(high, serial_ref, tmp_path, capsys):
     ref, _ = serial_ref
     out = str(tmp_path / "damaged")
     cp.run_campaign(high, out, 7, runs=6, executor=SerialExecutor(), t_end=T_END, progress=False)
@@ -158,6 +158,14 @@ def test_corrupted_run_file_is_detected_and_rerun(high, serial_ref, tmp_path):
     s = cp.run_campaign(high, out, 7, runs=6, executor=SerialExecutor(), t_end=T_END,
                         progress=False)
     assert s["runs_reused"] == 4 and s["runs_completed"] == 6
+    # each rejected run named with its reason, on stderr and in the summary
+    assert [r["index"] for r in s["runs_rejected"]] == [2, 5]
+    assert "sha256" in s["runs_rejected"][0]["reason"]
+    assert "run_000005.parquet missing" in s["runs_rejected"][1]["reason"]
+    err = capsys.readouterr().err
+    assert "stored run 2 rejected" in err and "stored run 5 rejected" in err
+    stored = json.loads(open(os.path.join(out, cp.SUMMARY)).read())
+    assert stored["runs_rejected"] == s["runs_rejected"]
     assert os.stat(cp.run_paths(out, 0)[0]).st_mtime_ns == mtime
     pd.testing.assert_frame_equal(_frame(out), _frame(ref), check_exact=True)
 
@@ -193,7 +201,7 @@ def test_kill_and_resume_bit_identical(high, tmp_path):
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     summary = json.loads(res.stdout.strip().splitlines()[-1])
-    assert set(summary) == {"runs_completed", "runs_failed", "wall_s"}
+    assert {"runs_completed", "runs_failed", "runs_rejected", "wall_s", "ensemble"} <= set(summary)
     assert summary["runs_completed"] == n_runs and summary["runs_failed"] == 0
     # finished runs were not redone
     for f, st in stamps.items():

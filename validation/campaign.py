@@ -29,6 +29,7 @@ import sys
 import time
 
 from lunarnav import io as _io
+from lunarnav.errors import InputError
 from lunarnav.io import atomic_write_bytes  # re-exported for callers
 
 MANIFEST = "manifest.json"
@@ -41,7 +42,7 @@ SUMMARY = "summary.json"
 IDENTITY_KEYS = ("scenario_hash", "root_seed", "t_end")
 
 
-class CampaignError(ValueError):
+class CampaignError(InputError):
     """A campaign cannot start (its message names the option to change)."""
 
 
@@ -188,29 +189,47 @@ class RunTask:
         return record
 
 
-def verify_run(out_dir, index, expected_rows):
-    """The JSON record of a finished, intact run ``index``; None if it must be (re)run."""
+def verify_run(out_dir, index, expected_rows, rejected=None):
+    """The JSON record of a finished, intact run ``index``; None if it must be (re)run.
+
+    A run whose files exist but do not hold up (record unreadable or of another run, row
+    count, Parquet file missing, changed or unreadable) is rejected: when ``rejected`` is
+    a list, ``{"index", "reason"}`` is appended to it. A run never started is not.
+    """
     pq_path, js_path = run_paths(out_dir, index)
+    name = os.path.basename(pq_path)
+
+    def reject(reason):
+        if rejected is not None:
+            rejected.append({"index": int(index), "reason": reason})
+        return None
+
+    if not os.path.exists(js_path):
+        return None
     try:
         with open(js_path) as fh:
             rec = json.load(fh)
-    except (OSError, ValueError):
-        return None
+    except (OSError, ValueError) as exc:
+        return reject(f"record {os.path.basename(js_path)} unreadable ({exc})")
     if not isinstance(rec, dict) or rec.get("index") != int(index) or "status" not in rec:
-        return None
+        return reject(f"record {os.path.basename(js_path)} does not describe run {index}")
     if rec["status"] != 0:
         return rec
-    if rec.get("rows") != expected_rows or not os.path.exists(pq_path):
-        return None
+    if rec.get("rows") != expected_rows:
+        return reject(f"record says {rec.get('rows')} rows, the campaign {expected_rows}")
+    if not os.path.exists(pq_path):
+        return reject(f"{name} missing")
     try:
         if _sha256(pq_path) != rec.get("sha256"):
-            return None
+            return reject(f"{name}: sha256 differs from its record (size "
+                          f"{os.path.getsize(pq_path)} bytes)")
         import pyarrow.parquet as pq
 
-        if pq.read_metadata(pq_path).num_rows != expected_rows:
-            return None
-    except Exception:  # unreadable file: run again
-        return None
+        rows = pq.read_metadata(pq_path).num_rows
+    except Exception as exc:  # unreadable file: run again
+        return reject(f"{name} unreadable ({type(exc).__name__}: {exc})")
+    if rows != expected_rows:
+        return reject(f"{name} holds {rows} rows, expected {expected_rows}")
     return rec
 
 
@@ -394,7 +413,8 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
     Returns
     -------
     dict with ``runs_completed``, ``runs_failed``, ``runs_reused`` (found done on disk),
-    ``wall_s`` and ``results`` (path of results.parquet).
+    ``runs_rejected`` (stored runs found damaged and run again: index and reason, also
+    on stderr), ``wall_s``, ``results`` (path of results.parquet) and ``ensemble``.
     """
     from validation.executors import SerialExecutor
 
@@ -448,12 +468,16 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
 
     records = {}
     todo = []
+    rejected = []
     for k in indices:
-        rec = verify_run(out_dir, k, expected_rows)
+        rec = verify_run(out_dir, k, expected_rows, rejected)
         if rec is None:
             todo.append(k)
         else:
             records[k] = rec
+    for r in rejected:
+        print(f"mc: stored run {r['index']} rejected, running it again: {r['reason']}",
+              file=sys.stderr)
     reused = len(records)
     task = RunTask(out_dir, identity["scenario_hash"], root_seed, t_end)
     bar = None
@@ -480,7 +504,8 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
     failures = [{"index": k, "seed": records[k]["seed"], "error": records[k]["error"],
                  "status": records[k]["status"]} for k in indices if records[k]["status"] != 0]
     summary = {"runs_completed": len(indices) - len(failures), "runs_failed": len(failures),
-               "runs_reused": reused, "wall_s": round(time.perf_counter() - t_start, 3),
+               "runs_reused": reused, "runs_rejected": rejected,
+               "wall_s": round(time.perf_counter() - t_start, 3),
                "results": results, "ensemble": ensemble}
     atomic_write_json(os.path.join(out_dir, SUMMARY),
                       dict(summary, failures=failures, indices=[indices[0], indices[-1]]

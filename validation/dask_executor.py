@@ -43,6 +43,7 @@ import uuid
 import warnings
 from collections import deque
 
+from lunarnav.errors import InputError
 from validation.executors import THREAD_VARS, Executor, limit_threads
 
 #: How to get the optional dependency (part of every "not installed" message).
@@ -53,7 +54,7 @@ CODE_PACKAGES = ("lunarnav", "truth_sim", "flight_sw", "validation")
 PIN_PLUGIN_NAME = "lunarnav-pin-threads"
 
 
-class DaskSetupError(ValueError):
+class DaskSetupError(InputError):
     """The Dask backend cannot run (its message says what to change)."""
 
 

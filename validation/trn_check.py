@@ -61,7 +61,7 @@ def _runs_to_resolve(rows):
 
 
 def check_cell(trajectory, type_, region, schedule, out_dir, runs=500, seed=21, sigma=None,
-               executor=None, progress=True, requirement_m=None):
+               executor=None, progress=True, requirement_m=None, overrides=None):
     """Monte Carlo check of one cell at its required TRN accuracy (or at ``sigma``).
 
     Parameters
@@ -75,12 +75,14 @@ def check_cell(trajectory, type_, region, schedule, out_dir, runs=500, seed=21, 
     sigma : TRN accuracy to fly (m or rad); default the cell's required accuracy (solved)
     executor : a :class:`validation.executors.Executor` (default serial)
     requirement_m : landing requirement of the solve (default the study's 100 m)
+    overrides : optional ``{dotted key: value}`` applied to the trajectory's scenario
+        (:meth:`lunarnav.scenario.Scenario.with_overrides`, the file's units)
 
     Returns
     -------
     dict: the cell, ``sigma``, ``lincov_3sigma_m``, ``mc_3sigma_m`` and its combined
     component bounds ``mc_3sigma_bounds_m``, per-component ``components`` (sigma MC,
-    sigma LinCov, ratio and its interval, status), ``verdict``, ``runs`` and ``report``.
+    sigma LinCov, ratio and its interval, status), ``verdict``, ``runs``, ``runs_failed`` and ``report``.
     """
     from lincov import trn_study as ts
     from lunarnav.scenario import load_scenario
@@ -94,6 +96,8 @@ def check_cell(trajectory, type_, region, schedule, out_dir, runs=500, seed=21, 
     if int(runs) < 2:
         raise ValueError(f"runs must be >= 2 for a comparison, got {runs}")
     base = load_scenario(trajectory)
+    if overrides:
+        base = base.with_overrides(overrides)
     study = ts.TrajectoryStudy(base, regions=(region,), budget=False)
     if sigma is None:
         req = ts.REQUIREMENT_M if requirement_m is None else float(requirement_m)
@@ -124,7 +128,8 @@ def check_cell(trajectory, type_, region, schedule, out_dir, runs=500, seed=21, 
                                                                     float(r.ratio_hi)],
                               "equivalent": bool(r.equivalent), "outside": bool(r.outside)}
                        for name, r in rows.iterrows()},
-        "verdict": verdict_of(rows), "runs": int(summary["runs"]), "seed": int(seed),
+        "verdict": verdict_of(rows), "runs": int(summary["runs"]),
+        "runs_failed": int(summary["runs_failed"]), "seed": int(seed),
         "runs_to_resolve": _runs_to_resolve(rows),
         "report": os.path.join(out_dir, "report.md"),
     }

@@ -1,27 +1,145 @@
-"""Arguments shared by the computing subcommands."""
+"""Arguments, scenario overrides and exit codes shared by the subcommands."""
 
+import argparse
 import os
+import sys
+
+from lunarnav.errors import InputError
+
+#: Exit codes of every subcommand (README, "Exit codes").
+EXIT_OK = 0            # done; verdict agree / confirmed (inconclusive: 0 with a warning)
+EXIT_VERDICT = 1       # verdict disagree / lincov optimistic / lincov conservative
+EXIT_USAGE = 2         # bad option, scenario field or campaign folder
+EXIT_RUNS_FAILED = 3   # more Monte Carlo runs failed than --max-failed allows
+EXIT_WORKERS_LOST = 4  # distributed workers lost: the same command resumes
+EXIT_FAULT = 70        # unexpected exception (a bug or a numerical failure): traceback shown
+
+#: Default of ``--max-failed``: the fraction of runs that may fail before exit code 3.
+MAX_FAILED_DEFAULT = 0.01
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Wraps one-paragraph texts, keeps texts with line breaks (examples) as written."""
+
+    def _fill_text(self, text, width, indent):
+        if "\n" in text:
+            return "\n".join(indent + line for line in text.splitlines())
+        return super()._fill_text(text, width, indent)
+
+
+def add_command(subparsers, name, help, description, examples):
+    """A subcommand parser whose ``--help`` ends with example command lines."""
+    lines = [examples] if isinstance(examples, str) else list(examples)
+    epilog = "example" + ("s" if len(lines) > 1 else "") + ":\n" + "\n".join(
+        f"  {x}" for x in lines)
+    return subparsers.add_parser(name, help=help, description=description, epilog=epilog,
+                                 formatter_class=HelpFormatter)
+
+
+def add_set_arg(p):
+    """``--set KEY=VALUE`` (repeatable) on a parser whose command takes a scenario."""
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a dotted scenario key in the file's units (repeatable); the "
+                        "value is TOML, a bare word is a string: --set trn.region=III, "
+                        "--set sensors.altimeter.max_altitude_km=2")
 
 
 def add_scenario_args(p, out_default):
     """``--scenario``, ``--set``, ``--out``, ``--json`` on a subcommand parser."""
     p.add_argument("--scenario", required=True,
                    help="shipped scenario name (high, low) or path to a scenario TOML file")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a dotted scenario key in the file's units, value as TOML "
-                        "(repeatable), e.g. --set sensors.altimeter.max_altitude_km=2")
+    add_set_arg(p)
     p.add_argument("--out", default=None, help=f"output directory (default: {out_default})")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
 
 
-def load_from_args(args):
-    """The scenario named by ``--scenario`` with the ``--set`` overrides applied."""
-    from lunarnav.commands.scenario import _parse_sets
+def add_max_failed_arg(p):
+    """``--max-failed FRACTION``: runs allowed to fail before exit code 3."""
+    p.add_argument("--max-failed", dest="max_failed", default=str(MAX_FAILED_DEFAULT),
+                   metavar="FRACTION",
+                   help="fraction of Monte Carlo runs that may fail (NaN, divergence, "
+                        f"exception) before the command exits with code {EXIT_RUNS_FAILED} "
+                        f"(default {MAX_FAILED_DEFAULT:g})")
+
+
+def max_failed_of(args):
+    """``--max-failed`` as a float in [0, 1] (raises InputError naming the option)."""
+    try:
+        v = float(args.max_failed)
+    except ValueError:
+        raise InputError(f"--max-failed: expected a fraction in [0, 1], got "
+                         f"{args.max_failed!r}") from None
+    if not 0.0 <= v <= 1.0:
+        raise InputError(f"--max-failed must lie in [0, 1], got {args.max_failed}")
+    return v
+
+
+def runs_failed_code(command, failed, total, max_failed):
+    """Exit code 3 (with a message on stderr) when more than ``max_failed`` of ``total``
+    runs failed, else None."""
+    if total and failed > max_failed * total:
+        print(f"lunarnav {command}: {failed} of {total} runs failed, more than --max-failed "
+              f"{max_failed:g} allows (exit code {EXIT_RUNS_FAILED})", file=sys.stderr)
+        return EXIT_RUNS_FAILED
+    return None
+
+
+def verdict_code(command, verdict, no_fail=False):
+    """Exit code of a verdict: 0 for agree / confirmed and (with a warning on stderr) for
+    inconclusive, 1 for a disagreement unless ``--no-fail``."""
+    if verdict in ("agree", "confirmed"):
+        return EXIT_OK
+    if verdict == "inconclusive":
+        print(f"lunarnav {command}: warning: verdict inconclusive (too few runs to decide); "
+              "exit code 0", file=sys.stderr)
+        return EXIT_OK
+    return EXIT_OK if no_fail else EXIT_VERDICT
+
+
+def add_no_fail_arg(p):
+    p.add_argument("--no-fail", action="store_true",
+                   help=f"exit 0 whatever the verdict (default: {EXIT_VERDICT} when Monte "
+                        "Carlo and LinCov disagree)")
+
+
+def _toml_value(key, text):
+    """A ``--set`` value: TOML (numbers, booleans, arrays, quoted strings), else the bare
+    word as a string (``III``, ``none``)."""
+    import tomllib
+
+    text = text.strip()
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        if not text or text[0] in "[{\"'" or any(c.isspace() for c in text):
+            raise InputError(f"{key}: cannot parse {text!r} as a TOML value (a number, "
+                             "true/false, [array], \"string\" or a bare word)") from None
+        return text
+
+
+def parse_sets(items):
+    """``["KEY=VALUE", ...]`` -> ``{key: value}`` (raises InputError naming the key)."""
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise InputError(f"{item}: --set expects KEY=VALUE")
+        out[key] = _toml_value(key, text)
+    return out
+
+
+def apply_sets(scenario, items):
+    """``scenario`` with the ``--set`` overrides applied (itself when there are none)."""
+    sets = parse_sets(items)
+    return scenario.with_overrides(sets) if sets else scenario
+
+
+def load_from_args(args, name=None):
+    """The scenario named by ``--scenario`` (or ``name``) with the ``--set`` overrides."""
     from lunarnav.scenario import load_scenario
 
-    sc = load_scenario(args.scenario)
-    sets = _parse_sets(args.set)
-    return sc.with_overrides(sets) if sets else sc
+    return apply_sets(load_scenario(args.scenario if name is None else name), args.set)
 
 
 def out_dir(args, default):

@@ -10,14 +10,16 @@ Writes ``budget.csv``, ``budget_sources.csv``, ``budget.md``, ``budget_time.png`
 import json
 import os
 
-from lunarnav.commands._common import add_scenario_args, load_from_args, out_dir
+from lunarnav.commands._common import add_command, add_scenario_args, load_from_args, out_dir
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(
-        "budget", help="error budget of the navigation error by source group",
-        description="Error budget of the navigation position error: contribution of each error "
-                    "group against time, from one LinCov pass with the gains of the full run.")
+    p = add_command(
+        subparsers, "budget", "error budget of the navigation error by source group",
+        "Error budget of the navigation position error: contribution of each error group "
+        "against time, from one LinCov pass with the gains of the full run.",
+        ["lunarnav budget --scenario high",
+         "lunarnav budget --scenario low --initial low --gravity-compensation --groups trn"])
     add_scenario_args(p, "out/budget-<scenario>")
     p.add_argument("--initial", choices=("low", "intermediate", "high"), default=None,
                    help="initial-error set (default: the scenario's)")
@@ -35,7 +37,7 @@ def run(args):
     from lincov import studies
     from lincov.engine import GROUPS
     from lincov.plots import plot_budget
-    from lunarnav.io import atomic_write_text, markdown_table, write_csv
+    from lunarnav.io import atomic_write_text, markdown_table, save_figure, write_csv
 
     sc = studies.budget_scenario(load_from_args(args), args.initial, args.gravity_compensation)
     res = studies.run(sc, budget=True)
@@ -60,9 +62,11 @@ def run(args):
           + markdown_table(table))
     atomic_write_text(os.path.join(out, "budget.md"), md)
     title = f"{tag}: 3-sigma navigation position error by source"
-    plot_budget(frame, groups, os.path.join(out, "budget_time.png"), title, "time", res.nominal)
+    save_figure(plot_budget(frame, groups, title, "time", res.nominal),
+                os.path.join(out, "budget_time.png"))
     powered = frame[frame["t"] >= res.nominal.events["pdi"] - 120.0]
-    plot_budget(powered, groups, os.path.join(out, "budget_altitude.png"), title, "altitude")
+    save_figure(plot_budget(powered, groups, title, "altitude"),
+                os.path.join(out, "budget_altitude.png"))
     summary = {"scenario": sc.name, "initial": sc.initial_error.set,
                "gravity_compensation": sc.environment.gravity.compensation,
                "runtime_s": res.runtime_s, "rss_vs_total_max_rel": rel,

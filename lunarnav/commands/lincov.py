@@ -8,14 +8,16 @@ Writes ``history.csv`` (1-sigma per LVLH axis and 3-sigma RSS over time), ``summ
 import json
 import os
 
-from lunarnav.commands._common import add_scenario_args, load_from_args, out_dir
+from lunarnav.commands._common import add_command, add_scenario_args, load_from_args, out_dir
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(
-        "lincov", help="linear covariance analysis of the closed loop",
-        description="Propagate the truth-dispersion / navigation-dispersion covariance (84 + 81 "
-                    "states) and the onboard covariance along the nominal trajectory.")
+    p = add_command(
+        subparsers, "lincov", "linear covariance analysis of the closed loop",
+        "Propagate the truth-dispersion / navigation-dispersion covariance (84 + 81 states) and "
+        "the onboard covariance along the nominal trajectory.",
+        ["lunarnav lincov --scenario high --json",
+         "lunarnav lincov --scenario low --set sensors.altimeter.max_altitude_km=2 --out out/lc"])
     add_scenario_args(p, "out/lincov-<scenario>")
     p.set_defaults(func=run)
     return p
@@ -37,7 +39,7 @@ def summary_markdown(s):
 def run(args):
     from lincov import studies
     from lincov.plots import plot_histories
-    from lunarnav.io import atomic_write_text, write_csv
+    from lunarnav.io import atomic_write_text, save_figure, write_csv
 
     sc = load_from_args(args)
     res = studies.run(sc)
@@ -46,8 +48,9 @@ def run(args):
     write_csv(frame, os.path.join(out, "history.csv"))
     s = studies.summary(res)
     atomic_write_text(os.path.join(out, "summary.md"), summary_markdown(s))
-    plot_histories(frame, res.nominal, os.path.join(out, "histories.png"),
-                   f"{sc.name}: 3-sigma navigation error and dispersion")
+    save_figure(plot_histories(frame, res.nominal,
+                               f"{sc.name}: 3-sigma navigation error and dispersion"),
+                os.path.join(out, "histories.png"))
     if args.json:
         print(json.dumps(s, indent=2))
     else:

@@ -6,9 +6,11 @@ cores (one BLAS/numba thread per worker), shows a progress bar on stderr and wri
 ``DIR/summary.json`` (see :mod:`validation.campaign`). The same command after an
 interruption completes the campaign without redoing finished runs. ``--only K[,K...]``
 rebuilds single runs (bit-identical to the same runs of the full campaign);
-``--sources gravity,initial_state`` keeps only those error sources on;
-``--json`` prints ``{"runs_completed", "runs_failed", "wall_s"}``; otherwise the
-ensemble 3-sigma at PDI, end of braking and landing is printed (also in summary.json). ``--dask-local N`` or
+``--sources gravity,initial_state`` keeps only those error sources on; ``--set`` changes
+scenario values. ``--json`` prints the campaign summary (counts, rejected stored runs and
+the ensemble statistics at PDI, end of braking and landing) on one line; otherwise the
+ensemble 3-sigma is printed as tables (also in summary.json). More failed runs than
+``--max-failed`` allows give exit code 3. ``--dask-local N`` or
 ``--scheduler tcp://HOST:8786`` run the campaign on Dask (docs/distributed.md).
 """
 
@@ -16,14 +18,19 @@ import json
 import os
 import sys
 
+from lunarnav.commands._common import (EXIT_USAGE, EXIT_WORKERS_LOST, add_command,
+                                       add_max_failed_arg, add_set_arg, apply_sets,
+                                       max_failed_of, parse_sets, runs_failed_code)
+from lunarnav.errors import InputError
+
 
 def _nonneg_int(text, option):
     try:
         v = int(text)
     except ValueError:
-        raise ValueError(f"{option}: expected an integer, got {text!r}") from None
+        raise InputError(f"{option}: expected an integer, got {text!r}") from None
     if v < 0:
-        raise ValueError(f"{option} must be >= 0, got {v}")
+        raise InputError(f"{option} must be >= 0, got {v}")
     return v
 
 
@@ -35,14 +42,17 @@ def _refused(out_dir, force):
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(
-        "mc",
-        help="run a seeded, resumable Monte Carlo campaign",
-        description="Fly Monte Carlo runs of a scenario (truth, sensors, onboard EKF, control) "
-                    "and write tidy Parquet results; rerun the same command to resume.",
-    )
+    p = add_command(
+        subparsers, "mc", "run a seeded, resumable Monte Carlo campaign",
+        "Fly Monte Carlo runs of a scenario (truth, sensors, onboard EKF, control) and write "
+        "tidy Parquet results; rerun the same command to resume.",
+        ["lunarnav mc --scenario high --runs 1000 --seed 7 --out out/mc-high",
+         "lunarnav mc --scenario high --only 42 --seed 7 --out out/mc-high-42",
+         "lunarnav mc --scenario high --runs 20 --t-end 600 --set sources.gravity.scale=2 "
+         "--json --out out/mc-g2"])
     p.add_argument("--scenario", required=True,
                    help="shipped scenario name (high, low) or path to a scenario TOML file")
+    add_set_arg(p)
     p.add_argument("--runs", default=None, help="number of runs (indices 0 .. runs-1)")
     p.add_argument("--only", default=None,
                    help="comma-separated run indices to (re)build alone, e.g. 7 or 3,8")
@@ -58,8 +68,9 @@ def add_parser(subparsers):
     p.add_argument("--force", action="store_true",
                    help="replace a directory holding a campaign of another scenario/seed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_max_failed_arg(p)
     p.add_argument("--json", action="store_true",
-                   help='print {"runs_completed", "runs_failed", "wall_s"} as JSON')
+                   help="print the summary (counts, ensemble statistics) as one line of JSON")
     from validation.dask_executor import add_cli_options
 
     add_cli_options(p)
@@ -68,16 +79,16 @@ def add_parser(subparsers):
 
 
 def parse_options(args):
-    """Validate the options; returns a dict (raises ValueError naming the option)."""
+    """Validate the options; returns a dict (raises InputError naming the option)."""
     if (args.runs is None) == (args.only is None):
-        raise ValueError("give exactly one of --runs N or --only K[,K...]")
+        raise InputError("give exactly one of --runs N or --only K[,K...]")
     opts = {"runs": None, "only": None}
     if args.runs is not None:
         opts["runs"] = _nonneg_int(args.runs, "--runs")
     else:
         parts = [x.strip() for x in str(args.only).split(",") if x.strip()]
         if not parts:
-            raise ValueError("--only: give at least one run index")
+            raise InputError("--only: give at least one run index")
         opts["only"] = [_nonneg_int(x, "--only") for x in parts]
     opts["seed"] = _nonneg_int(args.seed, "--seed")
     if args.workers is None:
@@ -85,15 +96,15 @@ def parse_options(args):
     else:
         opts["workers"] = _nonneg_int(args.workers, "--workers")
         if opts["workers"] < 1:
-            raise ValueError("--workers must be >= 1")
+            raise InputError("--workers must be >= 1")
     opts["t_end"] = None
     if args.t_end is not None:
         try:
             t = float(args.t_end)
         except ValueError:
-            raise ValueError(f"--t-end: expected seconds, got {args.t_end!r}") from None
+            raise InputError(f"--t-end: expected seconds, got {args.t_end!r}") from None
         if not t > 0.0:
-            raise ValueError(f"--t-end must be > 0 s, got {args.t_end}")
+            raise InputError(f"--t-end must be > 0 s, got {args.t_end}")
         opts["t_end"] = t
     opts["sources"] = None
     if args.sources is not None:
@@ -102,10 +113,22 @@ def parse_options(args):
         names = [x.strip() for x in args.sources.split(",") if x.strip()]
         bad = [x for x in names if x not in SOURCE_NAMES]
         if bad:
-            raise ValueError(f"--sources: unknown source(s) {', '.join(bad)}; known: "
+            raise InputError(f"--sources: unknown source(s) {', '.join(bad)}; known: "
                              f"{', '.join(SOURCE_NAMES)}")
         opts["sources"] = tuple(names)
+    parse_sets(args.set)  # syntax checked before any work starts
+    opts["max_failed"] = max_failed_of(args)
     return opts
+
+
+def effective_scenario(args, opts):
+    """The scenario of ``--scenario`` with ``--set`` and ``--sources`` applied."""
+    from lunarnav.scenario import load_scenario
+
+    scenario = apply_sets(load_scenario(args.scenario), args.set)
+    if opts["sources"] is not None:
+        scenario = scenario.with_sources(only=opts["sources"])
+    return scenario
 
 
 def run(args):
@@ -113,38 +136,38 @@ def run(args):
     from validation.executors import limit_threads
 
     limit_threads()
-    from lunarnav.scenario import available_scenarios, load_scenario
+    from lunarnav.scenario import available_scenarios
     from validation.campaign import CampaignError, run_campaign
     from validation.dask_executor import WorkersLostError, executor_from_options
 
     name = args.scenario
     if not os.path.exists(name) and name not in available_scenarios():
-        raise ValueError(f"--scenario: {name!r} is neither a shipped scenario "
+        raise InputError(f"--scenario: {name!r} is neither a shipped scenario "
                          f"({', '.join(available_scenarios())}) nor an existing file")
     try:
         with executor_from_options(args, opts["workers"]) as ex:
             if not _refused(args.out, args.force):
                 ex.start()  # the fork server imports the simulator while we load and build
-            scenario = load_scenario(name)
-            if opts["sources"] is not None:
-                scenario = scenario.with_sources(only=opts["sources"])
+            scenario = effective_scenario(args, opts)
             summary = run_campaign(scenario, args.out, opts["seed"], runs=opts["runs"],
                                    only=opts["only"], executor=ex, t_end=opts["t_end"],
                                    force=args.force, progress=not args.no_progress)
     except CampaignError as exc:
         print(f"lunarnav mc: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except WorkersLostError as exc:
         print(f"lunarnav mc: error: {exc}; run the same command again to resume", file=sys.stderr)
-        return 3
+        return EXIT_WORKERS_LOST
     if args.json:
-        print(json.dumps({k: summary[k] for k in ("runs_completed", "runs_failed", "wall_s")}))
+        print(json.dumps(summary))
     else:
         from validation.campaign import format_ensemble
 
         print(f"{summary['runs_completed']} runs completed, {summary['runs_failed']} failed "
-              f"({summary['runs_reused']} found done) in {summary['wall_s']:.1f} s; "
+              f"({summary['runs_reused']} found done, {len(summary['runs_rejected'])} "
+              f"rejected and run again) in {summary['wall_s']:.1f} s; "
               f"results: {summary['results']}")
         if summary["ensemble"]:
             print(format_ensemble(summary["ensemble"]))
-    return 0
+    n = summary["runs_completed"] + summary["runs_failed"]
+    return runs_failed_code("mc", summary["runs_failed"], n, opts["max_failed"]) or 0

@@ -8,46 +8,33 @@ Usage::
 ``show`` prints one line per value: the SI field path, the SI value and unit, and the
 key and value as written in the file. ``--json`` prints the resolved SI values as a JSON
 object (non-finite numbers as the strings "inf"/"-inf"). ``--set`` applies an override
-in the file's own units (the value is parsed as TOML: ``--set trn.region='"III"'``).
+in the file's own units (the value is TOML; a bare word is a string: ``--set trn.region=III``).
 """
 
 import json
 import sys
 
+from lunarnav.commands._common import add_command, add_set_arg, apply_sets
+
 
 def add_parser(subparsers):
     """Register ``scenario`` and its ``list`` / ``show`` actions."""
-    p = subparsers.add_parser("scenario", help="list or show scenarios",
-                              description="List the shipped scenarios or show one resolved in SI.")
+    p = add_command(subparsers, "scenario", "list or show scenarios",
+                    "List the shipped scenarios or show one resolved in SI.",
+                    ["lunarnav scenario list", "lunarnav scenario show high --json"])
     actions = p.add_subparsers(dest="scenario_action", metavar="ACTION")
     actions.required = True
-    actions.add_parser("list", help="list the shipped scenarios")
-    show = actions.add_parser("show", help="print a scenario resolved in SI units")
+    add_command(actions, "list", "list the shipped scenarios",
+                "List the shipped scenarios with their descriptions.", "lunarnav scenario list")
+    show = add_command(actions, "show", "print a scenario resolved in SI units",
+                       "Print a scenario resolved in SI units, one line per value, with the key "
+                       "and value as written.",
+                       "lunarnav scenario show high --set trn.region=III --json | head")
     show.add_argument("scenario", metavar="NAME|PATH", help="shipped scenario name or path to a .toml file")
     show.add_argument("--json", action="store_true", help="print the resolved SI values as JSON")
-    show.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                      help="override a dotted key in the file's units (repeatable)")
+    add_set_arg(show)
     p.set_defaults(func=run)
     return p
-
-
-def _parse_sets(items):
-    import tomllib
-
-    from lunarnav.scenario import ScenarioError
-
-    out = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ScenarioError(f"{item}: --set expects KEY=VALUE")
-        try:
-            out[key] = tomllib.loads(f"v = {text.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            raise ScenarioError(f"{key}: cannot parse {text!r} as a TOML value "
-                                "(quote strings: '\"III\"')") from None
-    return out
 
 
 def _fmt_value(v):
@@ -97,10 +84,7 @@ def run(args):
             s = load_scenario(name)
             print(f"{name:<10} {s.description}")
         return 0
-    scenario = load_scenario(args.scenario)
-    overrides = _parse_sets(args.set)
-    if overrides:
-        scenario = scenario.with_overrides(overrides)
+    scenario = apply_sets(load_scenario(args.scenario), args.set)
     if args.json:
         out = {"name": scenario.name, "source_path": scenario.source_path,
                "content_hash": scenario.content_hash, "values": scenario.to_dict()}

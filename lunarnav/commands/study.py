@@ -11,25 +11,32 @@ Only the argument parsers live at module level: the models load when a study run
 import json
 import os
 
-from lunarnav.commands._common import add_scenario_args, load_from_args, out_dir
+from lunarnav.commands._common import (add_command, add_max_failed_arg, add_no_fail_arg,
+                                       add_scenario_args, add_set_arg, load_from_args,
+                                       max_failed_of, out_dir, parse_sets, runs_failed_code,
+                                       verdict_code)
+from lunarnav.errors import InputError
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser("study", help="the paper's studies (error sources, sensors, TRN)",
-                              description="Run one of the paper's analysis designs.")
+    p = add_command(subparsers, "study", "the paper's studies (error sources, sensors, TRN)",
+                    "Run one of the paper's analysis designs.",
+                    ["lunarnav study error-sources --scenario high",
+                     "lunarnav study trn-requirements --out out/trn"])
     sub = p.add_subparsers(dest="study", metavar="STUDY")
     sub.required = True
-    es = sub.add_parser("error-sources", help="navigation error by error source (Table 5 design)",
-                        description="Navigation position error 3-sigma at PDI, end of braking and "
-                                    "landing, one row per error source, altimeter and velocimeter "
-                                    "off.")
+    es = add_command(sub, "error-sources", "navigation error by error source (Table 5 design)",
+                     "Navigation position error 3-sigma at PDI, end of braking and landing, one "
+                     "row per error source, altimeter and velocimeter off.",
+                     "lunarnav study error-sources --scenario high --json")
     add_scenario_args(es, "out/study-error-sources-<scenario>")
     es.set_defaults(func=run_error_sources)
-    cfg = sub.add_parser("sensor-config", help="navigation error by sensor configuration "
-                                               "(Table 6 design)",
-                         description="Navigation position error (km, 3-sigma) for cumulative "
-                                     "sensor configurations, altimeter/velocimeter maximum "
-                                     "altitudes 120, 20, 2 km and HIGH/LOW initial errors.")
+    cfg = add_command(sub, "sensor-config", "navigation error by sensor configuration "
+                                            "(Table 6 design)",
+                      "Navigation position error (km, 3-sigma) for cumulative sensor "
+                      "configurations, altimeter/velocimeter maximum altitudes 120, 20, 2 km and "
+                      "HIGH/LOW initial errors.",
+                      "lunarnav study sensor-config --scenario low --out out/table6-low")
     add_scenario_args(cfg, "out/study-sensor-config-<scenario>")
     cfg.set_defaults(func=run_sensor_config)
     _add_trn_parser(sub)
@@ -39,14 +46,17 @@ def add_parser(subparsers):
 
 
 def _add_trn_parser(sub):
-    p = sub.add_parser(
-        "trn-requirements", help="required TRN instrument accuracy (Section VI, Figs. 9-12)",
-        description="For each trajectory, TRN type (position, angles), operating region I-V "
-                    "and schedule (one measurement at the region start, every 30 s, every "
-                    "10 s), the TRN accuracy giving a landing relative navigation error of "
-                    "100 m 3-sigma, or 'cannot meet' with the landing error of a perfect "
-                    "instrument. Writes the grids (CSV, Markdown, PNG) and the budgets of the "
-                    "feasible every-10-s cells.")
+    p = add_command(
+        sub, "trn-requirements", "required TRN instrument accuracy (Section VI, Figs. 9-12)",
+        "For each trajectory, TRN type (position, angles), operating region I-V and schedule "
+        "(one measurement at the region start, every 30 s, every 10 s), the TRN accuracy giving "
+        "a landing relative navigation error of 100 m 3-sigma, or 'cannot meet' with the "
+        "landing error of a perfect instrument. Writes the grids (CSV, Markdown, PNG) and the "
+        "budgets of the feasible every-10-s cells. --set applies to every trajectory.",
+        ["lunarnav study trn-requirements --out out/trn",
+         "lunarnav study trn-requirements --trajectories high --types position --regions II "
+         "--set sensors.altimeter.max_altitude_km=2"])
+    add_set_arg(p)
     p.add_argument("--out", default=None, help="output directory (default: out/study-trn)")
     p.add_argument("--json", action="store_true", help="print the cells as JSON on stdout")
     p.add_argument("--trajectories", default=None,
@@ -69,13 +79,15 @@ def _add_trn_parser(sub):
 
 
 def _add_trn_check_parser(sub):
-    p = sub.add_parser(
-        "trn-check", help="Monte Carlo check of one TRN requirement cell",
-        description="Solve one cell of the TRN requirement study (or take --sigma), fly its "
-                    "scenario at that accuracy through the Monte Carlo validation harness and "
-                    "compare the landing relative navigation error with LinCov: confirmed, "
-                    "lincov optimistic / conservative, or inconclusive.")
+    p = add_command(
+        sub, "trn-check", "Monte Carlo check of one TRN requirement cell",
+        "Solve one cell of the TRN requirement study (or take --sigma), fly its scenario at "
+        "that accuracy through the Monte Carlo validation harness and compare the landing "
+        "relative navigation error with LinCov: confirmed (exit 0), lincov optimistic / "
+        "conservative (exit 1 unless --no-fail), or inconclusive (exit 0, with a warning).",
+        "lunarnav study trn-check --trajectory high --type angles --region II --schedule 10s")
     p.add_argument("--trajectory", required=True, help="high, low or a scenario TOML path")
+    add_set_arg(p)
     p.add_argument("--type", dest="trn_type", required=True, help="position or angles")
     p.add_argument("--region", required=True, help="I, II, III, IV or V")
     p.add_argument("--schedule", required=True, help="start, 30s or 10s")
@@ -88,6 +100,8 @@ def _add_trn_check_parser(sub):
     p.add_argument("--out", default=None,
                    help="output directory (default out/trn-check-<traj>-<type>-<region>-<schedule>)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_max_failed_arg(p)
+    add_no_fail_arg(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run_trn_check)
     return p
@@ -104,18 +118,20 @@ def run_trn_check(args):
         ts.check_sigma(args.sigma, "--sigma")
     runs = _nonneg_int(args.runs, "--runs")
     if runs < 2:
-        raise ValueError(f"--runs must be >= 2 for a comparison, got {runs}")
+        raise InputError(f"--runs must be >= 2 for a comparison, got {runs}")
     seed = _nonneg_int(args.seed, "--seed")
     if args.workers is None:
         workers = os.cpu_count() or 1
     else:
         workers = _nonneg_int(args.workers, "--workers")
     if workers < 1:
-        raise ValueError("--workers must be >= 1")
+        raise InputError("--workers must be >= 1")
+    max_failed = max_failed_of(args)
+    overrides = parse_sets(args.set)
     from lunarnav.scenario import available_scenarios
 
     if not os.path.exists(args.trajectory) and args.trajectory not in available_scenarios():
-        raise ValueError(f"--trajectory: {args.trajectory!r} is neither a shipped scenario "
+        raise InputError(f"--trajectory: {args.trajectory!r} is neither a shipped scenario "
                          f"({', '.join(available_scenarios())}) nor an existing file")
     from validation.executors import LocalProcessExecutor, limit_threads
     from validation.trn_check import check_cell, format_check
@@ -128,9 +144,11 @@ def run_trn_check(args):
         ex.start()
         res = check_cell(args.trajectory, args.trn_type, args.region, args.schedule, out,
                          runs=runs, seed=seed, sigma=args.sigma, executor=ex,
-                         progress=not args.no_progress)
+                         progress=not args.no_progress, overrides=overrides)
     print(json.dumps(res, indent=2) if args.json else format_check(res))
-    return 0
+    return (runs_failed_code("study trn-check", res["runs_failed"], res["runs"] + res["runs_failed"],
+                             max_failed)
+            or verdict_code("study trn-check", res["verdict"], args.no_fail))
 
 
 def run_trn_requirements(args):
@@ -141,8 +159,11 @@ def run_trn_requirements(args):
                                                   if x.strip())
 
     out = args.out or os.path.join("out", "study-trn")
+    trajectories = pick(args.trajectories, ts.TRAJECTORIES)
+    if args.set:
+        trajectories = tuple(load_from_args(args, name=t) for t in trajectories)
     study = ts.run_study(
-        trajectories=pick(args.trajectories, ts.TRAJECTORIES), types=pick(args.types, ts.TRN_TYPES),
+        trajectories=trajectories, types=pick(args.types, ts.TRN_TYPES),
         regions=pick(args.regions, ts.REGIONS), schedules=pick(args.schedules, ts.SCHEDULES),
         requirement_m=ts.REQUIREMENT_M if args.requirement_m is None else args.requirement_m,
         rtol=ts.RTOL if args.rtol is None else args.rtol, budgets=True, workers=args.workers)
@@ -163,15 +184,13 @@ def run_trn_requirements(args):
 
 
 def _bar_plot(frame, path, title, label_cols, value_cols, ylabel):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+    from matplotlib.figure import Figure
 
     from lunarnav.io import save_figure
 
-    fig, ax = plt.subplots(figsize=(9, 4.5))
+    fig = Figure(figsize=(9, 4.5))
+    ax = fig.add_subplot()
     labels = [" / ".join(str(r[c]) for c in label_cols) for _, r in frame.iterrows()]
     x = np.arange(len(labels))
     w = 0.8 / len(value_cols)

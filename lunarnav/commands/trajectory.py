@@ -9,23 +9,20 @@ Writes ``nominal.csv`` (:meth:`lunarnav.nominal.NominalTrajectory.to_csv`) and
 import json
 import os
 
+from lunarnav.commands._common import add_command, add_scenario_args, load_from_args
+
 #: Events reported by ``--json`` (s from deorbit start).
 JSON_EVENTS = ("deorbit", "pdi", "braking_end", "vertical_descent", "landing")
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(
-        "trajectory",
-        help="fly the nominal (reference) trajectory of a scenario",
-        description="Fly the scenario's nominal deorbit, coast and powered descent with "
-                    "point-mass + J2 gravity and Moon rotation; write nominal.csv and "
-                    "altitude_range.png.",
-    )
-    p.add_argument("--scenario", required=True,
-                   help="shipped scenario name (high, low) or path to a scenario TOML file")
-    p.add_argument("--out", default=None,
-                   help="output directory (default: out/trajectory-<name>)")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p = add_command(
+        subparsers, "trajectory", "fly the nominal (reference) trajectory of a scenario",
+        "Fly the scenario's nominal deorbit, coast and powered descent with point-mass + J2 "
+        "gravity and Moon rotation; write nominal.csv and altitude_range.png.",
+        ["lunarnav trajectory --scenario high --json",
+         "lunarnav trajectory --scenario low --set trajectory.pdi_range_km=300"])
+    add_scenario_args(p, "out/trajectory-<name>")
     p.set_defaults(func=run)
     return p
 
@@ -68,23 +65,22 @@ def summary(nominal, name):
     }
 
 
-def plot_altitude_range(nominal, path, title=None):
+def plot_altitude_range(nominal, title=None, ax=None):
     """Altitude (km) vs range to the site (km), range decreasing to the site (Fig. 2 style).
 
     Shows the flight from the start of TRN region V (60 s before PDI) to landing, with
-    PDI, the phase switches and the TRN region boundaries marked. Written atomically.
+    PDI, the phase switches and the TRN region boundaries marked. Returns the Figure.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     ev = nominal.events
     alt = nominal.altitude() / 1e3
     rng = nominal.range_to_site() / 1e3
     t = nominal.t
     sel = t >= nominal.trn_regions["V"][0] - 1e-9
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    if ax is None:
+        ax = Figure(figsize=(8, 4.5)).add_subplot()
+    fig = ax.figure
     ax.plot(rng[sel], alt[sel], "-", color="C0", lw=1.5, label="nominal")
     marks = (("pdi", "PDI", "C3"), ("braking_end", "high gate", "C1"),
              ("vertical_descent", "vertical descent", "C2"), ("landing", "touchdown", "k"))
@@ -103,16 +99,7 @@ def plot_altitude_range(nominal, path, title=None):
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp.png")
-    try:
-        fig.savefig(tmp, dpi=120)
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    return fig
 
 
 def _name_of(scenario, arg):
@@ -124,17 +111,17 @@ def _name_of(scenario, arg):
 
 
 def run(args):
-    from lunarnav.scenario import load_scenario
+    from lunarnav.io import save_figure
     from truth_sim.reference import build_nominal
 
-    scenario = load_scenario(args.scenario)
+    scenario = load_from_args(args)
     name = _name_of(scenario, args.scenario)
     nominal = build_nominal(scenario)
     out = args.out or os.path.join("out", f"trajectory-{name}")
     os.makedirs(out, exist_ok=True)
     nominal.to_csv(os.path.join(out, "nominal.csv"))
-    plot_altitude_range(nominal, os.path.join(out, "altitude_range.png"),
-                        title=f"{name}: altitude vs range to the site")
+    save_figure(plot_altitude_range(nominal, title=f"{name}: altitude vs range to the site"),
+                os.path.join(out, "altitude_range.png"))
     s = summary(nominal, name)
     if args.json:
         print(json.dumps(s, indent=2))

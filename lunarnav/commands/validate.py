@@ -5,20 +5,32 @@
 and the LinCov on the same scenario, compares sigma by sigma (95 % intervals, the 10 %
 equivalence test, mean check, kurtosis, NEES, the multiple-comparison allowance) and writes
 ``report.md``, a self-contained ``report.html``, ``comparisons.csv`` and the plots.
-``--sources NAME`` validates one error source alone. ``--json`` prints the verdict summary.
+``--sources NAME`` validates one error source alone, ``--set`` changes scenario values.
+``--json`` prints the verdict summary. Exit code 0 for agree (and inconclusive, with a
+warning), 1 for disagree (0 with ``--no-fail``), 3 when more runs failed than
+``--max-failed`` allows.
 """
 
 import json
 import sys
 
+from lunarnav.commands._common import (EXIT_USAGE, EXIT_WORKERS_LOST, add_command,
+                                       add_max_failed_arg, add_no_fail_arg, add_set_arg,
+                                       runs_failed_code, verdict_code)
+from lunarnav.errors import InputError
+
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(
-        "validate", help="compare Monte Carlo statistics with LinCov",
-        description="Run the Monte Carlo campaign and LinCov on one scenario and test, with "
-                    "statistical confidence, whether they agree within 10 %%.")
+    p = add_command(
+        subparsers, "validate", "compare Monte Carlo statistics with LinCov",
+        "Run the Monte Carlo campaign and LinCov on one scenario and test, with statistical "
+        "confidence, whether they agree within 10 %.",
+        ["lunarnav validate --scenario high --runs 1000 --seed 1 --out out/validate-high",
+         "lunarnav validate --scenario high --runs 300 --t-end 600 --sources gravity "
+         "--out out/validate-gravity"])
     p.add_argument("--scenario", required=True,
                    help="shipped scenario name (high, low) or path to a scenario TOML file")
+    add_set_arg(p)
     p.add_argument("--runs", required=True, help="number of Monte Carlo runs")
     p.add_argument("--seed", default="0", help="root seed (integer >= 0), default 0")
     p.add_argument("--out", required=True, help="report directory (the campaign goes in OUT/mc)")
@@ -30,6 +42,8 @@ def add_parser(subparsers):
     p.add_argument("--force", action="store_true",
                    help="replace OUT/mc if it holds a campaign of another scenario/seed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_max_failed_arg(p)
+    add_no_fail_arg(p)
     p.add_argument("--json", action="store_true", help="print the verdict summary as JSON")
     from validation.dask_executor import add_cli_options
 
@@ -39,22 +53,19 @@ def add_parser(subparsers):
 
 
 def run(args):
-    from lunarnav.commands.mc import parse_options
+    from lunarnav.commands.mc import effective_scenario, parse_options
 
     opts = parse_options(args)
     if opts["runs"] < 2:
-        raise ValueError(f"--runs must be >= 2 for a comparison, got {opts['runs']}")
+        raise InputError(f"--runs must be >= 2 for a comparison, got {opts['runs']}")
     from validation.executors import limit_threads
 
     limit_threads()
-    from lunarnav.scenario import load_scenario
     from validation.campaign import CampaignError
     from validation.dask_executor import WorkersLostError, executor_from_options
     from validation.harness import validate
 
-    scenario = load_scenario(args.scenario)
-    if opts["sources"] is not None:
-        scenario = scenario.with_sources(only=opts["sources"])
+    scenario = effective_scenario(args, opts)
     try:
         with executor_from_options(args, opts["workers"]) as ex:
             comp, summary, paths = validate(scenario, args.out, opts["runs"], opts["seed"],
@@ -62,15 +73,17 @@ def run(args):
                                             progress=not args.no_progress)
     except CampaignError as exc:
         print(f"lunarnav validate: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except WorkersLostError as exc:
         print(f"lunarnav validate: error: {exc}; run the same command again to resume",
               file=sys.stderr)
-        return 3
+        return EXIT_WORKERS_LOST
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
         print(f"verdict: {summary['verdict']} ({summary['runs']} runs, "
               f"{summary['failures']} failed comparisons, {summary['allowed_failures']} allowed)")
         print(f"report: {paths.get('report.md', args.out)}")
-    return 0
+    return (runs_failed_code("validate", summary["runs_failed"],
+                             summary["runs"] + summary["runs_failed"], opts["max_failed"])
+            or verdict_code("validate", summary["verdict"], args.no_fail))

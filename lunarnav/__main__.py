@@ -1,0 +1,7 @@
+"""``python -m lunarnav``: the ``lunarnav`` command line."""
+
+import sys
+
+from lunarnav.cli import main
+
+sys.exit(main())
