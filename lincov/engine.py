@@ -147,6 +147,12 @@ class LinCovResult:
         sub = cov[:, 3 * k:3 * k + 3, 3 * k:3 * k + 3]
         return 3.0 * np.sqrt(np.maximum(np.trace(sub, axis1=1, axis2=2), 0.0))
 
+    def to_xarray(self, dispersion_budget=False):
+        """The covariance histories as an xarray Dataset (:func:`lincov.export.to_dataset`)."""
+        from lincov.export import to_dataset
+
+        return to_dataset(self, dispersion_budget)
+
     def event_values(self, what="nav_error", block="r"):
         """3-sigma RSS at PDI, end of braking and landing."""
         v = self.rss3(what, block)

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from lincov import studies
@@ -72,8 +73,23 @@ def test_lincov_cli_json_and_files(tmp_path, capsys):
                       "relative_position_3sigma_m", "dispersion_position_3sigma_m"}
     for key in list(s)[3:]:
         assert set(s[key]) == {"pdi", "braking_end", "landing"}
-    for f in ("history.csv", "summary.md", "histories.png"):
+    for f in ("history.csv", "summary.md", "histories.png", "covariance.nc"):
         assert (tmp_path / f).stat().st_size > 0
+    # the exported covariances, rotated to LVLH, give the 1-sigma of history.csv
+    from lincov.export import read_covariance
+
+    ds = read_covariance(tmp_path / "covariance.nc")
+    hist = pd.read_csv(tmp_path / "history.csv")
+    np.testing.assert_allclose(ds["time"].values, hist["t"], rtol=1e-9)
+    assert ds.attrs["scenario_hash"] == load_scenario("high").content_hash
+    rot = ds["t_i_lvlh"].values
+    for what, key in (("nav_error", "nav"), ("dispersion", "disp"), ("onboard", "onboard")):
+        pos = ds[what].values[:, :3, :3]
+        sig = np.sqrt(np.diagonal(rot @ pos @ rot.transpose(0, 2, 1), axis1=1, axis2=2))
+        for k, a in enumerate(("downrange", "crosstrack", "altitude")):
+            np.testing.assert_allclose(sig[:, k], hist[f"{key}_pos_{a}_m"], rtol=1e-8)
+        att = np.sqrt(np.diagonal(ds[what].values[:, 6:9, 6:9], axis1=1, axis2=2))
+        np.testing.assert_allclose(att[:, 2], hist[f"{key}_att_z_rad"], rtol=1e-8)
 
 
 def test_budget_cli_rss_equals_total(tmp_path, capsys):
@@ -86,8 +102,17 @@ def test_budget_cli_rss_equals_total(tmp_path, capsys):
     for k in ("pdi", "braking_end", "landing"):
         assert g["rss"][k] == pytest.approx(g["total"][k], rel=1e-9)
     for f in ("budget.csv", "budget_sources.csv", "budget.md", "budget_time.png",
-              "budget_altitude.png"):
+              "budget_altitude.png", "covariance.nc"):
         assert (tmp_path / f).stat().st_size > 0
+    # one exported covariance history per budget source; they sum to the total
+    from lincov.engine import SOURCES
+    from lincov.export import read_covariance
+
+    ds = read_covariance(tmp_path / "covariance.nc")
+    assert ds.attrs["budget_sources"].split() == list(SOURCES)
+    total = sum(ds[f"budget_{src}"].values for src in SOURCES)
+    scale = np.abs(ds["nav_error"].values).max(axis=(1, 2))[:, None, None]
+    assert np.max(np.abs(total - ds["nav_error"].values) / scale) <= 1e-9
 
 
 def test_cli_bad_override_names_the_field(tmp_path, capsys):

@@ -3,8 +3,9 @@
 Contributions of gravity, non-gravitational disturbances, initial state and instruments
 (plus map / TRN when those are on) to the 3-sigma navigation position error, against time
 and altitude, with the gains of the full run: the RSS of the contributions equals the total.
-Writes ``budget.csv``, ``budget_sources.csv``, ``budget.md``, ``budget_time.png`` and
-``budget_altitude.png``.
+Writes ``budget.csv``, ``budget_sources.csv``, ``budget.md``, ``budget_time.png``,
+``budget_altitude.png`` and ``covariance.nc`` (covariance histories with the
+navigation-error contribution of every source, :mod:`lincov.export`).
 """
 
 import json
@@ -36,6 +37,7 @@ def run(args):
 
     from lincov import studies
     from lincov.engine import GROUPS
+    from lincov.export import write_covariance
     from lincov.plots import plot_budget
     from lunarnav.io import atomic_write_text, markdown_table, save_figure, write_csv
 
@@ -49,6 +51,7 @@ def run(args):
     write_csv(frame, os.path.join(out, "budget.csv"))
     by_source = studies.budget_frame(res, {s: (s,) for s in res.budget})
     write_csv(by_source, os.path.join(out, "budget_sources.csv"))
+    write_covariance(res, os.path.join(out, "covariance.nc"))
     idx = {k: res.index_at(res.nominal.events[e]) for k, e in studies.CHECKPOINTS.items()}
     rows = []
     for g in list(groups) + ["rss", "total"]:

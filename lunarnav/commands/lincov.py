@@ -1,8 +1,9 @@
 """``lunarnav lincov``: navigation error and dispersion covariance along the nominal.
 
-Writes ``history.csv`` (1-sigma per LVLH axis and 3-sigma RSS over time), ``summary.md``
-(values at PDI, end of braking and landing) and ``histories.png`` to ``--out``;
-``--json`` prints the summary.
+Writes ``history.csv`` (1-sigma per LVLH axis and 3-sigma RSS over time), ``covariance.nc``
+(the 12 x 12 covariance histories, :mod:`lincov.export`), ``summary.md`` (values at PDI,
+end of braking and landing) and ``histories.png`` to ``--out``; ``--json`` prints the
+summary.
 """
 
 import json
@@ -38,6 +39,7 @@ def summary_markdown(s):
 
 def run(args):
     from lincov import studies
+    from lincov.export import write_covariance
     from lincov.plots import plot_histories
     from lunarnav.io import atomic_write_text, save_figure, write_csv
 
@@ -46,6 +48,7 @@ def run(args):
     out = out_dir(args, os.path.join("out", f"lincov-{sc.name}"))
     frame = studies.history_frame(res)
     write_csv(frame, os.path.join(out, "history.csv"))
+    write_covariance(res, os.path.join(out, "covariance.nc"))
     s = studies.summary(res)
     atomic_write_text(os.path.join(out, "summary.md"), summary_markdown(s))
     save_figure(plot_histories(frame, res.nominal,
@@ -55,5 +58,5 @@ def run(args):
         print(json.dumps(s, indent=2))
     else:
         print(summary_markdown(s), end="")
-        print(f"written to {out}/ (history.csv, summary.md, histories.png)")
+        print(f"written to {out}/ (history.csv, covariance.nc, summary.md, histories.png)")
     return 0

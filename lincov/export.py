@@ -1,0 +1,107 @@
+"""Covariance histories of a LinCov run as an xarray Dataset and a netCDF file.
+
+What the engine keeps at each output time are the 12 x 12 covariances of the stacked
+vector (position, velocity, attitude, site-relative position) -- not the 165 x 165
+augmented covariance -- for the true navigation error, the truth dispersion and the
+onboard (filter) covariance, and, in a budget run, the navigation-error contribution of
+each error source. :func:`to_dataset` puts them in one Dataset:
+
+* dims ``time`` (s from deorbit start), ``state`` and ``state_col`` (the same 12 names:
+  a netCDF variable cannot use one dimension twice);
+* ``nav_error``, ``dispersion``, ``onboard`` (time, state, state_col);
+  ``budget_<source>`` for each budget source (navigation-error contribution); with
+  ``dispersion_budget=True`` also ``budget_dispersion_<source>``;
+* ``t_i_lvlh`` (time, lvlh, inertial): T_i^lvlh of the nominal, to rotate the inertial
+  blocks to downrange, cross-track, altitude;
+* coordinate ``unit`` along ``state``; attributes: units, frames, scenario name and
+  content hash, code identity (``code_hash``, empty where it cannot be determined),
+  package version.
+
+Files are netCDF-3 (64-bit offset) written by scipy's netCDF module: no HDF5 library is
+needed and float64 values round-trip exactly. :func:`read_covariance` reads one back.
+"""
+
+import numpy as np
+
+from lunarnav.io import atomic_file
+
+STATE_NAMES = tuple(f"{blk}_{a}" for blk in ("pos", "vel", "att", "rel_pos") for a in "xyz")
+STATE_UNITS = ("m",) * 3 + ("m/s",) * 3 + ("rad",) * 3 + ("m",) * 3
+#: netCDF engine of the written files (see the module docstring)
+ENGINE = "scipy"
+
+
+def _code_identity():
+    """Hash of the source tree (:func:`lunarnav.provenance.code_hash`), None without it."""
+    try:
+        from lunarnav.provenance import code_hash
+    except ImportError:
+        return None
+    return code_hash()
+
+
+def to_dataset(res, dispersion_budget=False):
+    """The covariance histories of ``res`` (:class:`lincov.engine.LinCovResult`)."""
+    import xarray as xr
+
+    from lunarnav import __version__
+
+    dims = ("time", "state", "state_col")
+    data = {"nav_error": res.nav_error, "dispersion": res.dispersion, "onboard": res.onboard}
+    for src, cov in res.budget.items():
+        data[f"budget_{src}"] = cov
+    if dispersion_budget:
+        for src, cov in res.budget_dispersion.items():
+            data[f"budget_dispersion_{src}"] = cov
+    what = {"nav_error": "covariance of the true navigation error (estimate - truth)",
+            "dispersion": "covariance of the truth dispersion from the nominal",
+            "onboard": "onboard (filter) covariance"}
+    variables = {}
+    for name, cov in data.items():
+        if name.startswith("budget_dispersion_"):
+            text = f"truth-dispersion contribution of error source {name[18:]}"
+        elif name.startswith("budget_"):
+            text = f"navigation-error contribution of error source {name[7:]}"
+        else:
+            text = what[name]
+        variables[name] = (dims, np.asarray(cov, dtype=np.float64), {"long_name": text})
+    variables["t_i_lvlh"] = (("time", "lvlh", "inertial"), np.asarray(res.lvlh, dtype=np.float64),
+                         {"long_name": "T_i^lvlh of the nominal (rows downrange, crosstrack, "
+                                       "altitude)"})
+    code = _code_identity()
+    sc = res.scenario
+    attrs = {
+        "title": f"LinCov covariance histories: {sc.name}",
+        "scenario": sc.name, "scenario_hash": sc.content_hash,
+        "code_hash": "" if code is None else str(code),
+        "lunarnav_version": __version__,
+        "units": "SI: position m, velocity m/s, attitude rad, time s; covariances in the "
+                 "squares of the state units",
+        "frames": "position, velocity and site-relative position in inertial axes, attitude "
+                  "in body axes (small rotation vector); rotate with t_i_lvlh",
+        "blocks": "12 x 12 blocks kept by the engine at the output times (not the 165 x 165 "
+                  "augmented covariance)",
+        "budget_sources": " ".join(res.budget),
+    }
+    coords = {"time": ("time", np.asarray(res.t, dtype=np.float64), {"units": "s"}),
+              "state": ("state", list(STATE_NAMES)), "state_col": ("state_col", list(STATE_NAMES)),
+              "unit": ("state", list(STATE_UNITS)), "lvlh": ("lvlh", ["downrange", "crosstrack",
+                                                                     "altitude"]),
+              "inertial": ("inertial", ["x", "y", "z"])}
+    return xr.Dataset(variables, coords=coords, attrs=attrs)
+
+
+def write_covariance(res, path, dispersion_budget=False):
+    """Write :func:`to_dataset` of ``res`` to ``path`` (netCDF, atomically); returns path."""
+    ds = to_dataset(res, dispersion_budget)
+    with atomic_file(path) as tmp:
+        ds.to_netcdf(tmp, engine=ENGINE, format="NETCDF3_64BIT")
+    return path
+
+
+def read_covariance(path):
+    """A covariance file written by :func:`write_covariance`, loaded into memory."""
+    import xarray as xr
+
+    with xr.open_dataset(path, engine=ENGINE) as ds:
+        return ds.load()

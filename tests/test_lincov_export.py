@@ -1,0 +1,60 @@
+"""Covariance export (lincov.export): netCDF round trip, names, attributes, code identity."""
+
+import sys
+import types
+
+import numpy as np
+import pytest
+
+from lincov.export import (STATE_NAMES, STATE_UNITS, read_covariance, to_dataset,
+                           write_covariance)
+from lunarnav.scenario import load_scenario
+from validation.harness import lincov_to
+
+
+@pytest.fixture(scope="module")
+def res():
+    return lincov_to(load_scenario("high"), 300.0)
+
+
+def test_round_trip_is_exact(res, tmp_path):
+    path = write_covariance(res, tmp_path / "covariance.nc")
+    back = read_covariance(path)
+    assert back.identical(res.to_xarray())
+    for what in ("nav_error", "dispersion", "onboard"):
+        assert back[what].dims == ("time", "state", "state_col")
+        assert back[what].dtype == np.float64
+        assert np.array_equal(back[what].values, getattr(res, what))
+    assert np.array_equal(back["time"].values, res.t)
+    assert np.array_equal(back["t_i_lvlh"].values, res.lvlh)
+    assert tuple(back["state"].values) == STATE_NAMES == tuple(back["state_col"].values)
+    assert tuple(back["unit"].values) == STATE_UNITS
+    assert back.attrs["scenario_hash"] == res.scenario.content_hash
+    assert back.attrs["scenario"] == "high" and "units" in back.attrs
+    assert not [p for p in tmp_path.iterdir() if p.name != "covariance.nc"]  # atomic write
+
+
+def test_budget_sources_exported(res):
+    from dataclasses import replace
+
+    budget = {"gravity": res.nav_error * 0.25, "initial_state": res.nav_error * 0.75}
+    with_budget = replace(res, budget=budget,
+                          budget_dispersion={k: res.dispersion * 0.5 for k in budget})
+    ds = to_dataset(with_budget)
+    assert ds.attrs["budget_sources"] == "gravity initial_state"
+    assert np.array_equal(ds["budget_gravity"].values, budget["gravity"])
+    assert "budget_dispersion_gravity" not in ds
+    ds = to_dataset(with_budget, dispersion_budget=True)
+    assert np.array_equal(ds["budget_dispersion_gravity"].values, res.dispersion * 0.5)
+
+
+def test_code_identity(res, monkeypatch):
+    """``code_hash`` comes from lunarnav.provenance when it exists, else it is empty."""
+    import importlib.util
+
+    if importlib.util.find_spec("lunarnav.provenance") is None:
+        assert to_dataset(res).attrs["code_hash"] == ""
+    mod = types.ModuleType("lunarnav.provenance")
+    mod.code_hash = lambda: "sha256:0123abcd"
+    monkeypatch.setitem(sys.modules, "lunarnav.provenance", mod)
+    assert to_dataset(res).attrs["code_hash"] == "sha256:0123abcd"
