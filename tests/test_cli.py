@@ -207,3 +207,19 @@ def test_validate_exit_codes(tmp_path, wrong_lincov, capsys):
     assert main(argv) == 1
     assert json.loads(capsys.readouterr().out)["verdict"] == "disagree"
     assert main(argv + ["--no-fail"]) == 0
+    capsys.readouterr()
+    # the worst-run commands of the report rebuild their runs bit-identically
+    import shlex
+
+    import pandas as pd
+
+    worst = json.loads((tmp_path / "summary.json").read_text())["worst_runs"]
+    first = worst[0]
+    cmd = shlex.split(first["command"])
+    assert cmd[:2] == ["lunarnav", "mc"] and first["command"] in (tmp_path / "report.md").read_text()
+    assert main(cmd[1:] + ["--workers", "1", "--no-progress"]) == 0
+    out_dir = cmd[cmd.index("--out") + 1]
+    again = pd.read_parquet(f"{out_dir}/results.parquet")
+    ref = pd.read_parquet(tmp_path / "mc" / "results.parquet")
+    ref = ref[ref["run"] == first["run"]].reset_index(drop=True)
+    pd.testing.assert_frame_equal(again, ref, check_exact=True)

@@ -182,11 +182,33 @@ PROV = {"root_seed": 918273, "scenario": "high", "scenario_hash": "sha256:5f3a9c
         "code_version": "0.1.0+gdeadbeef"}
 
 
+NAV_POS = list(HEADLINE["nav_position"])
+
+
+def _pos_cov(lc):
+    """LinCov LVLH position covariances with a downrange-altitude correlation of -0.6."""
+    s = np.stack([lc[n] for n in NAV_POS], axis=1)
+    corr = np.array([[1.0, 0.0, -0.6], [0.0, 1.0, 0.0], [-0.6, 0.0, 1.0]])
+    return s[:, :, None] * corr[None] * s[:, None, :]
+
+
+def _worst(mc, lc, k=5):
+    pv = np.stack([mc[n] for n in HEAD], axis=2)
+    cov = np.stack([np.diag([lc[n][j] ** 2 for n in HEAD]) for j in range(TIMES.size)])
+    land = np.stack([mc[n][:, -1] for n in NAV_POS], axis=1)
+    runs = np.arange(pv.shape[0]) + 100
+    return compare.worst_runs(runs, pv, cov, land, k=k), (runs, pv, cov, land)
+
+
 @pytest.fixture(scope="module")
 def written(agree, tmp_path_factory):
-    c, mc, _ = agree
+    c, mc, lc = agree
     out = tmp_path_factory.mktemp("report")
-    paths = write_report(c, out, PROV, mc_runs_for_plots={n: mc[n] for n in HEAD})
+    worst, _ = _worst(mc, lc)
+    worst["command"] = [f"lunarnav mc --scenario high --only {k} --seed 918273 --out run-{k}"
+                        for k in worst["run"]]
+    paths = write_report(c, out, PROV, mc_runs_for_plots={n: mc[n] for n in HEAD},
+                         position_cov={"nav_pos": _pos_cov(lc)}, worst=worst)
     return c, out, paths
 
 
@@ -194,7 +216,9 @@ def test_report_writes_all_files(written):
     c, out, paths = written
     names = {p.name for p in out.iterdir()}
     expected = {"report.md", "report.html", "comparisons.csv", "summary.json", "sigma_ratio.png",
-                "nees.png"} | {f"errors_{n}.png" for n in HEAD}
+                "nees.png"} | {f"errors_{n}.png" for n in HEAD} | {
+        f"distribution_{cp}.png" for cp in CHECKPOINTS} | {
+        f"scatter_nav_pos_{cp}.png" for cp in ("pdi", "landing")}
     assert names == expected  # and no temporary files left behind
     assert set(paths) == expected
     for n in names:
@@ -208,7 +232,7 @@ def test_html_is_self_contained(written):
     assert 'src="http' not in h and "href=" not in h and "<script" not in h.lower()
     assert "<link" not in h.lower() and "url(" not in h
     srcs = re.findall(r'<img[^>]*\ssrc="([^"]*)"', h)
-    assert len(srcs) == len(HEAD) + 2
+    assert len(srcs) == sum(1 for p in out.iterdir() if p.suffix == ".png")
     assert all(s.startswith("data:image/png;base64,") for s in srcs)
     assert len(re.findall(r"<img", h)) == len(srcs)
 
@@ -281,3 +305,89 @@ def test_report_input_errors(tmp_path, agree):
         write_report(c, tmp_path, PROV, mc_runs_for_plots={HEAD[0]: mc[HEAD[0]][:, :3]})
     assert not any(p.suffix == ".tmp" for p in tmp_path.iterdir())
     assert os.listdir(tmp_path) == []
+
+
+# ------------------------------------------------------------ analysts' first plots
+def test_worst_runs_equal_a_direct_computation(agree):
+    c, mc, lc = agree
+    worst, (runs, pv, cov, land) = _worst(mc, lc)
+    inv = np.linalg.inv(cov)
+    nees = np.einsum("ntj,tjk,ntk->nt", pv, inv, pv).mean(axis=1)
+    dist = np.sqrt(np.sum(land ** 2, axis=1))
+    for crit, v in (("nees", nees), ("landing_error_m", dist)):
+        rows = worst[worst["criterion"] == crit]
+        top = np.argsort(-v, kind="stable")[:5]
+        assert list(rows["run"]) == list(runs[top]) and list(rows["rank"]) == [1, 2, 3, 4, 5]
+        np.testing.assert_allclose(rows["value"], v[top], rtol=1e-10)
+    assert abs(nees.mean() - len(HEAD)) < 0.1  # consistent synthetic runs: NEES about n
+
+
+def test_worst_runs_in_the_reports(written):
+    c, out, _ = written
+    s = json.loads((out / "summary.json").read_text())
+    worst = pd.DataFrame(s["worst_runs"])
+    for f in ("report.md", "report.html"):
+        text = (out / f).read_text()
+        assert "Worst runs" in text
+        for cmd in worst["command"]:
+            assert cmd in text
+    assert len(worst) == 10 and set(worst["criterion"]) == {"nees", "landing_error_m"}
+
+
+def _ellipse_points(patch):
+    """The on-curve points (Bezier segment ends) of a drawn ellipse, in data units."""
+    ends = [seg.control_points[-1] for seg, _ in patch.get_path().iter_bezier()]
+    assert len(ends) >= 8
+    return patch.get_patch_transform().transform(np.array(ends))
+
+
+@pytest.mark.parametrize("cov", [[[4.0, -1.5], [-1.5, 1.0]], [[1.0, 0.0], [0.0, 9.0]],
+                                 [[2.0, 1.9], [1.9, 2.0]]])
+def test_ellipse_is_the_three_sigma_contour_of_the_covariance(cov):
+    from matplotlib.figure import Figure
+
+    cov = np.array(cov)
+    ax = Figure().add_subplot()
+    patch = report.draw_ellipse(ax, cov, center=(5.0, -2.0))
+    d = _ellipse_points(patch) - [5.0, -2.0]
+    m = np.einsum("ij,jk,ik->i", d, np.linalg.inv(cov), d)
+    np.testing.assert_allclose(m, 9.0, rtol=1e-9)  # every point on the 3-sigma contour
+    w, v = np.linalg.eigh(cov)
+    width, height, angle = report.ellipse_axes(cov)
+    np.testing.assert_allclose([width, height], 6.0 * np.sqrt(w[::-1]), rtol=1e-12)
+    major = np.array([np.cos(np.radians(angle)), np.sin(np.radians(angle))])
+    assert abs(abs(major @ v[:, 1]) - 1.0) < 1e-12
+
+
+def test_scatter_draws_lincov_and_sample_ellipses(agree):
+    from matplotlib.patches import Ellipse
+
+    c, mc, lc = agree
+    j = c.checkpoints["landing"].index
+    x = np.stack([mc[n][:, j] for n in NAV_POS], axis=1)
+    P = _pos_cov(lc)[j]
+    fig = report.scatter_figure(x, P, "navigation error at landing", about_zero=True)
+    for ax, sel in zip(fig.axes, ([0, 1], [0, 2])):
+        lincov, sample = [p for p in ax.patches if isinstance(p, Ellipse)]
+        for patch, cov in ((lincov, P[np.ix_(sel, sel)]),
+                           (sample, (x[:, sel].T @ x[:, sel]) / x.shape[0])):
+            d = _ellipse_points(patch)
+            np.testing.assert_allclose(np.einsum("ij,jk,ik->i", d, np.linalg.inv(cov), d), 9.0,
+                                       rtol=1e-9)
+        assert ax.lines[0].get_xdata().size == x.shape[0]
+
+
+def test_report_panels_show_the_powered_descent(written):
+    """Every time plot has a second panel starting at PDI (time since PDI)."""
+    c, _, _ = written
+    fig_axes = []
+    for draw in (lambda: report._error_plot(c, HEAD[0], None), lambda: report._ratio_plot(c),
+                 lambda: report._nees_plot(c)):
+        assert draw()[:8] == b"\x89PNG\r\n\x1a\n"
+    from matplotlib.figure import Figure
+
+    fig, axes, panels = report._two_panel_figure(c, 1, 3.0)
+    (full, t0a, _), (powered, t0b, label) = panels
+    assert t0a == 0.0 and t0b == c.checkpoints["pdi"].time and "since PDI" in label
+    assert full.all() and np.array_equal(powered, c.times >= c.checkpoints["pdi"].time)
+    assert isinstance(fig, Figure) and axes.shape == (1, 2)

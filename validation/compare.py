@@ -33,7 +33,7 @@ import pandas as pd
 from validation import statistics as st
 
 __all__ = ["HEADLINE", "CHECKPOINTS", "PHASES", "CheckpointSummary", "Comparison",
-           "build_comparison"]
+           "build_comparison", "per_run_nees", "worst_runs"]
 
 #: headline groups -> output names (navigation error, LVLH axes; m and m/s)
 HEADLINE = {
@@ -472,3 +472,39 @@ def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
         settings=dict(alpha=float(alpha), tol=float(tol), about_zero=bool(about_zero),
                       multiplicity=multiplicity, failure_quantile=float(failure_quantile),
                       kurtosis_threshold=float(kurtosis_threshold), bootstrap=int(bootstrap)))
+
+
+# ------------------------------------------------------------------------ worst runs
+def per_run_nees(pv_errors, pv_cov):
+    """Each run's NEES averaged over the output times: mean over t of e^T P(t)^-1 e.
+
+    ``pv_errors`` (N, T, n) errors, ``pv_cov`` (T, n, n) their predicted covariance.
+    Returns (N,); about n for a run consistent with the covariance.
+    """
+    pv = np.asarray(pv_errors, dtype=float)
+    P = np.asarray(pv_cov, dtype=float)
+    if pv.ndim != 3 or P.shape != (pv.shape[1], pv.shape[2], pv.shape[2]):
+        raise ValueError(f"pv_errors (N, T, n) and pv_cov (T, n, n) do not match: {pv.shape}, "
+                         f"{P.shape}")
+    return np.mean([st.nees(pv[:, j, :], P[j]).values for j in range(pv.shape[1])], axis=0)
+
+
+def worst_runs(runs, pv_errors, pv_cov, landing_errors, k=5):
+    """The ``k`` runs with the largest NEES (:func:`per_run_nees`) and the ``k`` with the
+    largest landing navigation position error (Euclidean norm of ``landing_errors``,
+    (N, 3), m).
+
+    Returns a DataFrame ``criterion`` ("nees" / "landing_error_m"), ``rank`` (1 = worst),
+    ``run`` (index from ``runs``) and ``value``; ties keep the lower run first.
+    """
+    runs = np.asarray(runs)
+    values = {"nees": per_run_nees(pv_errors, pv_cov),
+              "landing_error_m": np.linalg.norm(np.asarray(landing_errors, dtype=float), axis=1)}
+    rows = []
+    for name, v in values.items():
+        if v.shape != runs.shape:
+            raise ValueError(f"{name}: {v.shape[0]} runs, but {runs.size} run indices")
+        order = np.lexsort((runs, -v))[:k]
+        rows += [dict(criterion=name, rank=r + 1, run=int(runs[i]), value=float(v[i]))
+                 for r, i in enumerate(order)]
+    return pd.DataFrame(rows, columns=["criterion", "rank", "run", "value"])

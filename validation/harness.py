@@ -21,6 +21,7 @@ output                 Monte Carlo column              LinCov block
 """
 
 import os
+import shlex
 import time
 
 import numpy as np
@@ -52,6 +53,19 @@ def lincov_to(scenario, t_end=None, nominal=None):
     out.pop("state")
     return LinCovResult(scenario=scenario, nominal=nominal, schedule=sched,
                         runtime_s=time.perf_counter() - t0, **out)
+
+
+def rebuild_command(mc_dir, run, root_seed, t_end=None):
+    """The ``lunarnav mc --only`` command that rebuilds one run of the campaign in
+    ``mc_dir`` alone (from its stored effective scenario), bit-identical."""
+    from validation.campaign import SCENARIO_FILE
+
+    parts = ["lunarnav", "mc", "--scenario", os.path.join(mc_dir, SCENARIO_FILE), "--only",
+             str(int(run)), "--seed", str(int(root_seed))]
+    if t_end is not None:
+        parts += ["--t-end", repr(float(t_end))]
+    parts += ["--out", os.path.join(os.path.dirname(os.path.normpath(mc_dir)), f"run-{int(run)}")]
+    return " ".join(shlex.quote(p) for p in parts)
 
 
 def mc_arrays(results, times):
@@ -98,7 +112,7 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
     Carlo, to show that the harness sees a modelling mismatch.
     """
     from validation.campaign import code_version, load_results, package_versions, run_campaign
-    from validation.compare import build_comparison
+    from validation.compare import build_comparison, worst_runs
     from validation.report import summary_json, write_report
 
     t0 = time.perf_counter()
@@ -129,9 +143,15 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
             "t_end_s": float(t_end) if t_end is not None else None,
             "mc_wall_s": camp.get("wall_s"), "lincov_runtime_s": res.runtime_s,
             "validation_wall_s": wall}
-    plots = {k: mc[k] for k in ("nav_pos_downrange", "nav_pos_crosstrack", "nav_pos_altitude",
-                                "nav_vel_downrange", "nav_vel_crosstrack", "nav_vel_altitude")}
-    paths = write_report(comp, out_dir, prov, mc_runs_for_plots=plots)
+    plots = {k: mc[k] for k in OUTPUTS if k.startswith(("nav_pos_", "nav_vel_", "disp_pos_"))}
+    pos_cov = {"nav_pos": res.in_lvlh(res.nav_error)[idx, :3, :3],
+               "disp_pos": res.in_lvlh(res.dispersion)[idx, :3, :3]}
+    j_land = comp.checkpoints["landing"].index
+    landing = np.stack([mc[f"nav_pos_{a}"][:, j_land] for a in _AX], axis=1)
+    worst = worst_runs(good, pv, pv_cov[idx], landing)
+    worst["command"] = [rebuild_command(mc_dir, k, root_seed, t_end) for k in worst["run"]]
+    paths = write_report(comp, out_dir, prov, mc_runs_for_plots=plots, position_cov=pos_cov,
+                         worst=worst)
     summary = summary_json(comp)
     summary["runs_failed"] = int(failed.size)
     summary["wall_s"] = wall

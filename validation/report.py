@@ -9,11 +9,20 @@
 * ``summary.json`` -- :func:`summary_json` plus the provenance;
 * ``errors_<output>.png`` for each headline output (per-run errors, LinCov +-3 sigma,
   Monte Carlo sample +-3 sigma), ``sigma_ratio.png`` (ratio against time with the
-  equivalence band) and ``nees.png`` (when the comparison has a NEES series).
+  equivalence band) and ``nees.png`` (when the comparison has a NEES series): each with
+  the full flight on the left and the powered descent (time since PDI) on the right;
+* with per-run samples: ``distribution_<checkpoint>.png`` (histogram of each headline
+  output against the LinCov Gaussian, and its normal QQ plot in LinCov sigmas);
+* with per-run position samples and the LinCov LVLH position covariances:
+  ``scatter_<checkpoint>.png`` at PDI and landing (navigation error and dispersion,
+  downrange-crosstrack and downrange-altitude, with the LinCov 3-sigma ellipse and the
+  Monte Carlo sample 3-sigma ellipse);
+* with :func:`validation.compare.worst_runs`: a "Worst runs" table (largest NEES,
+  largest landing error) with the command that rebuilds each run.
 
 Every file is written atomically: to a temporary file in the same directory, then moved
-into place with ``os.replace``. Figures use matplotlib's Agg canvas directly (no pyplot
-state).
+into place with ``os.replace``. Figures are :class:`matplotlib.figure.Figure` objects
+drawn on the Agg canvas (no pyplot state, no backend change).
 """
 
 import base64
@@ -28,14 +37,15 @@ from importlib import metadata
 from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.patches import Ellipse
 
 from validation.compare import CHECKPOINTS, Comparison
 
-from lunarnav.io import atomic_write_bytes
+from lunarnav.io import atomic_write_bytes, figure_png
 
-__all__ = ["write_report", "summary_json"]
+__all__ = ["write_report", "summary_json", "ellipse_axes", "draw_ellipse", "scatter_figure",
+           "distribution_figure"]
 
 #: at most this many runs are drawn in the per-run error plots
 MAX_PLOTTED_RUNS = 50
@@ -45,7 +55,14 @@ PROVENANCE_KEYS = ("root_seed", "scenario", "scenario_hash", "code_version", "ru
                    "versions")
 
 _PACKAGES = ("lunarnav", "numpy", "scipy", "numba", "pandas", "matplotlib")
-_UNITS = {"nav_pos": "m", "nav_vel": "m/s"}
+_UNITS = {"nav_pos": "m", "nav_vel": "m/s", "disp_pos": "m"}
+#: position groups drawn in the scatter plots: name -> (title, output names dr, cr, alt)
+SCATTER_GROUPS = {"nav_pos": ("navigation error", ("nav_pos_downrange", "nav_pos_crosstrack",
+                                                   "nav_pos_altitude")),
+                  "disp_pos": ("dispersion", ("disp_pos_downrange", "disp_pos_crosstrack",
+                                              "disp_pos_altitude"))}
+#: checkpoints of the scatter plots
+SCATTER_CHECKPOINTS = ("pdi", "landing")
 
 
 # ---------------------------------------------------------------------------- writing
@@ -154,17 +171,28 @@ def summary_json(comparison):
 
 # ----------------------------------------------------------------------------- plots
 def _png(fig):
-    FigureCanvasAgg(fig)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    return buf.getvalue()
+    return figure_png(fig, dpi=100)
 
 
-def _mark_checkpoints(ax, comparison):
+def _two_panel_figure(comparison, nrows, height):
+    """Figure with, in each row, the full flight (left) and the powered descent (right,
+    time since PDI); returns (fig, axes (nrows, 2), [(selection, t0, x label)] * 2)."""
+    fig = Figure(figsize=(12, height * nrows))
+    axes = fig.subplots(nrows, 2, squeeze=False, gridspec_kw={"width_ratios": [3, 2]})
+    t = comparison.times
+    t_pdi = comparison.checkpoints["pdi"].time
+    panels = [(np.ones(t.size, dtype=bool), 0.0, "time (s)"),
+              (t >= t_pdi - 1e-9, t_pdi, "time since PDI (s)")]
+    return fig, axes, panels
+
+
+def _mark_checkpoints(ax, comparison, t0=0.0, lo=-np.inf):
     for name in CHECKPOINTS:
         c = comparison.checkpoints[name]
-        ax.axvline(c.time, color="0.5", lw=0.8, ls=":")
-        ax.annotate(name, (c.time, 1.0), xycoords=("data", "axes fraction"), rotation=90,
+        if c.time < lo - 1e-9:
+            continue
+        ax.axvline(c.time - t0, color="0.5", lw=0.8, ls=":")
+        ax.annotate(name, (c.time - t0, 1.0), xycoords=("data", "axes fraction"), rotation=90,
                     va="top", ha="right", fontsize=7, color="0.35")
 
 
@@ -180,75 +208,188 @@ def _error_plot(comparison, output, runs):
     t = rows["time"].to_numpy()
     s_lc = rows["sigma_lc"].to_numpy()
     s_mc = rows["sigma_mc"].to_numpy()
-    fig = Figure(figsize=(8, 4.2))
-    ax = fig.add_subplot()
+    mean = rows["mean"].to_numpy()
+    fig, axes, panels = _two_panel_figure(comparison, 1, 4.2)
     n_drawn = 0
     if runs is not None:
         idx = np.unique(np.linspace(0, runs.shape[0] - 1, min(runs.shape[0], MAX_PLOTTED_RUNS))
                         .round().astype(int))
-        ax.plot(t, runs[idx].T, color="0.55", lw=0.4, alpha=0.6)
         n_drawn = idx.size
-    ax.plot(t, 3 * s_lc, color="tab:red", lw=1.6, label="LinCov +-3 sigma")
-    ax.plot(t, -3 * s_lc, color="tab:red", lw=1.6)
-    ax.plot(t, 3 * s_mc, color="tab:blue", lw=1.2, ls="--", label="Monte Carlo +-3 sigma")
-    ax.plot(t, -3 * s_mc, color="tab:blue", lw=1.2, ls="--")
-    ax.plot(t, rows["mean"].to_numpy(), color="tab:blue", lw=0.8, ls=":", label="Monte Carlo mean")
-    _mark_checkpoints(ax, comparison)
+    for ax, (sel, t0, xlabel) in zip(axes[0], panels):
+        x = t[sel] - t0
+        if runs is not None:
+            ax.plot(x, runs[idx][:, sel].T, color="0.55", lw=0.4, alpha=0.6)
+        ax.plot(x, 3 * s_lc[sel], color="tab:red", lw=1.6, label="LinCov +-3 sigma")
+        ax.plot(x, -3 * s_lc[sel], color="tab:red", lw=1.6)
+        ax.plot(x, 3 * s_mc[sel], color="tab:blue", lw=1.2, ls="--", label="Monte Carlo +-3 sigma")
+        ax.plot(x, -3 * s_mc[sel], color="tab:blue", lw=1.2, ls="--")
+        ax.plot(x, mean[sel], color="tab:blue", lw=0.8, ls=":", label="Monte Carlo mean")
+        _mark_checkpoints(ax, comparison, t0, lo=t[sel][0])
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(f"error ({_unit(output)})")
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7, loc="lower left")
     title = f"{output}" + (f" ({n_drawn} of {runs.shape[0]} runs drawn)" if runs is not None else "")
-    ax.set_title(title, fontsize=10)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel(f"error ({_unit(output)})")
-    ax.legend(fontsize=7, loc="lower left")
-    ax.grid(alpha=0.3)
+    axes[0, 0].set_title(title, fontsize=10)
+    axes[0, 1].set_title("powered descent", fontsize=10)
     fig.tight_layout()
     return _png(fig)
 
 
 def _ratio_plot(comparison):
     groups = list(comparison.headline.items())
-    fig = Figure(figsize=(8, 3.2 * len(groups)))
+    fig, axes, panels = _two_panel_figure(comparison, len(groups), 3.2)
     tol = comparison.settings["tol"]
     for k, (g, names) in enumerate(groups):
-        ax = fig.add_subplot(len(groups), 1, k + 1)
-        band = None
-        for n in names:
-            rows = comparison.series(n)
-            t = rows["time"].to_numpy()
-            ax.plot(t, rows["ratio"].to_numpy(), lw=1.0, label=n)
-            if band is None:
-                band = (t, rows["equiv_lo"].to_numpy(), rows["equiv_hi"].to_numpy())
-        t, lo, hi = band
-        ax.fill_between(t, lo, hi, color="tab:green", alpha=0.15,
-                        label=f"equivalence band ({names[0]})")
-        ax.axhline(1 - tol, color="k", lw=0.8, ls="--")
-        ax.axhline(1 + tol, color="k", lw=0.8, ls="--", label=f"1 +- {tol:g}")
-        ax.axhline(1.0, color="k", lw=0.5)
-        _mark_checkpoints(ax, comparison)
-        ax.set_ylabel("sigma ratio MC / LinCov")
-        ax.set_title(g, fontsize=10)
-        ax.legend(fontsize=7, loc="lower center", ncol=3, framealpha=0.8)
-        ax.grid(alpha=0.3)
-    ax.set_xlabel("time (s)")
+        for col, (sel, t0, xlabel) in enumerate(panels):
+            ax = axes[k, col]
+            band = None
+            for n in names:
+                rows = comparison.series(n)
+                t = rows["time"].to_numpy()[sel]
+                ax.plot(t - t0, rows["ratio"].to_numpy()[sel], lw=1.0, label=n)
+                if band is None:
+                    band = (t - t0, rows["equiv_lo"].to_numpy()[sel],
+                            rows["equiv_hi"].to_numpy()[sel])
+            x, lo, hi = band
+            ax.fill_between(x, lo, hi, color="tab:green", alpha=0.15,
+                            label=f"equivalence band ({names[0]})")
+            ax.axhline(1 - tol, color="k", lw=0.8, ls="--")
+            ax.axhline(1 + tol, color="k", lw=0.8, ls="--", label=f"1 +- {tol:g}")
+            ax.axhline(1.0, color="k", lw=0.5)
+            _mark_checkpoints(ax, comparison, t0, lo=x[0] + t0)
+            ax.set_title(g if col == 0 else f"{g}, powered descent", fontsize=10)
+            ax.grid(alpha=0.3)
+            ax.set_xlabel(xlabel)
+        axes[k, 0].set_ylabel("sigma ratio MC / LinCov")
+        axes[k, 0].legend(fontsize=7, loc="lower center", ncol=3, framealpha=0.8)
     fig.tight_layout()
     return _png(fig)
 
 
 def _nees_plot(comparison):
     d = comparison.nees
-    fig = Figure(figsize=(8, 3.6))
-    ax = fig.add_subplot()
-    ax.plot(d["time"], d["nees"], lw=1.0, color="tab:purple", label="mean NEES")
-    ax.fill_between(d["time"], d["lo"], d["hi"], color="tab:green", alpha=0.2,
-                    label=f"{100 * (1 - comparison.settings['alpha']):g} % band")
-    _mark_checkpoints(ax, comparison)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("NEES")
-    ax.set_title(f"NEES (outside the band at {comparison.nees_outside} of {len(d)} times)",
-                 fontsize=10)
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
+    fig, axes, panels = _two_panel_figure(comparison, 1, 3.6)
+    t = d["time"].to_numpy()
+    for ax, (sel, t0, xlabel) in zip(axes[0], panels):
+        ax.plot(t[sel] - t0, d["nees"].to_numpy()[sel], lw=1.0, color="tab:purple",
+                label="mean NEES")
+        ax.fill_between(t[sel] - t0, d["lo"].to_numpy()[sel], d["hi"].to_numpy()[sel],
+                        color="tab:green", alpha=0.2,
+                        label=f"{100 * (1 - comparison.settings['alpha']):g} % band")
+        _mark_checkpoints(ax, comparison, t0, lo=t[sel][0])
+        ax.set_xlabel(xlabel)
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("NEES")
+    axes[0, 0].set_title(f"NEES (outside the band at {comparison.nees_outside} of {len(d)} "
+                         "times)", fontsize=10)
+    axes[0, 1].set_title("powered descent", fontsize=10)
+    axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
     return _png(fig)
+
+
+def ellipse_axes(cov, k=3.0):
+    """Full width, full height and angle (degrees, of the width axis from x) of the
+    ``k``-sigma ellipse of a 2 x 2 covariance: ``2 k sqrt`` of its eigenvalues (largest
+    first) along its eigenvectors."""
+    cov = np.asarray(cov, dtype=float)
+    if cov.shape != (2, 2) or not np.all(np.isfinite(cov)):
+        raise ValueError(f"ellipse needs a finite 2 x 2 covariance, got {cov!r}")
+    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+    w = np.maximum(w, 0.0)
+    major = v[:, 1]
+    angle = float(np.degrees(np.arctan2(major[1], major[0])))
+    return 2.0 * k * float(np.sqrt(w[1])), 2.0 * k * float(np.sqrt(w[0])), angle
+
+
+def draw_ellipse(ax, cov, center=(0.0, 0.0), k=3.0, **style):
+    """Add the ``k``-sigma ellipse of ``cov`` (2 x 2) at ``center`` to ``ax``; returns the
+    :class:`matplotlib.patches.Ellipse`."""
+    width, height, angle = ellipse_axes(cov, k)
+    patch = Ellipse(center, width, height, angle=angle, fill=False, **style)
+    ax.add_patch(patch)
+    return patch
+
+
+def _sample_cov(x, about_zero):
+    """Sample second moment about zero (N) or covariance about the mean (N - 1)."""
+    if about_zero:
+        return x.T @ x / x.shape[0], np.zeros(x.shape[1])
+    return np.cov(x, rowvar=False), x.mean(axis=0)
+
+
+def scatter_figure(samples, lincov_cov, title, about_zero=True, axes=None):
+    """Scatter of Monte Carlo position samples (N, 3: downrange, crosstrack, altitude, m)
+    in the downrange-crosstrack and downrange-altitude planes, with the LinCov 3-sigma
+    ellipse of ``lincov_cov`` (3 x 3) and the Monte Carlo sample 3-sigma ellipse.
+
+    ``axes``: two axes to draw into (default a new figure). Returns the Figure.
+    """
+    x = np.asarray(samples, dtype=float)
+    P = np.asarray(lincov_cov, dtype=float)
+    if axes is None:
+        axes = Figure(figsize=(10, 4.4)).subplots(1, 2)
+    fig = axes[0].figure
+    s, center = _sample_cov(x, about_zero)
+    for ax, j, label in zip(axes, (1, 2), ("crosstrack", "altitude")):
+        sel = [0, j]
+        ax.plot(x[:, 0], x[:, j], ".", ms=2.5, color="0.35", alpha=0.6,
+                label=f"Monte Carlo ({x.shape[0]} runs)")
+        draw_ellipse(ax, P[np.ix_(sel, sel)], (0.0, 0.0), color="tab:red", lw=1.6,
+                     label="LinCov 3-sigma")
+        draw_ellipse(ax, s[np.ix_(sel, sel)], center[sel], color="tab:blue", lw=1.2, ls="--",
+                     label="Monte Carlo 3-sigma")
+        ax.set_xlabel("downrange (m)")
+        ax.set_ylabel(f"{label} (m)")
+        ax.autoscale_view()
+        ax.grid(alpha=0.3)
+        ax.set_title(f"{title}: downrange-{label}", fontsize=9)
+    axes[0].legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    return fig
+
+
+def distribution_figure(comparison, checkpoint, runs):
+    """Histogram with the LinCov Gaussian and a normal QQ plot (in LinCov sigmas) of each
+    headline output with samples in ``runs`` ({output: (N, T)}) at one checkpoint."""
+    from scipy import stats
+
+    names = [n for n in comparison.headline_outputs if n in runs]
+    c = comparison.checkpoints[checkpoint]
+    ncol = 3
+    nrow = 2 * int(np.ceil(len(names) / ncol))
+    fig = Figure(figsize=(12, 2.6 * nrow))
+    axes = fig.subplots(nrow, ncol, squeeze=False)
+    for k, name in enumerate(names):
+        r, col = 2 * (k // ncol), k % ncol
+        x = np.asarray(runs[name], dtype=float)[:, c.index]
+        sig = float(comparison.series(name)["sigma_lc"].to_numpy()[c.index])
+        unit = _unit(name)
+        ax = axes[r, col]
+        ax.hist(x, bins=max(10, min(60, x.size // 10)), density=True, color="0.7",
+                label="Monte Carlo")
+        g = np.linspace(-4.0 * sig, 4.0 * sig, 200)
+        ax.plot(g, stats.norm.pdf(g, scale=sig), color="tab:red", lw=1.4,
+                label="LinCov N(0, sigma^2)")
+        ax.set_title(f"{name} at {checkpoint}", fontsize=9)
+        ax.set_xlabel(f"error ({unit})")
+        if k == 0:
+            ax.legend(fontsize=6)
+        ax = axes[r + 1, col]
+        q = stats.norm.ppf((np.arange(1, x.size + 1) - 0.5) / x.size)
+        ax.plot(q, np.sort(x) / sig, ".", ms=2.5, color="0.3")
+        ax.plot(q, q, color="tab:red", lw=1.2, label="LinCov")
+        ax.set_xlabel("normal quantile")
+        ax.set_ylabel("sample / LinCov sigma")
+        ax.set_title(f"QQ: {name} (line: LinCov)", fontsize=9)
+        ax.grid(alpha=0.3)
+    for k in range(len(names), nrow // 2 * ncol):
+        axes[2 * (k // ncol), k % ncol].set_visible(False)
+        axes[2 * (k // ncol) + 1, k % ncol].set_visible(False)
+    # fixed margins: tight_layout costs as much as drawing a grid this size
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.05, top=0.97, wspace=0.3, hspace=0.55)
+    return fig
 
 
 # ----------------------------------------------------------------------------- tables
@@ -281,7 +422,25 @@ def _html_table(header, rows):
     return f"<table><thead><tr>{h}</tr></thead><tbody>{b}</tbody></table>"
 
 
-def _sections(comparison, prov):
+def _worst_sections(worst):
+    """The "Worst runs" section of a :func:`validation.compare.worst_runs` frame (with a
+    ``command`` column that rebuilds each run)."""
+    labels = {"nees": "NEES (mean over the output times)",
+              "landing_error_m": "landing navigation position error (m)"}
+    out = [("h2", "Worst runs"),
+           ("p", "The runs with the largest NEES against the LinCov position-velocity "
+                 "covariance and the largest landing navigation position error; each command "
+                 "rebuilds the run alone, bit-identical, from the campaign's scenario and seed.")]
+    for crit, rows in worst.groupby("criterion", sort=False):
+        out.append(("h3", labels.get(crit, crit)))
+        out.append(("table", (("rank", "run", "value"),
+                              [[int(r.rank), int(r.run), f"{r.value:.4g}"]
+                               for r in rows.itertuples()])))
+        out.append(("code", [f"{r.command}" for r in rows.itertuples()]))
+    return out
+
+
+def _sections(comparison, prov, worst=None):
     """Report content as a list of (kind, payload) shared by the Markdown and HTML."""
     s = comparison.settings
     out = [("h1", "Monte Carlo versus LinCov validation report"),
@@ -320,6 +479,8 @@ def _sections(comparison, prov):
     if comparison.notes:
         out.append(("h2", "Notes (informative)"))
         out.append(("list", list(comparison.notes)))
+    if worst is not None and len(worst):
+        out += _worst_sections(worst)
     out.append(("h2", "Plots"))
     return out
 
@@ -341,6 +502,8 @@ def _render_md(sections, images):
             lines += [f"- {i}" for i in x] + [""]
         elif kind == "table":
             lines += [_md_table(*x), ""]
+        elif kind == "code":
+            lines += ["```bash"] + list(x) + ["```", ""]
     for fname, caption, _ in images:
         lines += [f"![{caption}]({fname})", ""]
     lines += ["The full table is in `comparisons.csv` (one row per output and time).", ""]
@@ -352,7 +515,8 @@ table{border-collapse:collapse;font-size:0.85em;margin:0.5em 0}
 td,th{border:1px solid #bbb;padding:2px 6px;text-align:left}
 .verdict{font-size:1.3em;font-weight:bold;padding:0.3em 0.6em;display:inline-block}
 .agree{background:#d8f0d8}.disagree{background:#f4d0d0}.inconclusive{background:#f4ecc8}
-img{max-width:100%}"""
+img{max-width:100%}
+pre{background:#f4f4f4;padding:0.4em;overflow-x:auto;font-size:0.8em}"""
 
 
 def _render_html(sections, images, verdict):
@@ -370,6 +534,8 @@ def _render_html(sections, images, verdict):
             parts.append("<ul>" + "".join(f"<li>{html.escape(i)}</li>" for i in x) + "</ul>")
         elif kind == "table":
             parts.append(_html_table(*x))
+        elif kind == "code":
+            parts.append("<pre>" + "\n".join(html.escape(i) for i in x) + "</pre>")
     for _, caption, png in images:
         data = base64.b64encode(png).decode("ascii")
         parts.append(f'<figure><img alt="{html.escape(caption)}" '
@@ -381,7 +547,8 @@ def _render_html(sections, images, verdict):
 
 
 # ------------------------------------------------------------------------------ entry
-def write_report(comparison, out_dir, provenance, mc_runs_for_plots=None):
+def write_report(comparison, out_dir, provenance, mc_runs_for_plots=None, position_cov=None,
+                 worst=None):
     """Write the Markdown, HTML, CSV, JSON and PNG report of a comparison.
 
     Parameters
@@ -395,8 +562,17 @@ def write_report(comparison, out_dir, provenance, mc_runs_for_plots=None):
         ``runs`` (checked against the comparison), ``date`` (UTC now) and package
         ``versions`` are filled in when absent. Missing standard keys read "(not given)".
     mc_runs_for_plots : dict of str -> array_like, shape (N, T), optional
-        Per-run errors of headline outputs to draw (at most ``MAX_PLOTTED_RUNS`` runs,
-        evenly spaced over the run index, are drawn).
+        Per-run errors of compared outputs to draw (at most ``MAX_PLOTTED_RUNS`` runs,
+        evenly spaced over the run index, in the error plots; all of them in the
+        histograms, QQ plots and scatter plots).
+    position_cov : dict, optional
+        ``{"nav_pos": (T, 3, 3), "disp_pos": (T, 3, 3)}``: LinCov covariances of the
+        navigation error and the dispersion in position, LVLH (downrange, crosstrack,
+        altitude), m^2. A group's scatter plots need these and the samples of its three
+        outputs (:data:`SCATTER_GROUPS`) in ``mc_runs_for_plots``.
+    worst : pandas.DataFrame, optional
+        :func:`validation.compare.worst_runs` with a ``command`` column: the "Worst runs"
+        section.
 
     Returns
     -------
@@ -415,6 +591,17 @@ def write_report(comparison, out_dir, provenance, mc_runs_for_plots=None):
         if a.ndim != 2 or a.shape[1] != T:
             raise ValueError(f"mc_runs_for_plots[{name!r}] must have shape (N, {T}), got {a.shape}")
         runs_for[name] = a
+    covs = {}
+    for name, c in (position_cov or {}).items():
+        if name not in SCATTER_GROUPS:
+            raise ValueError(f"position_cov names an unknown group {name!r}; known: "
+                             f"{', '.join(SCATTER_GROUPS)}")
+        c = np.asarray(c, dtype=float)
+        if c.shape != (T, 3, 3):
+            raise ValueError(f"position_cov[{name!r}] must have shape ({T}, 3, 3), got {c.shape}")
+        covs[name] = c
+    if worst is not None and "command" not in worst:
+        raise ValueError("worst needs a 'command' column (the command that rebuilds each run)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -426,6 +613,20 @@ def write_report(comparison, out_dir, provenance, mc_runs_for_plots=None):
                    _ratio_plot(comparison)))
     if comparison.nees is not None:
         images.append(("nees.png", "NEES against time with its band", _nees_plot(comparison)))
+    if any(n in runs_for for n in comparison.headline_outputs):
+        for cp in CHECKPOINTS:
+            images.append((f"distribution_{cp}.png", f"distribution at {cp}: histogram with the "
+                           "LinCov Gaussian, normal QQ plot in LinCov sigmas",
+                           _png(distribution_figure(comparison, cp, runs_for))))
+    for cp in SCATTER_CHECKPOINTS:
+        j = comparison.checkpoints[cp].index
+        for group, (title, names) in SCATTER_GROUPS.items():
+            if group in covs and all(n in runs_for for n in names):
+                x = np.stack([runs_for[n][:, j] for n in names], axis=1)
+                fig = scatter_figure(x, covs[group][j], f"{title} at {cp}",
+                                     comparison.settings["about_zero"])
+                images.append((f"scatter_{group}_{cp}.png", f"{title} at {cp}: Monte Carlo "
+                               "scatter, LinCov and sample 3-sigma ellipses", _png(fig)))
 
     written = {}
     for fname, _, png in images:
@@ -435,9 +636,11 @@ def write_report(comparison, out_dir, provenance, mc_runs_for_plots=None):
     written["comparisons.csv"] = out / "comparisons.csv"
     summary = summary_json(comparison)
     summary["provenance"] = _jsonable(prov)
+    if worst is not None:
+        summary["worst_runs"] = _jsonable(worst.to_dict(orient="records"))
     _atomic_write(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
     written["summary.json"] = out / "summary.json"
-    sections = _sections(comparison, prov)
+    sections = _sections(comparison, prov, worst)
     _atomic_write(out / "report.md", _render_md(sections, images).encode())
     written["report.md"] = out / "report.md"
     _atomic_write(out / "report.html",
