@@ -391,3 +391,72 @@ def test_report_panels_show_the_powered_descent(written):
     assert t0a == 0.0 and t0b == c.checkpoints["pdi"].time and "since PDI" in label
     assert full.all() and np.array_equal(powered, c.times >= c.checkpoints["pdi"].time)
     assert isinstance(fig, Figure) and axes.shape == (1, 2)
+
+
+# ------------------------------------------------------------------ in a real browser
+_PROBE = """<script>
+window.__errors = [];
+window.addEventListener("error", function (e) {
+  var t = e.target;
+  window.__errors.push(t && t.tagName ? "failed to load <" + t.tagName.toLowerCase() + ">"
+                                       : "script error: " + e.message);
+}, true);
+["error", "warn"].forEach(function (k) {
+  var orig = console[k];
+  console[k] = function () { window.__errors.push("console." + k + ": " +
+    Array.prototype.join.call(arguments, " ")); orig.apply(console, arguments); };
+});
+window.addEventListener("load", function () {
+  var imgs = Array.prototype.map.call(document.images, function (im) {
+    return {alt: im.alt, complete: im.complete, w: im.naturalWidth, h: im.naturalHeight};
+  });
+  var pre = document.createElement("pre");
+  pre.id = "probe";
+  pre.textContent = JSON.stringify({images: imgs, errors: window.__errors});
+  document.body.appendChild(pre);
+});
+</script>"""
+
+
+def _browser():
+    import shutil
+
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        path = shutil.which(name)
+        if path:
+            return path
+    pytest.skip("no Chromium on this machine (Debian package chromium; .ci/run installs it)")
+
+
+def _png_size(data):
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def test_html_report_renders_in_chromium(written, tmp_path):
+    """Headless Chromium loads report.html (a copy with a probe script: the report itself
+    has none): every image decodes at its PNG size and the page reports no error."""
+    import html as html_mod
+    import subprocess
+
+    exe = _browser()
+    c, out, _ = written
+    page = (out / "report.html").read_text()
+    assert "<head>" in page
+    probe = tmp_path / "probe.html"
+    probe.write_text(page.replace("<head>", "<head>" + _PROBE, 1))
+    res = subprocess.run(
+        [exe, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+         "--disable-extensions", f"--user-data-dir={tmp_path / 'profile'}",
+         "--enable-logging=stderr", "--v=0", "--virtual-time-budget=20000", "--dump-dom",
+         probe.as_uri()], capture_output=True, text=True, timeout=180)
+    m = re.search(r'<pre id="probe">(.*?)</pre>', res.stdout, re.S)
+    assert m, f"no probe output (rc {res.returncode}): {res.stderr[-2000:]}"
+    found = json.loads(html_mod.unescape(m.group(1)))
+    assert found["errors"] == []
+    assert not re.findall(r"CONSOLE\(\d+\)|Uncaught", res.stderr)
+    pngs = {p.name: p for p in out.iterdir() if p.suffix == ".png"}
+    assert len(found["images"]) == len(pngs)
+    sizes = sorted(_png_size(p.read_bytes()) for p in pngs.values())
+    assert all(im["complete"] and im["w"] > 0 and im["h"] > 0 for im in found["images"])
+    assert sorted((im["w"], im["h"]) for im in found["images"]) == sizes
