@@ -179,6 +179,10 @@ def _two_panel_figure(comparison, nrows, height):
     time since PDI); returns (fig, axes (nrows, 2), [(selection, t0, x label)] * 2)."""
     fig = Figure(figsize=(12, height * nrows))
     axes = fig.subplots(nrows, 2, squeeze=False, gridspec_kw={"width_ratios": [3, 2]})
+    # fixed margins (tight_layout would draw the figure once more)
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.45 / (height * nrows) + 0.02,
+                        top=1.0 - 0.35 / (height * nrows), wspace=0.18,
+                        hspace=1.4 / height)
     t = comparison.times
     t_pdi = comparison.checkpoints["pdi"].time
     panels = [(np.ones(t.size, dtype=bool), 0.0, "time (s)"),
@@ -232,7 +236,6 @@ def _error_plot(comparison, output, runs):
     title = f"{output}" + (f" ({n_drawn} of {runs.shape[0]} runs drawn)" if runs is not None else "")
     axes[0, 0].set_title(title, fontsize=10)
     axes[0, 1].set_title("powered descent", fontsize=10)
-    fig.tight_layout()
     return _png(fig)
 
 
@@ -263,7 +266,6 @@ def _ratio_plot(comparison):
             ax.set_xlabel(xlabel)
         axes[k, 0].set_ylabel("sigma ratio MC / LinCov")
         axes[k, 0].legend(fontsize=7, loc="lower center", ncol=3, framealpha=0.8)
-    fig.tight_layout()
     return _png(fig)
 
 
@@ -285,7 +287,6 @@ def _nees_plot(comparison):
                          "times)", fontsize=10)
     axes[0, 1].set_title("powered descent", fontsize=10)
     axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
     return _png(fig)
 
 
@@ -328,7 +329,8 @@ def scatter_figure(samples, lincov_cov, title, about_zero=True, axes=None):
     """
     x = np.asarray(samples, dtype=float)
     P = np.asarray(lincov_cov, dtype=float)
-    if axes is None:
+    created = axes is None
+    if created:
         axes = Figure(figsize=(10, 4.4)).subplots(1, 2)
     fig = axes[0].figure
     s, center = _sample_cov(x, about_zero)
@@ -346,7 +348,8 @@ def scatter_figure(samples, lincov_cov, title, about_zero=True, axes=None):
         ax.grid(alpha=0.3)
         ax.set_title(f"{title}: downrange-{label}", fontsize=9)
     axes[0].legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
+    if created:
+        fig.subplots_adjust(left=0.08, right=0.98, bottom=0.12, top=0.92, wspace=0.25)
     return fig
 
 
@@ -387,7 +390,7 @@ def distribution_figure(comparison, checkpoint, runs):
     for k in range(len(names), nrow // 2 * ncol):
         axes[2 * (k // ncol), k % ncol].set_visible(False)
         axes[2 * (k // ncol) + 1, k % ncol].set_visible(False)
-    # fixed margins: tight_layout costs as much as drawing a grid this size
+    # fixed margins (tight_layout would draw the figure once more)
     fig.subplots_adjust(left=0.07, right=0.98, bottom=0.05, top=0.97, wspace=0.3, hspace=0.55)
     return fig
 
