@@ -378,19 +378,20 @@ def test_scatter_draws_lincov_and_sample_ellipses(agree):
 
 
 def test_report_panels_show_the_powered_descent(written):
-    """Every time plot has a second panel starting at PDI (time since PDI)."""
+    """Every time plot has, in each row, the full flight and a panel of the powered descent
+    whose x axis is the time since PDI."""
     c, _, _ = written
-    fig_axes = []
-    for draw in (lambda: report._error_plot(c, HEAD[0], None), lambda: report._ratio_plot(c),
-                 lambda: report._nees_plot(c)):
-        assert draw()[:8] == b"\x89PNG\r\n\x1a\n"
-    from matplotlib.figure import Figure
-
-    fig, axes, panels = report._two_panel_figure(c, 1, 3.0)
-    (full, t0a, _), (powered, t0b, label) = panels
-    assert t0a == 0.0 and t0b == c.checkpoints["pdi"].time and "since PDI" in label
-    assert full.all() and np.array_equal(powered, c.times >= c.checkpoints["pdi"].time)
-    assert isinstance(fig, Figure) and axes.shape == (1, 2)
+    t_pdi = c.checkpoints["pdi"].time
+    for fig, rows in ((report._error_plot(c, HEAD[0], None), 1), (report._ratio_plot(c), 2),
+                      (report._nees_plot(c), 1)):
+        axes = fig.axes
+        assert len(axes) == 2 * rows
+        for full, powered in zip(axes[0::2], axes[1::2]):
+            x_full = full.lines[0].get_xdata()
+            x_pow = powered.lines[0].get_xdata()
+            np.testing.assert_allclose(x_full, c.times)
+            np.testing.assert_allclose(x_pow, c.times[c.times >= t_pdi] - t_pdi)
+            assert "since PDI" in powered.get_xlabel()
 
 
 # ------------------------------------------------------------------ in a real browser

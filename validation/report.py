@@ -236,7 +236,7 @@ def _error_plot(comparison, output, runs):
     title = f"{output}" + (f" ({n_drawn} of {runs.shape[0]} runs drawn)" if runs is not None else "")
     axes[0, 0].set_title(title, fontsize=10)
     axes[0, 1].set_title("powered descent", fontsize=10)
-    return _png(fig)
+    return fig
 
 
 def _ratio_plot(comparison):
@@ -266,7 +266,7 @@ def _ratio_plot(comparison):
             ax.set_xlabel(xlabel)
         axes[k, 0].set_ylabel("sigma ratio MC / LinCov")
         axes[k, 0].legend(fontsize=7, loc="lower center", ncol=3, framealpha=0.8)
-    return _png(fig)
+    return fig
 
 
 def _nees_plot(comparison):
@@ -287,7 +287,7 @@ def _nees_plot(comparison):
                          "times)", fontsize=10)
     axes[0, 1].set_title("powered descent", fontsize=10)
     axes[0, 0].legend(fontsize=7)
-    return _png(fig)
+    return fig
 
 
 def ellipse_axes(cov, k=3.0):
@@ -611,11 +611,12 @@ def write_report(comparison, out_dir, provenance, mc_runs_for_plots=None, positi
     images = []
     for name in comparison.headline_outputs:
         images.append((f"errors_{_safe_name(name)}.png", f"{name}: errors against time",
-                       _error_plot(comparison, name, runs_for.get(name))))
+                       _png(_error_plot(comparison, name, runs_for.get(name)))))
     images.append(("sigma_ratio.png", "sigma ratio against time with the equivalence band",
-                   _ratio_plot(comparison)))
+                   _png(_ratio_plot(comparison))))
     if comparison.nees is not None:
-        images.append(("nees.png", "NEES against time with its band", _nees_plot(comparison)))
+        images.append(("nees.png", "NEES against time with its band",
+                       _png(_nees_plot(comparison))))
     if any(n in runs_for for n in comparison.headline_outputs):
         for cp in CHECKPOINTS:
             images.append((f"distribution_{cp}.png", f"distribution at {cp}: histogram with the "
