@@ -29,7 +29,6 @@ import base64
 import contextlib
 import datetime as _dt
 import html
-import io
 import json
 import platform
 import re

@@ -18,7 +18,7 @@ import json
 import os
 import sys
 
-from lunarnav.commands._common import (EXIT_USAGE, EXIT_WORKERS_LOST, add_command,
+from lunarnav.commands._common import (EXIT_WORKERS_LOST, add_command,
                                        add_max_failed_arg, add_set_arg, apply_sets,
                                        max_failed_of, parse_sets, runs_failed_code)
 from lunarnav.errors import InputError
@@ -137,7 +137,7 @@ def run(args):
 
     limit_threads()
     from lunarnav.scenario import available_scenarios
-    from validation.campaign import CampaignError, run_campaign
+    from validation.campaign import run_campaign
     from validation.dask_executor import WorkersLostError, executor_from_options
 
     name = args.scenario
@@ -152,9 +152,6 @@ def run(args):
             summary = run_campaign(scenario, args.out, opts["seed"], runs=opts["runs"],
                                    only=opts["only"], executor=ex, t_end=opts["t_end"],
                                    force=args.force, progress=not args.no_progress)
-    except CampaignError as exc:
-        print(f"lunarnav mc: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
     except WorkersLostError as exc:
         print(f"lunarnav mc: error: {exc}; run the same command again to resume", file=sys.stderr)
         return EXIT_WORKERS_LOST

@@ -146,8 +146,8 @@ def run_trn_check(args):
                          runs=runs, seed=seed, sigma=args.sigma, executor=ex,
                          progress=not args.no_progress, overrides=overrides)
     print(json.dumps(res, indent=2) if args.json else format_check(res))
-    return (runs_failed_code("study trn-check", res["runs_failed"], res["runs"] + res["runs_failed"],
-                             max_failed)
+    total = res["runs"] + res["runs_failed"]
+    return (runs_failed_code("study trn-check", res["runs_failed"], total, max_failed)
             or verdict_code("study trn-check", res["verdict"], args.no_fail))
 
 

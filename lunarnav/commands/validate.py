@@ -14,7 +14,7 @@ warning), 1 for disagree (0 with ``--no-fail``), 3 when more runs failed than
 import json
 import sys
 
-from lunarnav.commands._common import (EXIT_USAGE, EXIT_WORKERS_LOST, add_command,
+from lunarnav.commands._common import (EXIT_WORKERS_LOST, add_command,
                                        add_max_failed_arg, add_no_fail_arg, add_set_arg,
                                        runs_failed_code, verdict_code)
 from lunarnav.errors import InputError
@@ -61,7 +61,6 @@ def run(args):
     from validation.executors import limit_threads
 
     limit_threads()
-    from validation.campaign import CampaignError
     from validation.dask_executor import WorkersLostError, executor_from_options
     from validation.harness import validate
 
@@ -71,9 +70,6 @@ def run(args):
             comp, summary, paths = validate(scenario, args.out, opts["runs"], opts["seed"],
                                             executor=ex, t_end=opts["t_end"], force=args.force,
                                             progress=not args.no_progress)
-    except CampaignError as exc:
-        print(f"lunarnav validate: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
     except WorkersLostError as exc:
         print(f"lunarnav validate: error: {exc}; run the same command again to resume",
               file=sys.stderr)
