@@ -66,3 +66,19 @@ def test_command_line_parser_loads_no_numerical_library():
     answers at once, and a campaign's fork server starts while the parent is still importing."""
     code = "from lunarnav.cli import build_parser\nbuild_parser()"
     assert _loaded_after(code, ["numpy", "numba", "scipy", "pandas", "matplotlib"]) == "[]"
+
+
+def test_plotting_modules_leave_the_matplotlib_backend_alone():
+    """Importing the plotting modules and drawing a figure neither loads pyplot nor changes
+    the backend a notebook or script has chosen."""
+    code = ("import matplotlib\nmatplotlib.use('svg')\n"
+            "import lincov.plots, lincov.trn_study, validation.report, lunarnav.io\n"
+            "import lunarnav.commands.trajectory, lunarnav.commands.study\n"
+            "from validation.report import draw_ellipse\nfrom matplotlib.figure import Figure\n"
+            "fig = Figure()\ndraw_ellipse(fig.add_subplot(), [[2.0, 0.5], [0.5, 1.0]])\n"
+            "lunarnav.io.figure_png(fig)\n"
+            "import sys\nprint(matplotlib.get_backend(), 'matplotlib.pyplot' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["svg", "False"]
