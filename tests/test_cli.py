@@ -124,7 +124,10 @@ def test_version_and_python_m(capsys):
 # ------------------------------------------------------------------ closed pipe
 def test_output_survives_a_closed_pipe():
     """``lunarnav scenario show high --json | head -1``: no traceback on stderr."""
-    exe = f"'{sys.executable}' -m lunarnav"
+    import shlex
+    from pathlib import Path
+
+    exe = shlex.quote(str(Path(sys.executable).parent / "lunarnav"))  # the console script
     res = subprocess.run(f"{exe} scenario show high --json | head -1", shell=True,
                          capture_output=True, text=True, timeout=120)
     assert res.stdout == "{\n"
