@@ -447,7 +447,8 @@ def test_html_report_renders_in_chromium(written, tmp_path):
     probe = tmp_path / "probe.html"
     probe.write_text(page.replace("<head>", "<head>" + _PROBE, 1))
     res = subprocess.run(
-        [exe, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+        [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+         "--no-first-run",
          "--disable-extensions", f"--user-data-dir={tmp_path / 'profile'}",
          "--enable-logging=stderr", "--v=0", "--virtual-time-budget=20000", "--dump-dom",
          probe.as_uri()], capture_output=True, text=True, timeout=180)
