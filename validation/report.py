@@ -607,20 +607,7 @@ def write_report(comparison, out_dir, provenance, mc_runs_for_plots=None, positi
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
 
-    images = []
-    for name in comparison.headline_outputs:
-        images.append((f"errors_{_safe_name(name)}.png", f"{name}: errors against time",
-                       _png(_error_plot(comparison, name, runs_for.get(name)))))
-    images.append(("sigma_ratio.png", "sigma ratio against time with the equivalence band",
-                   _png(_ratio_plot(comparison))))
-    if comparison.nees is not None:
-        images.append(("nees.png", "NEES against time with its band",
-                       _png(_nees_plot(comparison))))
-    if any(n in runs_for for n in comparison.headline_outputs):
-        for cp in CHECKPOINTS:
-            images.append((f"distribution_{cp}.png", f"distribution at {cp}: histogram with the "
-                           "LinCov Gaussian, normal QQ plot in LinCov sigmas",
-                           _png(distribution_figure(comparison, cp, runs_for))))
+    images = []  # the scatter and the distributions first: what analysts look at first
     for cp in SCATTER_CHECKPOINTS:
         j = comparison.checkpoints[cp].index
         for group, (title, names) in SCATTER_GROUPS.items():
@@ -630,6 +617,19 @@ def write_report(comparison, out_dir, provenance, mc_runs_for_plots=None, positi
                                      comparison.settings["about_zero"])
                 images.append((f"scatter_{group}_{cp}.png", f"{title} at {cp}: Monte Carlo "
                                "scatter, LinCov and sample 3-sigma ellipses", _png(fig)))
+    if any(n in runs_for for n in comparison.headline_outputs):
+        for cp in CHECKPOINTS:
+            images.append((f"distribution_{cp}.png", f"distribution at {cp}: histogram with the "
+                           "LinCov Gaussian, normal QQ plot in LinCov sigmas",
+                           _png(distribution_figure(comparison, cp, runs_for))))
+    for name in comparison.headline_outputs:
+        images.append((f"errors_{_safe_name(name)}.png", f"{name}: errors against time",
+                       _png(_error_plot(comparison, name, runs_for.get(name)))))
+    images.append(("sigma_ratio.png", "sigma ratio against time with the equivalence band",
+                   _png(_ratio_plot(comparison))))
+    if comparison.nees is not None:
+        images.append(("nees.png", "NEES against time with its band",
+                       _png(_nees_plot(comparison))))
 
     written = {}
     for fname, _, png in images:
