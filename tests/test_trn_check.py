@@ -7,17 +7,21 @@ import pandas as pd
 import pytest
 
 from lunarnav.cli import main
-from validation.executors import SerialExecutor
-from validation.trn_check import REL_OUTPUTS, RESULT_FILE, check_cell, verdict_of
+from validation.trn_check import REL_OUTPUTS, RESULT_FILE, verdict_of
 
 
-def test_check_cell_compares_the_landing_relative_error(tmp_path):
-    """A small check of a position-TRN cell at a given accuracy: the Monte Carlo 3-sigma is
-    the root-sum-square of the sigmas about zero at landing (recomputed from the campaign), the
-    harness's LinCov equals the study's continuation, and 30 runs cannot confirm 10 %."""
-    res = check_cell("high", "position", "I", "10s", str(tmp_path), runs=30, seed=4, sigma=20.0,
-                     executor=SerialExecutor(), progress=False)
-    assert res["sigma"] == 20.0 and res["runs"] == 30
+def test_check_cell_compares_the_landing_relative_error(tmp_path, capsys):
+    """A small check of a position-TRN cell at a given accuracy, through the command line:
+    the Monte Carlo 3-sigma is the root-sum-square of the sigmas about zero at landing
+    (recomputed from the campaign), the harness's LinCov equals the study's continuation, and
+    30 runs cannot confirm 10 % (inconclusive: exit code 0 with a warning)."""
+    rc = main(["study", "trn-check", "--trajectory", "high", "--type", "position", "--region",
+               "I", "--schedule", "10s", "--sigma", "20", "--runs", "30", "--seed", "4",
+               "--workers", "2", "--no-progress", "--json", "--out", str(tmp_path)])
+    out, err = capsys.readouterr()
+    assert rc == 0 and "warning: verdict inconclusive" in err
+    res = json.loads(out)
+    assert res["sigma"] == 20.0 and res["runs"] == 30 and res["runs_failed"] == 0
     assert res["lincov_3sigma_harness_m"] == pytest.approx(res["lincov_3sigma_m"], rel=1e-6)
     df = pd.read_parquet(tmp_path / "mc" / "results.parquet")
     land = df[df["t"] == df["t"].max()]
