@@ -13,7 +13,7 @@ import sys
 import traceback
 
 from lunarnav import __version__
-from lunarnav.commands._common import EXIT_FAULT, EXIT_USAGE, HelpFormatter
+from lunarnav.commands._common import EXIT_FAULT, EXIT_INTERRUPTED, EXIT_USAGE, HelpFormatter
 from lunarnav.errors import InputError
 
 #: subcommand name -> module providing ``add_parser`` and ``run``
@@ -34,6 +34,7 @@ EPILOG = """exit codes:
   3  more Monte Carlo runs failed than --max-failed allows
   4  distributed workers lost (the same command resumes)
   70 unexpected error (traceback shown)
+  130 interrupted (Ctrl-C)
 
 example:
   lunarnav lincov --scenario high --set sensors.altimeter.max_altitude_km=2"""
@@ -74,7 +75,7 @@ def main(argv=None):
         return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"lunarnav {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except Exception:
         traceback.print_exc()
         print(f"lunarnav {args.command}: unexpected error (exit code {EXIT_FAULT}); the "

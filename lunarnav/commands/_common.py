@@ -13,6 +13,7 @@ EXIT_USAGE = 2         # bad option, scenario field or campaign folder
 EXIT_RUNS_FAILED = 3   # more Monte Carlo runs failed than --max-failed allows
 EXIT_WORKERS_LOST = 4  # distributed workers lost: the same command resumes
 EXIT_FAULT = 70        # unexpected exception (a bug or a numerical failure): traceback shown
+EXIT_INTERRUPTED = 130  # Ctrl-C
 
 #: Default of ``--max-failed``: the fraction of runs that may fail before exit code 3.
 MAX_FAILED_DEFAULT = 0.01
