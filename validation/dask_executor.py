@@ -43,6 +43,7 @@ import warnings
 from collections import deque
 
 from lunarnav import provenance as _provenance
+from lunarnav.errors import InputError
 from validation.executors import THREAD_VARS, Executor, limit_threads
 
 #: How to get the optional dependency (part of every "not installed" message).
@@ -51,7 +52,7 @@ EXTRA_HINT = "install the optional extra: pip install 'lunarnav[distributed]'"
 PIN_PLUGIN_NAME = "lunarnav-pin-threads"
 
 
-class DaskSetupError(ValueError):
+class DaskSetupError(InputError):
     """The Dask backend cannot run (its message says what to change)."""
 
 

@@ -3,21 +3,24 @@
 Contributions of gravity, non-gravitational disturbances, initial state and instruments
 (plus map / TRN when those are on) to the 3-sigma navigation position error, against time
 and altitude, with the gains of the full run: the RSS of the contributions equals the total.
-Writes ``budget.csv``, ``budget_sources.csv``, ``budget.md``, ``budget_time.png`` and
-``budget_altitude.png``.
+Writes ``budget.csv``, ``budget_sources.csv``, ``budget.md``, ``budget_time.png``,
+``budget_altitude.png`` and ``covariance.nc`` (covariance histories with the
+navigation-error contribution of every source, :mod:`lincov.export`).
 """
 
 import json
 import os
 
-from lunarnav.commands._common import add_scenario_args, load_from_args, out_dir
+from lunarnav.commands._common import add_command, add_scenario_args, load_from_args, out_dir
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(
-        "budget", help="error budget of the navigation error by source group",
-        description="Error budget of the navigation position error: contribution of each error "
-                    "group against time, from one LinCov pass with the gains of the full run.")
+    p = add_command(
+        subparsers, "budget", "error budget of the navigation error by source group",
+        "Error budget of the navigation position error: contribution of each error group "
+        "against time, from one LinCov pass with the gains of the full run.",
+        ["lunarnav budget --scenario high",
+         "lunarnav budget --scenario low --initial low --gravity-compensation --groups trn"])
     add_scenario_args(p, "out/budget-<scenario>")
     p.add_argument("--initial", choices=("low", "intermediate", "high"), default=None,
                    help="initial-error set (default: the scenario's)")
@@ -34,8 +37,9 @@ def run(args):
 
     from lincov import studies
     from lincov.engine import GROUPS
+    from lincov.export import write_covariance
     from lincov.plots import plot_budget
-    from lunarnav.io import atomic_write_text, markdown_table, write_csv
+    from lunarnav.io import atomic_write_text, markdown_table, save_figure, write_csv
 
     sc = studies.budget_scenario(load_from_args(args), args.initial, args.gravity_compensation)
     res = studies.run(sc, budget=True)
@@ -47,6 +51,7 @@ def run(args):
     write_csv(frame, os.path.join(out, "budget.csv"))
     by_source = studies.budget_frame(res, {s: (s,) for s in res.budget})
     write_csv(by_source, os.path.join(out, "budget_sources.csv"))
+    write_covariance(res, os.path.join(out, "covariance.nc"))
     idx = {k: res.index_at(res.nominal.events[e]) for k, e in studies.CHECKPOINTS.items()}
     rows = []
     for g in list(groups) + ["rss", "total"]:
@@ -60,9 +65,11 @@ def run(args):
           + markdown_table(table))
     atomic_write_text(os.path.join(out, "budget.md"), md)
     title = f"{tag}: 3-sigma navigation position error by source"
-    plot_budget(frame, groups, os.path.join(out, "budget_time.png"), title, "time", res.nominal)
+    save_figure(plot_budget(frame, groups, title, "time", res.nominal),
+                os.path.join(out, "budget_time.png"))
     powered = frame[frame["t"] >= res.nominal.events["pdi"] - 120.0]
-    plot_budget(powered, groups, os.path.join(out, "budget_altitude.png"), title, "altitude")
+    save_figure(plot_budget(powered, groups, title, "altitude"),
+                os.path.join(out, "budget_altitude.png"))
     summary = {"scenario": sc.name, "initial": sc.initial_error.set,
                "gravity_compensation": sc.environment.gravity.compensation,
                "runtime_s": res.runtime_s, "rss_vs_total_max_rel": rel,

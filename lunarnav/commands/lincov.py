@@ -1,21 +1,24 @@
 """``lunarnav lincov``: navigation error and dispersion covariance along the nominal.
 
-Writes ``history.csv`` (1-sigma per LVLH axis and 3-sigma RSS over time), ``summary.md``
-(values at PDI, end of braking and landing) and ``histories.png`` to ``--out``;
-``--json`` prints the summary.
+Writes ``history.csv`` (1-sigma per LVLH axis and 3-sigma RSS over time), ``covariance.nc``
+(the 12 x 12 covariance histories, :mod:`lincov.export`), ``summary.md`` (values at PDI,
+end of braking and landing) and ``histories.png`` to ``--out``; ``--json`` prints the
+summary.
 """
 
 import json
 import os
 
-from lunarnav.commands._common import add_scenario_args, load_from_args, out_dir
+from lunarnav.commands._common import add_command, add_scenario_args, load_from_args, out_dir
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser(
-        "lincov", help="linear covariance analysis of the closed loop",
-        description="Propagate the truth-dispersion / navigation-dispersion covariance (84 + 81 "
-                    "states) and the onboard covariance along the nominal trajectory.")
+    p = add_command(
+        subparsers, "lincov", "linear covariance analysis of the closed loop",
+        "Propagate the truth-dispersion / navigation-dispersion covariance (84 + 81 states) and "
+        "the onboard covariance along the nominal trajectory.",
+        ["lunarnav lincov --scenario high --json",
+         "lunarnav lincov --scenario low --set sensors.altimeter.max_altitude_km=2 --out out/lc"])
     add_scenario_args(p, "out/lincov-<scenario>")
     p.set_defaults(func=run)
     return p
@@ -38,21 +41,24 @@ def summary_markdown(s):
 
 def run(args):
     from lincov import studies
+    from lincov.export import write_covariance
     from lincov.plots import plot_histories
-    from lunarnav.io import atomic_write_text, write_csv
+    from lunarnav.io import atomic_write_text, save_figure, write_csv
 
     sc = load_from_args(args)
     res = studies.run(sc)
     out = out_dir(args, os.path.join("out", f"lincov-{sc.name}"))
     frame = studies.history_frame(res)
     write_csv(frame, os.path.join(out, "history.csv"))
+    write_covariance(res, os.path.join(out, "covariance.nc"))
     s = studies.summary(res)
     atomic_write_text(os.path.join(out, "summary.md"), summary_markdown(s))
-    plot_histories(frame, res.nominal, os.path.join(out, "histories.png"),
-                   f"{sc.name}: 3-sigma navigation error and dispersion")
+    save_figure(plot_histories(frame, res.nominal,
+                               f"{sc.name}: 3-sigma navigation error and dispersion"),
+                os.path.join(out, "histories.png"))
     if args.json:
         print(json.dumps(s, indent=2))
     else:
         print(summary_markdown(s), end="")
-        print(f"written to {out}/ (history.csv, summary.md, histories.png)")
+        print(f"written to {out}/ (history.csv, covariance.nc, summary.md, histories.png)")
     return 0
