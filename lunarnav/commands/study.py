@@ -3,7 +3,8 @@
 * ``error-sources``: navigation position error by error source ("Table 5" design);
 * ``sensor-config``: navigation position error by sensor configuration ("Table 6" design);
 * ``trn-requirements``: required TRN instrument accuracy (Section VI);
-* ``trn-check``: Monte Carlo check of one TRN cell at its required accuracy.
+* ``trn-check``: Monte Carlo check of one TRN cell at its required accuracy;
+* ``paper-comparison``: Tables 5-6 and Figs. 9-10 side by side with the paper.
 
 Only the argument parsers live at module level: the models load when a study runs.
 """
@@ -34,6 +35,7 @@ def add_parser(subparsers):
     cfg.set_defaults(func=run_sensor_config)
     _add_trn_parser(sub)
     _add_trn_check_parser(sub)
+    _add_paper_parser(sub)
     p.set_defaults(func=lambda args: p.print_help() or 2)
     return p
 
@@ -91,6 +93,34 @@ def _add_trn_check_parser(sub):
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run_trn_check)
     return p
+
+
+def _add_paper_parser(sub):
+    p = sub.add_parser(
+        "paper-comparison", help="Tables 5-6 and Figs. 9-10 beside the paper's values",
+        description="Run the error-sources (Table 5), sensor-config (Table 6) and TRN "
+                    "requirement (Figs. 9-10, the scenario's trajectory) studies on one "
+                    "scenario and write them beside the paper's published values: ours, "
+                    "paper, ratio (Markdown and CSV per table, one PNG of the ratios). "
+                    "Explanations of the differences: docs/paper_reproduction.md.")
+    add_scenario_args(p, "out/paper-comparison-<scenario>")
+    p.set_defaults(func=run_paper_comparison)
+    return p
+
+
+def run_paper_comparison(args):
+    from lincov import paper
+
+    sc = load_from_args(args)
+    cmp = paper.compare(sc)
+    out = out_dir(args, os.path.join("out", f"paper-comparison-{sc.name}"))
+    paper.write_outputs(cmp, out)
+    if args.json:
+        print(json.dumps(cmp.to_json(), indent=2))
+    else:
+        print(open(os.path.join(out, "paper_comparison.md"), encoding="utf-8").read(), end="")
+        print(f"written to {out}/")
+    return 0
 
 
 def run_trn_check(args):

@@ -1,0 +1,142 @@
+"""The paper's values as data and the side-by-side comparison (lincov.paper)."""
+
+import json
+import math
+
+import pandas as pd
+import pytest
+
+from lincov import paper, studies, trn_study
+from lunarnav.scenario import load_scenario
+
+
+def test_paper_values_complete():
+    """15 Table 5 cells, 72 Table 6 cells, 30 Figs. 9-10 cells, spot values as printed."""
+    p = paper.paper_results()
+    t5 = p["table5"]
+    rows5 = [k for k in studies.ERROR_SOURCE_ROWS]
+    assert all(len(t5[k]) == 3 for k in rows5)
+    assert t5["imu_starcam"] == [100.0, 400.0, 700.0]
+    assert t5["initial_high"][0] == 41000.0
+    t6 = p["table6"]
+    cells6 = [v for ini in ("high", "low") for alt in ("120", "20", "2") for v in t6[ini][alt]]
+    assert len(cells6) == 24 and all(len(c) == 3 for c in cells6)
+    assert t6["low"]["2"][3] == [0.43, 0.55, 0.40]
+    th = p["trn_high"]
+    for typ in ("position", "angles"):
+        for sch in trn_study.SCHEDULES:
+            assert len(th[typ][sch]) == len(trn_study.REGIONS)
+    assert th["position"]["10s"][1] == 117.0
+    assert th["angles"]["30s"][3] == "cannot 295"
+
+
+def test_trn_cell_parsing_and_errors():
+    assert paper._parse_trn(0.03) == (True, 0.03)
+    assert paper._parse_trn("cannot 405") == (False, 405.0)
+    with pytest.raises(ValueError, match="neither a number"):
+        paper._parse_trn("maybe 3")
+
+
+def test_table_pairing_ratio_and_flags():
+    """Pairing of a study frame with the paper: ratio ours / paper, flags at +-25 %."""
+    frame = pd.DataFrame([{"source": "gravity", "pdi_m": 4000.0, "braking_end_m": 6500.0,
+                           "landing_m": 4400.0}])
+    rows = paper.table5_rows(frame)
+    assert [r["ratio"] for r in rows] == [1.0, 1.3, pytest.approx(4400.0 / 6000.0)]
+    cmp = paper.Comparison("x", table5=rows)
+    assert cmp.scores()["table5_within_25pct"] == [1, 3]
+    assert [paper._flag(r) for r in rows] == ["", "off", "off"]
+
+
+@pytest.fixture(scope="module")
+def high():
+    return load_scenario("high")
+
+
+def test_comparison_equals_the_studies(high):
+    """The comparison's 'ours' are the study functions' outputs (Table 5, a Table 6 row)."""
+    cmp = paper.compare(high, trn=False, initials=("low",), max_altitudes_km=(2,))
+    t5 = studies.error_sources_study(high)
+    got5 = {(r["row"], r["checkpoint"]): r["ours"] for r in cmp.table5}
+    for _, r in t5.iterrows():
+        for cp in paper.CHECKPOINTS:
+            assert got5[(r["source"], cp)] == pytest.approx(r[f"{cp}_m"], rel=1e-12)
+    t6 = studies.sensor_config_study(high, initials=("low",), max_altitudes_km=(2,))
+    assert len(cmp.table6) == 3 * len(t6) == 12
+    got6 = {(r["row"], r["checkpoint"]): r for r in cmp.table6}
+    for _, r in t6.iterrows():
+        for cp in paper.CHECKPOINTS:
+            row = got6[(f"low/2 km/{r['config']}", cp)]
+            assert row["ours"] == pytest.approx(r[f"{cp}_km"], rel=1e-12)
+            assert row["ratio"] == pytest.approx(row["ours"] / row["paper"], rel=1e-12)
+
+
+def test_trn_comparison_equals_the_study(high):
+    """Region I/II one-fix position cells: the TRN study's cells and the paper's values."""
+    cmp = paper.compare(high, table5=False, table6=False, regions=("I", "II"),
+                        schedules=("start",), rtol=0.02)
+    study = trn_study.run_study(trajectories=[high], types=("position", "angles"),
+                                regions=("I", "II"), schedules=("start",), budgets=False,
+                                rtol=0.02)
+    assert len(cmp.trn_high) == 4
+    for r in cmp.trn_high:
+        typ, sch = r["row"].split("/")
+        res = study.cell("high", typ, r["checkpoint"], sch)
+        assert r["ours_feasible"] == res.feasible and r["feasibility_match"]
+        assert r["ours"] == pytest.approx(res.required_sigma, rel=1e-12)
+    pos_i = next(r for r in cmp.trn_high if r["row"] == "position/start"
+                 and r["checkpoint"] == "I")
+    assert pos_i["paper"] == 41.0 and pos_i["unit"] == "m"
+
+
+def test_outputs_written(tmp_path):
+    """Markdown, CSV and PNG from a comparison (rows built by hand, no study run)."""
+    t5 = paper.table5_rows(pd.DataFrame([{"source": "nongrav", "pdi_m": 350.0,
+                                          "braking_end_m": 450.0, "landing_m": 1000.0}]))
+    trn = [{"row": "position/start", "checkpoint": "IV", "ours": 400.0, "paper": 405.0,
+            "ratio": None, "ours_feasible": True, "paper_feasible": False,
+            "feasibility_match": False, "unit": "m"}]
+    cmp = paper.Comparison("x", table5=t5, trn_high=trn)
+    paths = paper.write_outputs(cmp, tmp_path)
+    names = {p.split("/")[-1] for p in paths}
+    assert {"table5.csv", "trn_high.csv", "paper_comparison.md",
+            "paper_comparison_ratios.png"} <= names
+    md = (tmp_path / "paper_comparison.md").read_text()
+    assert "feasibility differs" in md and "| off |" in md
+    assert json.loads(json.dumps(cmp.to_json()))["scores"]["trn_feasibility_match"] == [0, 1]
+    assert math.isclose(pd.read_csv(tmp_path / "table5.csv")["ratio"].iloc[2], 2.0)
+
+
+@pytest.mark.slow
+def test_paper_comparison_command_equals_study_commands(tmp_path, capsys):
+    """``study paper-comparison --json`` numbers equal ``study error-sources`` /
+    ``sensor-config`` / ``trn-requirements`` on the same scenario."""
+    from lunarnav.cli import main
+
+    assert main(["study", "paper-comparison", "--scenario", "high", "--out",
+                 str(tmp_path / "cmp"), "--json"]) == 0
+    cmp = json.loads(capsys.readouterr().out)
+    assert main(["study", "error-sources", "--scenario", "high", "--out",
+                 str(tmp_path / "es"), "--json"]) == 0
+    es = json.loads(capsys.readouterr().out)["rows"]
+    got = {(r["row"], r["checkpoint"]): r["ours"] for r in cmp["table5"]}
+    for r in es:
+        for cp in paper.CHECKPOINTS:
+            assert got[(r["source"], cp)] == pytest.approx(r[f"{cp}_m"], rel=1e-12)
+    assert main(["study", "sensor-config", "--scenario", "high", "--out",
+                 str(tmp_path / "sc"), "--json"]) == 0
+    sc = json.loads(capsys.readouterr().out)["rows"]
+    got = {(r["row"], r["checkpoint"]): r["ours"] for r in cmp["table6"]}
+    for r in sc:
+        key = f"{r['initial']}/{int(r['max_altitude_km'])} km/{r['config']}"
+        for cp in paper.CHECKPOINTS:
+            assert got[(key, cp)] == pytest.approx(r[f"{cp}_km"], rel=1e-12)
+    assert main(["study", "trn-requirements", "--trajectories", "high", "--out",
+                 str(tmp_path / "trn"), "--json", "--no-plots"]) == 0
+    cells = json.loads(capsys.readouterr().out)["cells"]
+    got = {(r["row"], r["checkpoint"]): r for r in cmp["trn_high"]}
+    for c in cells:
+        r = got[(f"{c['type']}/{c['schedule']}", c["region"])]
+        assert r["ours_feasible"] == c["feasible"]
+        want = c["required_sigma"] if c["feasible"] else c["landing_error_perfect_m"]
+        assert r["ours"] == pytest.approx(want, rel=1e-12)
