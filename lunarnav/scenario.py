@@ -316,8 +316,14 @@ class TrnAnglesConfig:
     enabled: bool
     rate: float                        # Hz (schedule "rate" only)
     mount_rotvec: tuple                # rad, T_l^trn = dcm_from_rotvec(mount_rotvec)
-    sigma_ang: float                   # rad, angle bias and focal-plane noise 1-sigma
+    sigma_ang: float                   # rad, the instrument accuracy sigma_ang of Table 7
+    sigma_fraction: float              # angle bias and focal-plane noise 1-sigma / sigma_ang
     bias_tau: float                    # s
+
+    @property
+    def sigma(self):
+        """Angle bias and focal-plane noise 1-sigma (rad)."""
+        return self.sigma_ang * self.sigma_fraction
 
 
 @dataclass(frozen=True)
@@ -830,6 +836,7 @@ _TRN_ANGLES = _Table(TrnAnglesConfig, (
     _f("rate", "hz", "pos", "measurement rate (schedule 'rate' only)", _SPEC),
     _vec("mount_rotvec", "deg", 3, doc=_MOUNT_DOC, src=_CHOICE),
     _f("sigma_ang", "arcsec", "nonneg", "angle bias (misalignment states) and noise sigma_ang", _T7),
+    _f("sigma_fraction", "", "nonneg", "angle bias and noise 1-sigma / sigma_ang", _T7),
     _tau("bias_tau", src=_T7),
 ), doc="angles TRN")
 
@@ -1578,7 +1585,7 @@ class Scenario:
             "trnpos_f": (s.trn_position.scale_factor, s.trn_position.scale_factor_tau),
             "trnpos_eps": (s.trn_position.misalignment, s.trn_position.misalignment_tau),
             "trnpos_b": (s.trn_position.bias_sigma, s.trn_position.bias_tau),
-            "trnang_eps": (s.trn_angles.sigma_ang, s.trn_angles.bias_tau),
+            "trnang_eps": (s.trn_angles.sigma, s.trn_angles.bias_tau),
             "starcam_eps": (s.star_camera.misalignment, s.star_camera.misalignment_tau),
             "alt_f": (s.altimeter.scale_factor, s.altimeter.scale_factor_tau),
             "alt_b": (s.altimeter.bias, s.altimeter.bias_tau),
@@ -1691,7 +1698,7 @@ class Scenario:
         elif sensor == "trn_position":
             sig = np.array(s.trn_position.noise_sigma)
         elif sensor == "trn_angles":
-            sig = np.full(2, s.trn_angles.sigma_ang)
+            sig = np.full(2, s.trn_angles.sigma)
         else:
             raise ValueError(f"unknown sensor {sensor!r}; known: {', '.join(_SENSOR_SOURCE)}")
         sig = sig * self.source_factor(_SENSOR_SOURCE[sensor], which)

@@ -478,3 +478,21 @@ def test_hashable_and_vector_filter_override_round_trip(high, tmp_path):
     p.write_text(f.to_toml())
     g = load_scenario(p)
     assert g == f and g.content_hash == f.content_hash and hash(g) == hash(f)
+
+
+def test_trn_angles_sigma_fraction_scales_bias_and_noise():
+    """sensors.trn_angles.sigma_fraction: bias and noise 1-sigma = fraction x sigma_ang."""
+    from lunarnav.states import param_offset
+
+    sc = load_scenario("high")
+    third = sc.with_overrides({"sensors.trn_angles.sigma_fraction": 1.0 / 3.0})
+    sa = sc.sensors.trn_angles.sigma_ang
+    assert third.sensors.trn_angles.sigma_ang == sa
+    np.testing.assert_allclose(third.measurement_noise("trn_angles"), np.full(2, sa / 3.0))
+    np.testing.assert_allclose(sc.measurement_noise("trn_angles"), np.full(2, sa))
+    k = param_offset("trnang_eps")
+    for which in ("truth", "filter"):
+        sig, _ = third.param_sigma_tau(which)
+        np.testing.assert_allclose(sig[k:k + 3], sa / 3.0)
+    with pytest.raises(ScenarioError, match="sensors.trn_angles.sigma_fraction"):
+        sc.with_overrides({"sensors.trn_angles.sigma_fraction": -1.0})
