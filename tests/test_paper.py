@@ -140,3 +140,59 @@ def test_paper_comparison_command_equals_study_commands(tmp_path, capsys):
         assert r["ours_feasible"] == c["feasible"]
         want = c["required_sigma"] if c["feasible"] else c["landing_error_perfect_m"]
         assert r["ours"] == pytest.approx(want, rel=1e-12)
+
+
+# ------------------------------------------------------------------ the paper variant
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+VARIANTS = {"high-paper": "high", "low-paper": "low"}
+
+
+def _dotted(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            out.update(_dotted(v, key))
+        else:
+            out[key] = v
+    return out
+
+
+def _variant_overrides(name):
+    import tomllib
+
+    raw = tomllib.loads((ROOT / "lunarnav" / "scenarios" / f"{name}.toml").read_text())
+    assert raw.pop("base") == VARIANTS[name]
+    assert raw.pop("name") == name
+    raw.pop("description")
+    return _dotted(raw)
+
+
+@pytest.mark.parametrize("name", sorted(VARIANTS))
+def test_variant_loads_and_changes_only_its_overrides(name):
+    """The variant is its base plus the listed overrides, nothing else."""
+    ov = _variant_overrides(name)
+    assert ov, "a variant without overrides"
+    var = load_scenario(name)
+    base = load_scenario(VARIANTS[name])
+    assert var.name == name and var.trajectory == base.trajectory
+    want = base.with_overrides(ov).to_dict()
+    got = var.to_dict()
+    for d in (want, got):
+        d.pop("name")
+        d.pop("description")
+    assert got == want
+    assert got != {k: v for k, v in base.to_dict().items() if k not in ("name", "description")}
+
+
+@pytest.mark.parametrize("name", sorted(VARIANTS))
+def test_every_variant_override_is_documented(name):
+    """Each override key of the variant appears in docs/paper_reproduction.md, and its line in
+    the scenario file points there."""
+    doc = (ROOT / "docs" / "paper_reproduction.md").read_text()
+    text = (ROOT / "lunarnav" / "scenarios" / f"{name}.toml").read_text()
+    for key in _variant_overrides(name):
+        assert f"`{key}`" in doc, f"{name}: override {key} is not listed in the docs"
+        leaf = key.rsplit(".", 1)[1]
+        lines = [ln for ln in text.splitlines() if ln.strip().startswith(leaf + " ")]
+        assert lines and all("paper_reproduction.md" in ln for ln in lines), key

@@ -51,7 +51,7 @@ def error_of(tmp_path, old, new):
 
 
 def test_shipped_scenarios_listed():
-    assert available_scenarios() == ("high", "low")
+    assert available_scenarios() == ("high", "high-paper", "low", "low-paper")
 
 
 @pytest.mark.parametrize("name", ["high", "low"])
@@ -405,7 +405,7 @@ def test_base_merge_and_file_errors(tmp_path):
     s = load_scenario(p)
     assert s.name == "mine" and s.sensors.altimeter.max_altitude == 120e3
     assert s.sensors.altimeter.bias == 0.5 and s.trajectory.name == "high"
-    with pytest.raises(ScenarioError, match=r"^nosuch: unknown scenario; shipped scenarios: high, low"):
+    with pytest.raises(ScenarioError, match=r"^nosuch: unknown scenario; shipped scenarios: high, high-paper, low, low-paper"):
         load_scenario("nosuch")
     with pytest.raises(ScenarioError, match=r"no such scenario file"):
         load_scenario(tmp_path / "absent.toml")
