@@ -207,7 +207,7 @@ def write_outputs(cmp, out_dir):
         p = os.path.join(out_dir, f"{name}.csv")
         write_csv(frame, p)
         paths.append(p)
-        cols = [c for c in ("row", "checkpoint", "ours", "paper", "ratio", "flag")
+        cols = [c for c in ("row", "checkpoint", "ours", "paper", "ratio", "unit", "flag")
                 if c in frame.columns]
         parts.append(f"## {titles[name]}\n\n" + markdown_table(frame[cols]))
     p = os.path.join(out_dir, "paper_comparison.md")
