@@ -48,7 +48,8 @@ def add_set_arg(p):
 def add_scenario_args(p, out_default):
     """``--scenario``, ``--set``, ``--out``, ``--json`` on a subcommand parser."""
     p.add_argument("--scenario", required=True,
-                   help="shipped scenario name (high, low) or path to a scenario TOML file")
+                   help="shipped scenario name (lunarnav scenario list: high, low, high-paper, "
+                        "low-paper) or path to a scenario TOML file")
     add_set_arg(p)
     p.add_argument("--out", default=None, help=f"output directory (default: {out_default})")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")

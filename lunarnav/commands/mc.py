@@ -51,7 +51,8 @@ def add_parser(subparsers):
          "lunarnav mc --scenario high --runs 20 --t-end 600 --set sources.gravity.scale=2 "
          "--json --out out/mc-g2"])
     p.add_argument("--scenario", required=True,
-                   help="shipped scenario name (high, low) or path to a scenario TOML file")
+                   help="shipped scenario name (lunarnav scenario list: high, low, high-paper, "
+                        "low-paper) or path to a scenario TOML file")
     add_set_arg(p)
     p.add_argument("--runs", default=None, help="number of runs (indices 0 .. runs-1)")
     p.add_argument("--only", default=None,

@@ -29,7 +29,8 @@ def add_parser(subparsers):
          "lunarnav validate --scenario high --runs 300 --t-end 600 --sources gravity "
          "--out out/validate-gravity"])
     p.add_argument("--scenario", required=True,
-                   help="shipped scenario name (high, low) or path to a scenario TOML file")
+                   help="shipped scenario name (lunarnav scenario list: high, low, high-paper, "
+                        "low-paper) or path to a scenario TOML file")
     add_set_arg(p)
     p.add_argument("--runs", required=True, help="number of Monte Carlo runs")
     p.add_argument("--seed", default="0", help="root seed (integer >= 0), default 0")
