@@ -37,12 +37,11 @@ import math
 import numpy as np
 from numba import njit
 
-from lunarnav.frames import moon_rotation_dcm
 from lunarnav.linalg import mm as _mm, mv as _mv, set_block
 from lunarnav.models.gravity import gravity_accel, gravity_gradient
-from lunarnav.models.integrators import rk4_translational, rk4_translational_into
-from lunarnav.rotations import (cross, quat_from_rotvec, quat_from_rotvec_scalars, quat_mul,
-                                quat_mul_scalars, quat_normalize, quat_rate, quat_to_dcm, skew)
+from lunarnav.models.integrators import rk4_translational_into
+from lunarnav.rotations import (cross, quat_from_rotvec_scalars, quat_mul_scalars, quat_rate,
+                                quat_to_dcm, skew)
 from lunarnav.states import NAV, NAV_FULL, N_PARAM, param_offset
 
 # full-state offsets (82)
@@ -346,32 +345,8 @@ def propagate_nav(x_nav_full, dv_l, dtheta_l, dt, inv_tau, inv_d, mu, j2, r_ref,
     0.02 rad/s, 4 m/s^2: 7e-8 m/s and 7e-6 m, against 5e-5 m/s of accelerometer noise
     per interval); the attitude is exact for a constant compensated rate.
     """
-    r_o, r, v, q, p0, e = _unpack(x_nav_full)
-    p = p0 * np.exp(-0.5 * dt * inv_tau)  # compensation parameters at mid-interval
-    dth = compensate_gyro(dtheta_l, p[_P_GF:_P_GF + 3], p[_P_GE:_P_GE + 3],
-                          p[_P_GB:_P_GB + 3] * dt)
-    q_new = quat_normalize(quat_mul(quat_from_rotvec(dth), q))
-    # mean of the decaying gravity-error estimate over the interval (exact in velocity)
-    a_ext = np.empty(3)
-    vn0 = _norm(v)
-    for k in range(3):
-        kd = vn0 * inv_d[3 + k] * dt
-        a_ext[k] = e[3 + k] * (1.0 - 0.5 * kd if kd < 1e-8 else -math.expm1(-kd) / kd)
-    if use_accel:
-        dvc = compensate_accel(dv_l, p[_P_AF:_P_AF + 3], p[_P_AE:_P_AE + 3],
-                               p[_P_AB:_P_AB + 3] * dt)
-        q_mid = quat_mul(quat_from_rotvec(0.5 * dth), q)
-        a_ext = a_ext + _mv(quat_to_dcm(q_mid).T.copy(), dvc) / dt
-    r_new, v_new = rk4_translational(r, v, a_ext, dt, mu, j2, r_ref)
-    out = np.empty(x_nav_full.shape[0])
-    out[_F_RO:_F_RO + 3] = _mv(moon_rotation_dcm(dt, omega_moon).T.copy(), r_o)
-    out[_F_R:_F_R + 3] = r_new
-    out[_F_V:_F_V + 3] = v_new
-    out[_F_Q:_F_Q + 4] = q_new
-    out[_F_P:_F_P + N_PARAM] = p0 * np.exp(-dt * inv_tau)
-    speed = 0.5 * (_norm(v) + _norm(v_new))
-    out[_F_E:_F_E + _N_ENV] = e * np.exp(-dt * speed * inv_d)
-    return out
+    return propagate_nav_into(x_nav_full, dv_l, dtheta_l, dt, inv_tau, inv_d, mu, j2, r_ref,
+                              omega_moon, use_accel, np.empty(x_nav_full.shape[0]))
 
 
 # ---------------------------------------------------------------- allocation-free variants
@@ -419,11 +394,9 @@ def compensate_into(meas_l, x_nav_full, offset, b_scale, out):
 @njit(cache=True)
 def propagate_nav_into(x_nav_full, dv_l, dtheta_l, dt, inv_tau, inv_d, mu, j2, r_ref,
                        omega_moon, use_accel, out):
-    """:func:`propagate_nav` writing into ``out`` (82,), without temporary arrays.
-
-    The same scheme and the same floating-point operations in the same order (the result
-    is bit-identical to :func:`propagate_nav`); ``out`` may be ``x_nav_full`` itself (every
-    input element is read before the element it produces is written).
+    """:func:`propagate_nav` (its scheme) writing into ``out`` (82,), without temporary
+    arrays; ``out`` may be ``x_nav_full`` itself (every input element is read before the
+    element it produces is written). The closed-loop kernel calls this form.
     """
     hd = -0.5 * dt
     # 1. compensation parameters at mid-interval (only the IMU ones are needed)

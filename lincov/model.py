@@ -35,11 +35,11 @@ from numba import njit
 
 from flight_sw.control import attitude_command_partials, translational_command_partials
 from flight_sw.navigation import (compensate_gyro_partials, imu_noise_density, nav_input_jacobian,
-                                  nav_jacobian)
+                                  nav_jacobian, reciprocal_rates)
 from flight_sw.schedule import (ALTIMETER, STARCAM, TRN_ANGLES, TRN_POSITION, VELOCIMETER,
                                 SENSORS)
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
-from lunarnav.frames import lvlh_dcm, site_dcm
+from lunarnav.frames import lvlh_dcm, relative_speed, site_dcm
 from lunarnav.linalg import add_block, set_block
 from lunarnav.models import measurements as meas
 from lunarnav.models.gravity import gravity_gradient
@@ -81,26 +81,6 @@ def _np(block):
     """Column (within the Markov block of F_dp) of a navigation parameter/env block."""
     s = NAV[block]
     return slice(NP_T + s.start - ND_N, NP_T + s.stop - ND_N)
-
-
-_TP = {}
-_NPS = {}
-
-
-def _tps(block):
-    """Cached :func:`_tp`."""
-    sl = _TP.get(block)
-    if sl is None:
-        sl = _TP[block] = _tp(block)
-    return sl
-
-
-def _nps(block):
-    """Cached :func:`_np`."""
-    sl = _NPS.get(block)
-    if sl is None:
-        sl = _NPS[block] = _np(block)
-    return sl
 
 
 #: Noise inputs of the dense block: name -> column slice of the (27 x 18) input matrix.
@@ -181,14 +161,6 @@ def _selectors():
     return err, disp, onb, m_err
 
 
-def _inv_rate(tau):
-    tau = np.asarray(tau, dtype=float)
-    out = np.zeros_like(tau)
-    fin = np.isfinite(tau)
-    out[fin] = 1.0 / tau[fin]
-    return out
-
-
 class LinearModel:
     """Partials of the closed loop along one nominal, for one scenario.
 
@@ -238,14 +210,14 @@ class LinearModel:
         self.terrain_far = {w: sc.terrain_sigma(np.inf, w) for w in ("truth", "filter")}
         self._z3 = np.zeros(3)
         self.s_w = np.concatenate([np.full(3, self.psd["truth"][k]) for k in NOISE_INPUTS])
-        # constant parts of the Markov rates and variances (markov_rates, step, filter_noise)
+        # constant parts of the Markov rates and variances (markov_rates, step)
         self._rates = {}
         for w in ("truth", "filter"):
             tau = np.array(self.tau_p[w], dtype=float)
             tau[self.terrain_k] = np.inf
             var = np.concatenate([self.sig_p[w] ** 2, self.sig_e[w] ** 2])
-            base = np.concatenate([-_inv_rate(tau), np.zeros(np.size(self.d_e[w]))])
-            self._rates[w] = (base, _inv_rate(self.d_e[w]), var)
+            base = np.concatenate([-reciprocal_rates(tau), np.zeros(np.size(self.d_e[w]))])
+            self._rates[w] = (base, reciprocal_rates(self.d_e[w], "correlation distance"), var)
         # steady-state variances per tier: the terrain and map states switch to their
         # near-site tier at the schedule's ticks (the Markov driving noise follows the tier)
         self._tiers = []
@@ -328,9 +300,7 @@ class LinearModel:
         return x
 
     def surface_speed(self, st):
-        r, v = st.r_i, st.v_i
-        vr = (v[0] + OMEGA_MOON * r[1], v[1] - OMEGA_MOON * r[0], v[2])
-        return float(np.sqrt(vr[0] ** 2 + vr[1] ** 2 + vr[2] ** 2))
+        return relative_speed(st.r_i, st.v_i, OMEGA_MOON)
 
     def tier_variances(self, which, t):
         """Steady-state variances (69,) of the Markov states at ``t`` (s), tier switches applied."""
@@ -377,21 +347,6 @@ class LinearModel:
         var_h = self.tier_variances("filter", t0)
         return Step(f_dd=f, f_dp=fp, lam=lam, b_w=b, s_w=self.s_w, var_p=var_p,
                     fh_dd=d_d, fh_dp=fh_dp, lam_h=lam_h, sh_dd=sh, var_h=var_h)
-
-    def filter_noise(self, x_nav, a_meas_l, w_meas_l, accel_on):
-        """The filter's kinematic process-noise density (12 x 12, eq. 55).
-
-        IMU noise through the compensation (B2, B7); the random non-gravitational
-        acceleration only while the accelerometer is off (when it is on, the
-        accelerometer measures that acceleration, eq. 26).
-        """
-        psd = self.psd["filter"]
-        s = imu_noise_density(x_nav, a_meas_l, w_meas_l, self._imu_psd[0], self._imu_psd[1],
-                              bool(accel_on))
-        if not accel_on:
-            v = NAV["v"]
-            s[v, v] += np.eye(3) * psd["nongrav"]
-        return s
 
     # ------------------------------------------------------------ measurements
     def measurement(self, tick, sensor):

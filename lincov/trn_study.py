@@ -1101,8 +1101,6 @@ def write_outputs(study, out_dir, plots=True):
     return [str(p) for p in paths]
 
 
-# ===================================================================== command line
-
 
 __all__ = ["REQUIREMENT_M", "TRAJECTORIES", "TRN_TYPES", "REGIONS", "SCHEDULES", "SIGMA_UNITS",
            "PERFECT_FRACTION", "BUDGET_GROUPS", "TrnStudyError", "Cell", "CellResult",

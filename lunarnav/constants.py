@@ -57,11 +57,3 @@ SI_UNIT = {
     "ppm": "1", "percent": "1", "ug": "m/s^2", "mgal": "m/s^2", "1": "1", "kg": "kg",
     "kg*m2": "kg*m^2", "N": "N", "N*m": "N*m", "1/s": "1/s", "1/s2": "1/s^2", "Hz": "Hz",
 }
-
-
-def to_si(value, unit):
-    """Convert ``value`` written in ``unit`` (a key of :data:`UNIT_TO_SI`) to SI."""
-    try:
-        return value * UNIT_TO_SI[unit]
-    except KeyError:
-        raise ValueError(f"unknown unit {unit!r}; known units: {sorted(UNIT_TO_SI)}") from None

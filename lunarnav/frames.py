@@ -76,6 +76,18 @@ def site_positions(t, lat, lon, radius, omega_moon):
 
 
 @njit(cache=True)
+def relative_speed(r_i, v_i, omega_moon):
+    """Speed relative to the rotating Moon, ``|v - omega x r|`` (m/s), the spin along z.
+
+    ``r_i`` (3,) inertial position (m), ``v_i`` (3,) inertial velocity (m/s),
+    ``omega_moon`` the Moon's rotation rate (rad/s): the speed over the terrain that sets
+    the terrain error's time constant (``tau = d / |v_rel|``).
+    """
+    return math.sqrt((v_i[0] + omega_moon * r_i[1]) ** 2 + (v_i[1] - omega_moon * r_i[0]) ** 2
+                     + v_i[2] ** 2)
+
+
+@njit(cache=True)
 def lvlh_dcm(r_i, v_i):
     """DCM ``T_i^lvlh``: rows are downrange, cross-track, altitude (radial) unit vectors.
 

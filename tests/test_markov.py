@@ -155,3 +155,35 @@ def test_kernels_equal_py_func():
     np.testing.assert_array_equal(markov_decay_rate(tau), markov_decay_rate.py_func(tau))
     for speed in (0.0, 3.0):
         np.testing.assert_array_equal(distance_tau(d, speed), distance_tau.py_func(d, speed))
+
+
+def test_distance_step_is_the_markov_step_of_tau_d_over_speed():
+    from lunarnav.models.markov import distance_tau, markov_distance_step, markov_step_into
+
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        sigma, d = 10.0 ** rng.uniform(-3, 2, 1), 10.0 ** rng.uniform(0, 6, 1)
+        speed, dt = 10.0 ** rng.uniform(-2, 3), rng.uniform(0.01, 1.0)
+        p, z = rng.standard_normal(1), rng.standard_normal(1)
+        phi, qd = markov_phi_q(sigma, distance_tau(d, speed), dt)
+        ref = markov_step(p, phi, qd, z)[0]
+        got = markov_distance_step(p[0], sigma[0], d[0], speed * dt, z[0])
+        assert got == pytest.approx(ref, rel=1e-13, abs=1e-15 * sigma[0])
+        out = np.empty(1)
+        assert markov_step_into(p, phi, np.sqrt(qd), z, out) is out and out[0] == ref
+    # a vehicle at rest keeps its state; a path of many correlation lengths forgets it
+    assert markov_distance_step(0.7, 2.0, 100.0, 0.0, 1.3) == 0.7
+    assert markov_distance_step(0.7, 2.0, 1.0, 1e3, 1.3) == pytest.approx(2.6, rel=1e-12)
+
+
+def test_relative_speed_is_the_speed_over_the_rotating_moon():
+    from lunarnav.constants import OMEGA_MOON
+    from lunarnav.frames import relative_speed
+
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        r, v = 1.7e6 * rng.standard_normal(3), 1.7e3 * rng.standard_normal(3)
+        ref = np.linalg.norm(v - np.cross([0.0, 0.0, OMEGA_MOON], r))
+        assert relative_speed(r, v, OMEGA_MOON) == pytest.approx(ref, rel=1e-14)
+    r = np.array([1.738e6, 0.0, 0.0])  # at rest on the equator
+    assert relative_speed(r, np.array([0.0, OMEGA_MOON * 1.738e6, 0.0]), OMEGA_MOON) == 0.0

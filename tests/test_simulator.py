@@ -174,8 +174,44 @@ def _rand_state(rng):
     return x
 
 
+def _propagate_nav_ref(x, dv_l, dth_l, dt, inv_tau, inv_d, mu, j2, r_ref, omega_moon,
+                       use_accel):
+    """The navigation propagation (eqs. 46-53) written plainly with whole arrays: the
+    reference of the flight software's allocation-free form."""
+    from lunarnav.frames import moon_rotation_dcm
+    from lunarnav.models.integrators import rk4_translational
+    from lunarnav.rotations import quat_from_rotvec, quat_mul, quat_normalize, quat_to_dcm
+    from lunarnav.states import NAV_FULL, param_offset
+
+    def block(p, name):
+        k = param_offset(name)
+        return p[k:k + 3], p[k + 3:k + 6], p[k + 6:k + 9]
+
+    def compensate(m, f, eps, b):  # eqs. 52-53: dT(-eps) [(I - Diag f) m - b]
+        u = (1.0 - f) * m - b
+        return u + np.cross(eps, u)
+
+    r_o, r, v, q = (x[NAV_FULL[k]] for k in ("r_o", "r", "v", "q"))
+    p0, e = x[NAV_FULL["params"]], x[NAV_FULL["eps_map"].start:NAV_FULL["eps_grav"].stop]
+    p = p0 * np.exp(-0.5 * dt * inv_tau)  # compensation parameters at mid-interval
+    gf, ge, gb = block(p, "gyro_f")
+    dth = compensate(dth_l, gf, ge, gb * dt)
+    q_new = quat_normalize(quat_mul(quat_from_rotvec(dth), q))
+    kd = np.linalg.norm(v) * inv_d[3:] * dt
+    a_ext = e[3:] * np.where(kd < 1e-8, 1.0 - 0.5 * kd, -np.expm1(-kd) / np.maximum(kd, 1e-300))
+    if use_accel:
+        af, ae, ab = block(p, "accel_f")
+        dvc = compensate(dv_l, af, ae, ab * dt)
+        q_mid = quat_mul(quat_from_rotvec(0.5 * dth), q)
+        a_ext = a_ext + quat_to_dcm(q_mid).T @ dvc / dt
+    r_new, v_new = rk4_translational(r, v, a_ext, dt, mu, j2, r_ref)
+    speed = 0.5 * (np.linalg.norm(v) + np.linalg.norm(v_new))
+    return np.concatenate([moon_rotation_dcm(dt, omega_moon).T @ r_o, r_new, v_new, q_new,
+                           p0 * np.exp(-dt * inv_tau), e * np.exp(-dt * speed * inv_d)])
+
+
 @pytest.mark.parametrize("use_accel", [False, True])
-def test_propagate_nav_into_bit_identical(use_accel):
+def test_propagate_nav_against_plain_reference_in_place_and_py_func(use_accel):
     from flight_sw.navigation import propagate_nav, propagate_nav_into
 
     rng = np.random.default_rng(21)
@@ -187,9 +223,8 @@ def test_propagate_nav_into_bit_identical(use_accel):
         dv = 0.3 * rng.standard_normal(3)
         dth = 10.0 ** rng.integers(-9, -1) * rng.standard_normal(3)  # both rotvec branches
         ref = propagate_nav(x, dv, dth, 0.1, inv_tau, inv_d, *grav, use_accel)
-        out = np.empty(82)
-        propagate_nav_into(x, dv, dth, 0.1, inv_tau, inv_d, *grav, use_accel, out)
-        np.testing.assert_array_equal(out, ref)
+        plain = _propagate_nav_ref(x, dv, dth, 0.1, inv_tau, inv_d, *grav, use_accel)
+        np.testing.assert_allclose(ref, plain, rtol=1e-13, atol=1e-12 * np.max(np.abs(ref)))
         y = x.copy()  # in place
         propagate_nav_into(y, dv, dth, 0.1, inv_tau, inv_d, *grav, use_accel, y)
         np.testing.assert_array_equal(y, ref)

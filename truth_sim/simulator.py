@@ -54,9 +54,9 @@ from flight_sw.navigation import compensate_into, propagate_nav_into, reciprocal
 from flight_sw.schedule import (ALTIMETER, STARCAM, TRN_ANGLES, TRN_POSITION, VELOCIMETER,
                                 build_schedule)
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
-from lunarnav.frames import lvlh_dcm, moon_rotation_dcm, site_dcm
+from lunarnav.frames import lvlh_dcm, moon_rotation_dcm, relative_speed, site_dcm
 from lunarnav.models.integrators import rk4_translational_into
-from lunarnav.models.markov import markov_phi_q
+from lunarnav.models.markov import markov_distance_step, markov_phi_q, markov_step_into
 from lunarnav.models.measurements import (LANDMARK_BELOW, LANDMARK_BORESIGHT, altimeter,
                                           starcam_quat, trn_angles, trn_landmark, trn_position,
                                           velocimeter)
@@ -240,17 +240,8 @@ def _mv3(a, x):
 
 
 @njit(cache=True)
-def _mtv3(a, x):
-    """``a^T x`` for a 3x3 ``a``."""
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = a[0, i] * x[0] + a[1, i] * x[1] + a[2, i] * x[2]
-    return out
-
-
-@njit(cache=True)
 def _mtv3_into(a, x, out):
-    """``out = a^T x`` for a 3x3 ``a`` (the sums of :func:`_mtv3`)."""
+    """``out = a^T x`` for a 3x3 ``a``."""
     x0, x1, x2 = x[0], x[1], x[2]
     for i in range(3):
         out[i] = a[0, i] * x0 + a[1, i] * x1 + a[2, i] * x2
@@ -458,7 +449,7 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
             v0[i] = x[_T_V + i]
             a_ng_i[i] += x[_T_GRAV + i]
         speed = _norm3(v0)
-        v_rel = math.sqrt((v0[0] + om * r0[1]) ** 2 + (v0[1] - om * r0[0]) ** 2 + v0[2] ** 2)
+        v_rel = relative_speed(r0, v0, om)
         rk4_translational_into(r0, v0, a_ng_i, dt, mu, j2, r_ref, x[_T_R:_T_R + 3],
                                x[_T_V:_T_V + 3])
         _mtv3_into(geo.moon_step, x[_T_RO:_T_RO + 3], ro1)
@@ -467,20 +458,16 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
             x[_T_W + i] = w_t[i]
         for i in range(4):
             x[_T_Q + i] = q_t[i]
-        for i in range(63):
-            x[_T_P + i] = tru.p_phi[i] * x[_T_P + i] + tru.p_sq[i] * zb[15 + i]
-        # terrain: tau = d / |v_rel|
-        xt = dt * v_rel / tru.terrain_d
-        x[_T_P + _P_TERR] = (math.exp(-xt) * x[_T_P + _P_TERR]
-                             + terrain_sig * math.sqrt(-math.expm1(-2.0 * xt)) * zb[15 + _P_TERR])
+        markov_step_into(x[_T_P:_T_P + 63], tru.p_phi, tru.p_sq, zb[15:78], x[_T_P:_T_P + 63])
+        # terrain: tau = d / |v_rel|; map and gravity errors: tau = d / |v_i|
+        x[_T_P + _P_TERR] = markov_distance_step(x[_T_P + _P_TERR], terrain_sig, tru.terrain_d,
+                                                 dt * v_rel, zb[15 + _P_TERR])
         for i in range(6):
-            xe = dt * speed / tru.env_d[i]
             sg = map_sig_t[i] if i < 3 else tru.env_sigma[i]
-            x[_T_MAP + i] = (math.exp(-xe) * x[_T_MAP + i]
-                             + sg * math.sqrt(-math.expm1(-2.0 * xe)) * zb[78 + i])
+            x[_T_MAP + i] = markov_distance_step(x[_T_MAP + i], sg, tru.env_d[i], dt * speed,
+                                                 zb[78 + i])
         # ------------------------------------------------ flight software: navigation
-        vh_rel = math.sqrt((xh[6] + om * xh[4]) ** 2 + (xh[7] - om * xh[3]) ** 2 + xh[8] ** 2)
-        inv_tau[_P_TERR] = vh_rel / flt.terrain_d
+        inv_tau[_P_TERR] = relative_speed(xh[3:6], xh[6:9], om) / flt.terrain_d
         propagate_nav_into(xh, dv_m, dth_m, dt, inv_tau, flt.inv_d, mu, j2, r_ref, om, ua, xh)
         for i in range(3):
             rate[i] = dth_m[i] / dt
@@ -605,11 +592,6 @@ class SimulationSetup:
     flt: tuple
     geo: tuple
     init: dict = field(default_factory=dict)
-
-    @property
-    def output_times(self):
-        """Output times (s from deorbit start)."""
-        return self.output_ticks * self.schedule.step
 
 
 def _mean_rates(nominal):

@@ -98,24 +98,48 @@ def distance_tau(d, speed):
 
 
 @njit(cache=True)
-def markov_step(p, phi, qd, z):
-    """One exact step of first-order Markov processes: ``phi p + sqrt(qd) z``.
+def markov_step_into(p, phi, sqrt_qd, z, out):
+    """One exact step of first-order Markov processes, ``out = phi p + sqrt(qd) z``.
 
     Parameters
     ----------
     p : (n,) states at ``t``
-    phi, qd : (n,) from :func:`markov_phi_q`
+    phi : (n,) transitions and sqrt_qd : (n,) square roots of the discrete noise
+        variances, from :func:`markov_phi_q`
     z : (n,) independent standard normal draws
+    out : (n,) the states at ``t + dt`` (may be ``p`` itself); returned
+    """
+    for k in range(p.shape[0]):
+        out[k] = phi[k] * p[k] + sqrt_qd[k] * z[k]
+    return out
+
+
+@njit(cache=True)
+def markov_step(p, phi, qd, z):
+    """:func:`markov_step_into` into a new array, from the variances ``qd``: (n,)."""
+    return markov_step_into(p, phi, np.sqrt(qd), z, np.empty(p.shape[0]))
+
+
+@njit(cache=True)
+def markov_distance_step(p, sigma, d, travelled, z):
+    """One exact step of a distance-correlated Markov state (eq. 13, ``tau = d / |v|``).
+
+    Over a step of length ``dt`` at speed ``|v|`` the path is ``travelled = |v| dt`` (m)
+    and ``dt / tau = travelled / d``: ``phi = exp(-travelled / d)`` and
+    ``sqrt(qd) = sigma sqrt(1 - phi^2)`` (with ``expm1``, as :func:`markov_phi_q`).
+
+    Parameters
+    ----------
+    p : float, state at ``t``; sigma : its steady-state standard deviation
+    d : correlation distance (m); travelled : path length over the step (m), >= 0
+    z : a standard normal draw
 
     Returns
     -------
-    (n,) states at ``t + dt``.
+    float, the state at ``t + dt``.
     """
-    n = p.shape[0]
-    out = np.empty(n)
-    for k in range(n):
-        out[k] = phi[k] * p[k] + math.sqrt(qd[k]) * z[k]
-    return out
+    x = travelled / d
+    return math.exp(-x) * p + sigma * math.sqrt(-math.expm1(-2.0 * x)) * z
 
 
 @njit(cache=True)
