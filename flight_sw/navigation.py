@@ -40,6 +40,7 @@ from numba import njit
 from lunarnav.linalg import mm as _mm, mv as _mv, set_block
 from lunarnav.models.gravity import gravity_accel, gravity_gradient
 from lunarnav.models.integrators import rk4_translational_into
+from lunarnav.models.markov import markov_decay_rate
 from lunarnav.rotations import (cross, quat_from_rotvec_scalars, quat_mul_scalars, quat_rate,
                                 quat_to_dcm, skew)
 from lunarnav.states import NAV, NAV_FULL, N_PARAM, param_offset
@@ -57,7 +58,7 @@ _E_R = NAV["r"].start
 _E_V = NAV["v"].start
 _E_TH = NAV["theta"].start
 _N_KIN = NAV["theta"].stop
-_N_ENV = 6
+_N_ENV = NAV_FULL["eps_grav"].stop - NAV_FULL["eps_map"].start
 # parameter offsets inside the 63 parameters
 _P_AF = param_offset("accel_f")
 _P_AE = param_offset("accel_eps")
@@ -471,7 +472,7 @@ def reciprocal_rates(values, name="tau"):
     a = np.asarray(values, dtype=float)
     if np.any(~(a > 0.0)):
         raise ValueError(f"{name} must be positive (inf for a random constant); got {a}")
-    return np.where(np.isinf(a), 0.0, 1.0 / a)
+    return -markov_decay_rate(a.reshape(-1)).reshape(a.shape)
 
 
 def check_nav_state(x_nav_full):

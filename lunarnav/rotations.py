@@ -252,13 +252,20 @@ def quat_propagate(q, omega, dt):
 
 
 @njit(cache=True)
+def quat_rate_into(q, omega, out):
+    """Quaternion derivative ``1/2 (omega, 0) (x) q`` (paper eq. 10) into ``out`` (4,)."""
+    d = quat_mul_scalars(omega[0], omega[1], omega[2], 0.0, q[0], q[1], q[2], q[3])
+    out[0] = 0.5 * d[0]
+    out[1] = 0.5 * d[1]
+    out[2] = 0.5 * d[2]
+    out[3] = 0.5 * d[3]
+    return out
+
+
+@njit(cache=True)
 def quat_rate(q, omega):
-    """Quaternion derivative ``1/2 (omega, 0) (x) q`` (paper eq. 10)."""
-    w = np.zeros(4)
-    w[0] = omega[0]
-    w[1] = omega[1]
-    w[2] = omega[2]
-    return 0.5 * quat_mul(w, q)
+    """Quaternion derivative ``1/2 (omega, 0) (x) q`` (paper eq. 10), (4,)."""
+    return quat_rate_into(q, omega, np.empty(4))
 
 
 @njit(cache=True)

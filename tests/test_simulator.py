@@ -44,7 +44,9 @@ def test_rotational_step_matches_truth_rk4_step():
     x[13:16] = w
     ref = truth_rk4_step(x, np.zeros(3), tq, np.zeros(3), wal, inertia, OMEGA_MOON, GM_MOON,
                          J2_MOON, R_J2_MOON, 0.02)
-    for fn in (sim.rotational_rk4_step, sim.rotational_rk4_step.py_func):
+    from truth_sim.dynamics import rotational_rk4_step
+
+    for fn in (rotational_rk4_step, rotational_rk4_step.py_func):
         qq, ww = q.copy(), w.copy()
         fn(qq, ww, tq, inertia, inv, wal, 0.02, np.zeros((10, 4)))
         np.testing.assert_allclose(qq, ref[9:13], atol=1e-14)

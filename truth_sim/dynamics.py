@@ -11,21 +11,19 @@ discretization (lunarnav.models.markov); :func:`truth_derivative` therefore only
 fills the deterministic lander and landing-site rates.
 """
 
+import math
+
 import numpy as np
 from numba import njit
 
 from lunarnav.models.gravity import gravity_accel, gravity_gradient
-from lunarnav.rotations import cross, quat_normalize, quat_rate, quat_to_dcm, skew
+from lunarnav.rotations import cross, quat_normalize, quat_rate, quat_rate_into, quat_to_dcm, skew
+from lunarnav.states import N_TRUTH_FULL, TRUTH_FULL
 
-# Full-state offsets (lunarnav.states.TRUTH_FULL), as literals for the kernels; the
-# test suite checks them against the layout module.
-_R_O = 0
-_R = 3
-_V = 6
-_Q = 9
-_OMEGA = 13
-_EPS_GRAV = 82
-_N_FULL = 85
+# Full-state offsets (numba compiles them as constants)
+_R_O, _R, _V, _Q, _OMEGA, _EPS_GRAV = (TRUTH_FULL[b].start for b in
+                                       ("r_o", "r", "v", "q", "omega", "eps_grav"))
+_N_FULL = N_TRUTH_FULL
 
 
 # ------------------------------------------------------------------ small linear algebra
@@ -141,10 +139,33 @@ def translational_accel_partials(r_i, a_thrust_i, eps_grav_i, w_a_i, mu, j2, r_r
 
 # ------------------------------------------------------------------ eq. 11: rotation
 @njit(cache=True)
+def rotational_accel_into(omega_l, torque_l, inertia_l, inertia_inv_l, w_alpha_l, out):
+    """Angular acceleration from Euler's equation (eq. 11), into ``out`` (3,).
+
+    ``omega' = I^-1 [-omega x (I omega) + T] + w_alpha`` with ``I^-1`` given
+    (``inertia_inv_l``, solved once per run: the closed-loop kernel evaluates this four
+    times per attitude sub-step). Arguments as :func:`rotational_accel`; returns ``out``.
+    """
+    w = omega_l
+    inertia = inertia_l
+    h0 = inertia[0, 0] * w[0] + inertia[0, 1] * w[1] + inertia[0, 2] * w[2]
+    h1 = inertia[1, 0] * w[0] + inertia[1, 1] * w[1] + inertia[1, 2] * w[2]
+    h2 = inertia[2, 0] * w[0] + inertia[2, 1] * w[1] + inertia[2, 2] * w[2]
+    c0 = torque_l[0] - (w[1] * h2 - w[2] * h1)
+    c1 = torque_l[1] - (w[2] * h0 - w[0] * h2)
+    c2 = torque_l[2] - (w[0] * h1 - w[1] * h0)
+    for i in range(3):
+        out[i] = (inertia_inv_l[i, 0] * c0 + inertia_inv_l[i, 1] * c1 + inertia_inv_l[i, 2] * c2
+                  + w_alpha_l[i])
+    return out
+
+
+@njit(cache=True)
 def rotational_accel(omega_l, torque_l, inertia_l, w_alpha_l):
     """Angular acceleration from Euler's equation (eq. 11).
 
-    ``omega' = I^-1 [-omega x (I omega) + T] + w_alpha``, solved (not inverted).
+    ``omega' = I^-1 [-omega x (I omega) + T] + w_alpha`` (:func:`rotational_accel_into`,
+    ``I^-1`` solved, not inverted).
 
     Parameters
     ----------
@@ -157,9 +178,73 @@ def rotational_accel(omega_l, torque_l, inertia_l, w_alpha_l):
     -------
     (3,) angular acceleration (rad/s^2), body axes.
     """
-    h = inertia_l @ omega_l
-    rhs = torque_l - cross(omega_l, h)
-    return _solve3(inertia_l, rhs)[:, 0] + w_alpha_l
+    return rotational_accel_into(omega_l, torque_l, inertia_l, _solve3(inertia_l, np.eye(3)),
+                                 w_alpha_l, np.empty(3))
+
+
+@njit(cache=True)
+def _rotational_rates_into(q, w, tq, inertia, inertia_inv, w_alpha, dq, dw):
+    """Rates of the attitude quaternion (eq. 10) and body rate (eq. 11), into dq, dw."""
+    quat_rate_into(q, w, dq)
+    rotational_accel_into(w, tq, inertia, inertia_inv, w_alpha, dw)
+
+
+@njit(cache=True)
+def rotational_rk4_step(q, w, tq, inertia, inertia_inv, w_alpha, dt, work):
+    """One RK4 step of the truth attitude and rate (eqs. 10-11), in place.
+
+    Parameters
+    ----------
+    q : (4,) ``q_i_l``; w : (3,) body rate (rad/s), both updated in place
+    tq : (3,) torque held over the step (N m); inertia, inertia_inv : (3, 3) kg m^2 and
+        its inverse; w_alpha : (3,) random angular acceleration sample (rad/s^2)
+    dt : step (s); work : (10, 4) scratch array
+
+    The same scheme as :func:`truth_rk4_step` restricted to the rotational states
+    (quaternion renormalized at the end), without allocations: the closed-loop kernel's
+    attitude integrator, at the sub-steps of a control tick.
+    """
+    q0 = work[0]
+    w0 = work[1]
+    qa = work[2]
+    wa = work[3]
+    for i in range(4):
+        q0[i] = q[i]
+    for i in range(3):
+        w0[i] = w[i]
+    # k1
+    _rotational_rates_into(q0, w0, tq, inertia, inertia_inv, w_alpha, work[4], work[5])
+    for i in range(4):
+        qa[i] = q0[i] + 0.5 * dt * work[4, i]
+    for i in range(3):
+        wa[i] = w0[i] + 0.5 * dt * work[5, i]
+    # k2
+    _rotational_rates_into(qa, wa, tq, inertia, inertia_inv, w_alpha, work[6], work[7])
+    for i in range(4):
+        qa[i] = q0[i] + 0.5 * dt * work[6, i]
+    for i in range(3):
+        wa[i] = w0[i] + 0.5 * dt * work[7, i]
+    # k3
+    _rotational_rates_into(qa, wa, tq, inertia, inertia_inv, w_alpha, work[8], work[9])
+    for i in range(4):
+        work[4, i] += 2.0 * work[6, i] + 2.0 * work[8, i]
+    for i in range(3):
+        work[5, i] += 2.0 * work[7, i] + 2.0 * work[9, i]
+    for i in range(4):
+        qa[i] = q0[i] + dt * work[8, i]
+    for i in range(3):
+        wa[i] = w0[i] + dt * work[9, i]
+    # k4
+    _rotational_rates_into(qa, wa, tq, inertia, inertia_inv, w_alpha, work[6], work[7])
+    s = 0.0
+    for i in range(4):
+        q[i] = q0[i] + dt / 6.0 * (work[4, i] + work[6, i])
+        s += q[i] * q[i]
+    s = 1.0 / math.sqrt(s)
+    for i in range(4):
+        q[i] *= s
+    for i in range(3):
+        w[i] = w0[i] + dt / 6.0 * (work[5, i] + work[7, i])
 
 
 @njit(cache=True)

@@ -63,12 +63,13 @@ from lunarnav.models.measurements import (LANDMARK_BELOW, LANDMARK_BORESIGHT, al
 from lunarnav.rotations import (attitude_error, dcm_apply_into, dcm_to_quat,
                                 quat_from_rotvec, quat_mul, rotvec_from_quat, step_rotvecs)
 from lunarnav.scenario import ScenarioError
-from lunarnav.states import NAV, NAV_FULL, TRUTH_FULL, param_offset
+from lunarnav.states import N_PARAM, NAV, NAV_FULL, TRUTH_FULL, param_offset
 from truth_sim.actuators import actuator_into
+from truth_sim.dynamics import rotational_rk4_step
 from truth_sim.imu import imu_increments_into
 
 # ---------------------------------------------------------------- layout constants
-_T_RO, _T_R, _T_V, _T_Q, _T_W = 0, 3, 6, 9, 13
+_T_RO, _T_R, _T_V, _T_Q, _T_W = (TRUTH_FULL[b].start for b in ("r_o", "r", "v", "q", "omega"))
 _T_P = TRUTH_FULL["params"].start
 _T_MAP = TRUTH_FULL["eps_map"].start
 _T_GRAV = TRUTH_FULL["eps_grav"].start
@@ -90,7 +91,10 @@ assert (_T_P, _T_MAP, _T_GRAV, _N_P, _N_MAP, _E_MAP) == (16, 79, 82, 13, 76, 75)
 #: Per-tick standard normal draws, in order: thrust noise (3), torque noise (3), w_a (3),
 #: accelerometer (3), gyro (3), parameters (63), eps_map and eps_grav (6), then the
 #: random angular acceleration of each dynamics step (3 per step).
-_Z_ALPHA = 84
+_Z_PARAMS = 15
+_Z_ENV = _Z_PARAMS + N_PARAM
+_Z_ALPHA = _Z_ENV + (TRUTH_FULL["eps_grav"].stop - TRUTH_FULL["eps_map"].start)
+assert _Z_ALPHA == 84
 
 #: Status codes of a run.
 STATUS_OK, STATUS_NONFINITE, STATUS_DIVERGED, STATUS_COVARIANCE, STATUS_EXCEPTION = 0, 1, 2, 3, 4
@@ -145,81 +149,6 @@ FilterArrays = namedtuple("FilterArrays",
 GeometryArrays = namedtuple("GeometryArrays",
                             "q_l_sc T_l_vel T_l_trnpos T_l_trnang K_r K_v K_th K_w site_lat "
                             "site_lon moon_step dt n_sub")
-
-
-# ---------------------------------------------------------------- truth rotation
-@njit(cache=True)
-def _rot_deriv(q, w, tq, inertia, inertia_inv, w_alpha, dq, dw):
-    """Rates of the attitude quaternion (eq. 10) and body rate (eq. 11), into dq, dw."""
-    dq[0] = 0.5 * (q[3] * w[0] - (w[1] * q[2] - w[2] * q[1]))
-    dq[1] = 0.5 * (q[3] * w[1] - (w[2] * q[0] - w[0] * q[2]))
-    dq[2] = 0.5 * (q[3] * w[2] - (w[0] * q[1] - w[1] * q[0]))
-    dq[3] = -0.5 * (w[0] * q[0] + w[1] * q[1] + w[2] * q[2])
-    h0 = inertia[0, 0] * w[0] + inertia[0, 1] * w[1] + inertia[0, 2] * w[2]
-    h1 = inertia[1, 0] * w[0] + inertia[1, 1] * w[1] + inertia[1, 2] * w[2]
-    h2 = inertia[2, 0] * w[0] + inertia[2, 1] * w[1] + inertia[2, 2] * w[2]
-    c0 = tq[0] - (w[1] * h2 - w[2] * h1)
-    c1 = tq[1] - (w[2] * h0 - w[0] * h2)
-    c2 = tq[2] - (w[0] * h1 - w[1] * h0)
-    for i in range(3):
-        dw[i] = inertia_inv[i, 0] * c0 + inertia_inv[i, 1] * c1 + inertia_inv[i, 2] * c2 + w_alpha[i]
-
-
-@njit(cache=True)
-def rotational_rk4_step(q, w, tq, inertia, inertia_inv, w_alpha, dt, work):
-    """One RK4 step of the truth attitude and rate (eqs. 10-11), in place.
-
-    Parameters
-    ----------
-    q : (4,) ``q_i_l``; w : (3,) body rate (rad/s), both updated in place
-    tq : (3,) torque held over the step (N m); inertia, inertia_inv : (3, 3) kg m^2 and
-        its inverse; w_alpha : (3,) random angular acceleration sample (rad/s^2)
-    dt : step (s); work : (10, 4) scratch array
-
-    The same scheme as :func:`truth_sim.dynamics.truth_rk4_step` restricted to the
-    rotational states (quaternion renormalized at the end), without allocations.
-    """
-    q0 = work[0]
-    w0 = work[1]
-    qa = work[2]
-    wa = work[3]
-    for i in range(4):
-        q0[i] = q[i]
-    for i in range(3):
-        w0[i] = w[i]
-    # k1
-    _rot_deriv(q0, w0, tq, inertia, inertia_inv, w_alpha, work[4], work[5])
-    for i in range(4):
-        qa[i] = q0[i] + 0.5 * dt * work[4, i]
-    for i in range(3):
-        wa[i] = w0[i] + 0.5 * dt * work[5, i]
-    # k2
-    _rot_deriv(qa, wa, tq, inertia, inertia_inv, w_alpha, work[6], work[7])
-    for i in range(4):
-        qa[i] = q0[i] + 0.5 * dt * work[6, i]
-    for i in range(3):
-        wa[i] = w0[i] + 0.5 * dt * work[7, i]
-    # k3
-    _rot_deriv(qa, wa, tq, inertia, inertia_inv, w_alpha, work[8], work[9])
-    for i in range(4):
-        work[4, i] += 2.0 * work[6, i] + 2.0 * work[8, i]
-    for i in range(3):
-        work[5, i] += 2.0 * work[7, i] + 2.0 * work[9, i]
-    for i in range(4):
-        qa[i] = q0[i] + dt * work[8, i]
-    for i in range(3):
-        wa[i] = w0[i] + dt * work[9, i]
-    # k4
-    _rot_deriv(qa, wa, tq, inertia, inertia_inv, w_alpha, work[6], work[7])
-    s = 0.0
-    for i in range(4):
-        q[i] = q0[i] + dt / 6.0 * (work[4, i] + work[6, i])
-        s += q[i] * q[i]
-    s = 1.0 / math.sqrt(s)
-    for i in range(4):
-        q[i] *= s
-    for i in range(3):
-        w[i] = w0[i] + dt / 6.0 * (work[5, i] + work[7, i])
 
 
 # ---------------------------------------------------------------- kernel helpers
@@ -415,7 +344,7 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
         for i in range(n_draw):
             zb[i] = rng.standard_normal()
         # ------------------------------------------------ truth: actuators (eqs. 18-23)
-        pt = x[_T_P:_T_P + 63]
+        pt = x[_T_P:_T_P + N_PARAM]
         if thr:
             for i in range(3):
                 nz3[i] = sq_thr * zb[i]
@@ -458,14 +387,15 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
             x[_T_W + i] = w_t[i]
         for i in range(4):
             x[_T_Q + i] = q_t[i]
-        markov_step_into(x[_T_P:_T_P + 63], tru.p_phi, tru.p_sq, zb[15:78], x[_T_P:_T_P + 63])
+        markov_step_into(x[_T_P:_T_P + N_PARAM], tru.p_phi, tru.p_sq, zb[_Z_PARAMS:_Z_ENV],
+                         x[_T_P:_T_P + N_PARAM])
         # terrain: tau = d / |v_rel|; map and gravity errors: tau = d / |v_i|
         x[_T_P + _P_TERR] = markov_distance_step(x[_T_P + _P_TERR], terrain_sig, tru.terrain_d,
-                                                 dt * v_rel, zb[15 + _P_TERR])
+                                                 dt * v_rel, zb[_Z_PARAMS + _P_TERR])
         for i in range(6):
             sg = map_sig_t[i] if i < 3 else tru.env_sigma[i]
             x[_T_MAP + i] = markov_distance_step(x[_T_MAP + i], sg, tru.env_d[i], dt * speed,
-                                                 zb[78 + i])
+                                                 zb[_Z_ENV + i])
         # ------------------------------------------------ flight software: navigation
         inv_tau[_P_TERR] = relative_speed(xh[3:6], xh[6:9], om) / flt.terrain_d
         propagate_nav_into(xh, dv_m, dth_m, dt, inv_tau, flt.inv_d, mu, j2, r_ref, om, ua, xh)
@@ -493,7 +423,7 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
                 map_sig_t[i] = tru.map_near
                 x[_T_MAP + i] = tru.map_near * z_m[i]
                 xh[_N_MAP + i] = 0.0
-                var_m[63 + i] = flt.map_near_var
+                var_m[N_PARAM + i] = flt.map_near_var
                 for j in range(p.shape[0]):
                     p[_E_MAP + i, j] = 0.0
                     p[j, _E_MAP + i] = 0.0
@@ -506,7 +436,7 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
         while imeas < n_meas and sch.meas_tick[imeas] == kk:
             code = sch.meas_sensor[imeas]
             imeas += 1
-            pt = x[_T_P:_T_P + 63]
+            pt = x[_T_P:_T_P + N_PARAM]
             nis = 0.0
             if code == STARCAM:
                 nu = tru.sc_sig * _normals(rng, 3)
@@ -737,7 +667,7 @@ def prepare(scenario, t_end=None, coast_ticks=20, burn_ticks=10, nominal=None):
         "L_att": _cov_sqrt(scenario.initial_attitude_covariance("truth")),
         "L_rate": _cov_sqrt(scenario.initial_rate_covariance()),
         "L_site": _cov_sqrt(T_i_s.T @ scenario.map_tie_covariance_site("truth") @ T_i_s),
-        "sig_p": np.where(np.arange(63) == _P_TERR, tru.terrain_far, sig_t),
+        "sig_p": np.where(np.arange(N_PARAM) == _P_TERR, tru.terrain_far, sig_t),
         "sig_e": env_sig_t,
     }
     return SimulationSetup(scenario=scenario, nominal=nominal, schedule=schedule, n_run=n_run,
@@ -768,7 +698,7 @@ def initial_truth(setup, rng):
     d_att = ini["L_att"] @ rng.standard_normal(3)
     d_w = ini["L_rate"] @ rng.standard_normal(3)
     d_site = ini["L_site"] @ rng.standard_normal(3)
-    z_p = rng.standard_normal(63)
+    z_p = rng.standard_normal(N_PARAM)
     z_e = rng.standard_normal(6)
     x[TRUTH_FULL["r_o"]] = nominal.r_site_i[0] + d_site
     x[TRUTH_FULL["r"]] = nominal.r_i[0] + d_rv[:3]
