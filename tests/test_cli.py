@@ -155,6 +155,25 @@ def test_unexpected_error_shows_traceback_and_its_own_code(tmp_path, monkeypatch
     assert "Traceback" in err and "LinAlgError" in err
 
 
+@pytest.mark.parametrize("command", ["mc", "validate"])
+def test_workers_lost_exit_4(command, tmp_path, monkeypatch, capsys):
+    """Runs that lost their Dask worker on every attempt: exit 4, naming them, and the
+    same command resumes (the lost runs are injected where the campaign would raise)."""
+    from validation import campaign, harness
+    from validation.dask_executor import WorkersLostError
+
+    def lost(*a, **k):
+        raise WorkersLostError([3, 5], "test")
+
+    monkeypatch.setattr(campaign, "run_campaign", lost)
+    monkeypatch.setattr(harness, "validate", lost)
+    rc = main([command, "--scenario", "high", "--runs", "8", "--seed", "1", "--workers", "1",
+               "--out", str(tmp_path / "c"), "--no-progress"])
+    assert rc == _common.EXIT_WORKERS_LOST == 4
+    err = capsys.readouterr().err
+    assert "run(s) 3, 5 lost their worker" in err and "again to resume" in err
+
+
 @pytest.mark.parametrize("verdict, no_fail, code", [
     ("agree", False, 0), ("confirmed", False, 0), ("inconclusive", False, 0),
     ("disagree", False, 1), ("lincov optimistic", False, 1), ("lincov conservative", False, 1),
