@@ -14,7 +14,7 @@ each error source. :func:`to_dataset` puts them in one Dataset:
 * ``t_i_lvlh`` (time, lvlh, inertial): T_i^lvlh of the nominal, to rotate the inertial
   blocks to downrange, cross-track, altitude;
 * coordinate ``unit`` along ``state``; attributes: units, frames, scenario name and
-  content hash, code identity (``code_hash``, empty where it cannot be determined),
+  content hash, code identity (``code_hash``, :func:`lunarnav.provenance.code_hash`),
   package version.
 
 Files are netCDF-3 (64-bit offset) written by scipy's netCDF module: no HDF5 library is
@@ -24,6 +24,7 @@ needed and float64 values round-trip exactly. :func:`read_covariance` reads one 
 import numpy as np
 
 from lunarnav.io import atomic_file
+from lunarnav.provenance import code_hash
 
 STATE_NAMES = tuple(f"{blk}_{a}" for blk in ("pos", "vel", "att", "rel_pos") for a in "xyz")
 STATE_UNITS = ("m",) * 3 + ("m/s",) * 3 + ("rad",) * 3 + ("m",) * 3
@@ -59,8 +60,6 @@ def to_dataset(res, dispersion_budget=False):
     variables["t_i_lvlh"] = (("time", "lvlh", "inertial"), np.asarray(res.lvlh, dtype=np.float64),
                          {"long_name": "T_i^lvlh of the nominal (rows downrange, crosstrack, "
                                        "altitude)"})
-    from lunarnav.provenance import code_hash
-
     sc = res.scenario
     attrs = {
         "title": f"LinCov covariance histories: {sc.name}",

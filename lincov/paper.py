@@ -188,7 +188,7 @@ def write_outputs(cmp, out_dir):
     """Markdown and CSV of each table and one PNG of the ratios; returns the paths."""
     import os
 
-    from lunarnav.io import atomic_write_text, markdown_table, write_csv
+    from lunarnav.io import atomic_write_text, markdown_table, save_figure, write_csv
 
     os.makedirs(out_dir, exist_ok=True)
     paths = []
@@ -214,22 +214,19 @@ def write_outputs(cmp, out_dir):
     atomic_write_text(p, "\n".join(parts))
     paths.append(p)
     p = os.path.join(out_dir, "paper_comparison_ratios.png")
-    plot_ratios(fr, p, cmp.scenario)
+    save_figure(plot_ratios(fr, cmp.scenario), p)
     paths.append(p)
     return paths
 
 
-def plot_ratios(fr, path, title):
-    """One PNG: ours / paper of every cell, per table, on a log axis, tolerance bands shaded."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def plot_ratios(fr, title):
+    """Ours / paper of every cell (``fr``: :func:`frames`), one axis per table, log scale,
+    tolerance bands shaded; returns the Figure (no pyplot, no backend change)."""
     import numpy as np
+    from matplotlib.figure import Figure
 
-    from lunarnav.io import save_figure
-
-    fig, axes = plt.subplots(len(fr), 1, figsize=(11, 3.2 * len(fr)), squeeze=False)
+    fig = Figure(figsize=(11, 3.2 * len(fr)))
+    axes = fig.subplots(len(fr), 1, squeeze=False)
     for ax, (name, frame) in zip(axes[:, 0], fr.items()):
         ratio = frame["ratio"].astype(float).to_numpy()
         x = np.arange(len(frame))
@@ -252,7 +249,7 @@ def plot_ratios(fr, path, title):
         ax.set_title(f"{title}: {name}", fontsize=9)
         ax.grid(True, axis="y", which="both", alpha=0.3)
     fig.tight_layout()
-    save_figure(fig, path)
+    return fig
 
 
 __all__ = ["Comparison", "compare", "paper_results", "table5_rows", "table6_rows", "trn_rows",

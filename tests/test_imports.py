@@ -77,6 +77,9 @@ def test_plotting_modules_leave_the_matplotlib_backend_alone():
             "from validation.report import draw_ellipse\nfrom matplotlib.figure import Figure\n"
             "fig = Figure()\ndraw_ellipse(fig.add_subplot(), [[2.0, 0.5], [0.5, 1.0]])\n"
             "lunarnav.io.figure_png(fig)\n"
+            "import pandas as pd, lincov.paper as lp\n"
+            "rows = pd.DataFrame({'row': ['a'], 'checkpoint': ['pdi'], 'ratio': [1.1]})\n"
+            "lunarnav.io.figure_png(lp.plot_ratios({'table5': rows}, 'high'))\n"
             "import sys\nprint(matplotlib.get_backend(), 'matplotlib.pyplot' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                          timeout=120)

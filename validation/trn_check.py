@@ -24,6 +24,7 @@ range, not an exact interval of the sum).
 import math
 import os
 
+from lunarnav.errors import InputError
 from lunarnav.io import atomic_write_json
 
 #: The compared outputs: relative (to the site) navigation position error, LVLH.
@@ -94,7 +95,7 @@ def check_cell(trajectory, type_, region, schedule, out_dir, runs=500, seed=21, 
     if sigma is not None:
         sigma = ts.check_sigma(sigma)
     if int(runs) < 2:
-        raise ValueError(f"runs must be >= 2 for a comparison, got {runs}")
+        raise InputError(f"runs must be >= 2 for a comparison, got {runs}")
     base = load_scenario(trajectory)
     if overrides:
         base = base.with_overrides(overrides)

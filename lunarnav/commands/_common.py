@@ -45,11 +45,27 @@ def add_set_arg(p):
                         "--set sensors.altimeter.max_altitude_km=2")
 
 
-def add_scenario_args(p, out_default):
-    """``--scenario``, ``--set``, ``--out``, ``--json`` on a subcommand parser."""
+def add_scenario_arg(p):
+    """``--scenario NAME|PATH`` (required)."""
     p.add_argument("--scenario", required=True,
                    help="shipped scenario name (lunarnav scenario list: high, low, high-paper, "
                         "low-paper) or path to a scenario TOML file")
+
+
+def nonneg_int(text, option):
+    """``text`` as an integer >= 0 (raises InputError naming ``option``)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise InputError(f"{option}: expected an integer, got {text!r}") from None
+    if v < 0:
+        raise InputError(f"{option} must be >= 0, got {v}")
+    return v
+
+
+def add_scenario_args(p, out_default):
+    """``--scenario``, ``--set``, ``--out``, ``--json`` on a subcommand parser."""
+    add_scenario_arg(p)
     add_set_arg(p)
     p.add_argument("--out", default=None, help=f"output directory (default: {out_default})")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")

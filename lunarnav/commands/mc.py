@@ -19,19 +19,10 @@ import os
 import sys
 
 from lunarnav.commands._common import (EXIT_WORKERS_LOST, add_command,
-                                       add_max_failed_arg, add_set_arg, apply_sets,
-                                       max_failed_of, parse_sets, runs_failed_code)
+                                       add_max_failed_arg, add_scenario_arg, add_set_arg,
+                                       apply_sets, max_failed_of, nonneg_int, parse_sets,
+                                       runs_failed_code)
 from lunarnav.errors import InputError
-
-
-def _nonneg_int(text, option):
-    try:
-        v = int(text)
-    except ValueError:
-        raise InputError(f"{option}: expected an integer, got {text!r}") from None
-    if v < 0:
-        raise InputError(f"{option} must be >= 0, got {v}")
-    return v
 
 
 def _refused(out_dir, force):
@@ -50,9 +41,7 @@ def add_parser(subparsers):
          "lunarnav mc --scenario high --only 42 --seed 7 --out out/mc-high-42",
          "lunarnav mc --scenario high --runs 20 --t-end 600 --set sources.gravity.scale=2 "
          "--json --out out/mc-g2"])
-    p.add_argument("--scenario", required=True,
-                   help="shipped scenario name (lunarnav scenario list: high, low, high-paper, "
-                        "low-paper) or path to a scenario TOML file")
+    add_scenario_arg(p)
     add_set_arg(p)
     p.add_argument("--runs", default=None, help="number of runs (indices 0 .. runs-1)")
     p.add_argument("--only", default=None,
@@ -85,17 +74,17 @@ def parse_options(args):
         raise InputError("give exactly one of --runs N or --only K[,K...]")
     opts = {"runs": None, "only": None}
     if args.runs is not None:
-        opts["runs"] = _nonneg_int(args.runs, "--runs")
+        opts["runs"] = nonneg_int(args.runs, "--runs")
     else:
         parts = [x.strip() for x in str(args.only).split(",") if x.strip()]
         if not parts:
             raise InputError("--only: give at least one run index")
-        opts["only"] = [_nonneg_int(x, "--only") for x in parts]
-    opts["seed"] = _nonneg_int(args.seed, "--seed")
+        opts["only"] = [nonneg_int(x, "--only") for x in parts]
+    opts["seed"] = nonneg_int(args.seed, "--seed")
     if args.workers is None:
         opts["workers"] = os.cpu_count() or 1
     else:
-        opts["workers"] = _nonneg_int(args.workers, "--workers")
+        opts["workers"] = nonneg_int(args.workers, "--workers")
         if opts["workers"] < 1:
             raise InputError("--workers must be >= 1")
     opts["t_end"] = None

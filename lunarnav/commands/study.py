@@ -14,8 +14,8 @@ import os
 
 from lunarnav.commands._common import (add_command, add_max_failed_arg, add_no_fail_arg,
                                        add_scenario_args, add_set_arg, load_from_args,
-                                       max_failed_of, out_dir, parse_sets, runs_failed_code,
-                                       verdict_code)
+                                       max_failed_of, nonneg_int, out_dir, parse_sets,
+                                       runs_failed_code, verdict_code)
 from lunarnav.errors import InputError
 
 
@@ -141,21 +141,19 @@ def run_paper_comparison(args):
 
 def run_trn_check(args):
     from lincov import trn_study as ts
-    from lunarnav.commands.mc import _nonneg_int
-
     ts.check_choice("type", args.trn_type, ts.TRN_TYPES)
     ts.check_choice("region", args.region, ts.REGIONS)
     ts.check_choice("schedule", args.schedule, ts.SCHEDULES)
     if args.sigma is not None:
         ts.check_sigma(args.sigma, "--sigma")
-    runs = _nonneg_int(args.runs, "--runs")
+    runs = nonneg_int(args.runs, "--runs")
     if runs < 2:
         raise InputError(f"--runs must be >= 2 for a comparison, got {runs}")
-    seed = _nonneg_int(args.seed, "--seed")
+    seed = nonneg_int(args.seed, "--seed")
     if args.workers is None:
         workers = os.cpu_count() or 1
     else:
-        workers = _nonneg_int(args.workers, "--workers")
+        workers = nonneg_int(args.workers, "--workers")
     if workers < 1:
         raise InputError("--workers must be >= 1")
     max_failed = max_failed_of(args)

@@ -15,8 +15,8 @@ import json
 import sys
 
 from lunarnav.commands._common import (EXIT_WORKERS_LOST, add_command,
-                                       add_max_failed_arg, add_no_fail_arg, add_set_arg,
-                                       runs_failed_code, verdict_code)
+                                       add_max_failed_arg, add_no_fail_arg, add_scenario_arg,
+                                       add_set_arg, runs_failed_code, verdict_code)
 from lunarnav.errors import InputError
 
 
@@ -28,9 +28,7 @@ def add_parser(subparsers):
         ["lunarnav validate --scenario high --runs 1000 --seed 1 --out out/validate-high",
          "lunarnav validate --scenario high --runs 300 --t-end 600 --sources gravity "
          "--out out/validate-gravity"])
-    p.add_argument("--scenario", required=True,
-                   help="shipped scenario name (lunarnav scenario list: high, low, high-paper, "
-                        "low-paper) or path to a scenario TOML file")
+    add_scenario_arg(p)
     add_set_arg(p)
     p.add_argument("--runs", required=True, help="number of Monte Carlo runs")
     p.add_argument("--seed", default="0", help="root seed (integer >= 0), default 0")
