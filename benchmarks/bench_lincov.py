@@ -71,7 +71,7 @@ def main(argv=None):
 
     from lincov.engine import run_lincov
     from lunarnav.scenario import load_scenario
-    from truth_sim.reference import build_nominal
+    from trajectory.design import build_nominal
 
     sc = load_scenario("high")
     t0 = time.perf_counter()

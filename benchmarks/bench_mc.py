@@ -78,7 +78,7 @@ def integration_error():
     from lunarnav.constants import GM_MOON, J2_MOON, R_J2_MOON
     from lunarnav.models.integrators import rk4_translational
     from lunarnav.scenario import load_scenario
-    from truth_sim.reference import build_nominal
+    from trajectory.design import build_nominal
     from truth_sim.simulator import OUTPUT_COLUMNS, prepare, simulate_run
 
     col = {c: j for j, c in enumerate(OUTPUT_COLUMNS)}
@@ -114,7 +114,7 @@ def integration_error():
 
 
 def _cli(args, env=None):
-    cmd = [sys.executable, "-m", "lunarnav.cli", "mc"] + args
+    cmd = [sys.executable, "-m", "lunarnav_cli.main", "mc"] + args
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
 
 
@@ -172,7 +172,7 @@ def startup(repeats, target_s=2.0):
 def memory():
     for n in (20, 500):
         with tempfile.TemporaryDirectory(prefix="bench-mc-") as d:
-            code = ("import resource, sys; from lunarnav.cli import main; "
+            code = ("import resource, sys; from lunarnav_cli.main import main; "
                     f"rc = main(['mc', '--scenario', 'high', '--runs', '{n}', '--seed', '1', "
                     f"'--out', '{d}/c', '--t-end', '1500', '--no-progress', '--json']); "
                     "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, "
@@ -187,7 +187,7 @@ _EDIT_PROBE = """
 import json, time
 t0 = time.perf_counter()
 from lunarnav.scenario import load_scenario
-from truth_sim.reference import build_nominal
+from trajectory.design import build_nominal
 from truth_sim.simulator import prepare, simulate_run
 from lincov import run_lincov
 sc = load_scenario("high")

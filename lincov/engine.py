@@ -598,7 +598,7 @@ def propagate_covariances(model, schedule, ticks, masks=None, check_consistency=
 def prepare(scenario, nominal=None, max_step_coast=2.0, max_step_powered=1.0):
     """Build (nominal, schedule, model, ticks) for a scenario."""
     if nominal is None:
-        from truth_sim.reference import build_nominal
+        from trajectory.design import build_nominal
 
         nominal = build_nominal(scenario)
     sched = build_schedule(scenario, nominal)
@@ -617,7 +617,7 @@ def run_lincov(scenario, *, nominal=None, budget=None, max_step_coast=2.0, max_s
     Parameters
     ----------
     scenario : lunarnav.scenario.Scenario
-    nominal : NominalTrajectory, optional (built with truth_sim.reference.build_nominal)
+    nominal : NominalTrajectory, optional (built with trajectory.design.build_nominal)
     budget : None, True (every source of :data:`SOURCES`) or an iterable of source names
     max_step_coast, max_step_powered : longest propagation interval (s)
     check_consistency : record the flight = truth check at each output

@@ -167,7 +167,7 @@ class LinearModel:
     Parameters
     ----------
     scenario : lunarnav.scenario.Scenario
-    nominal : lunarnav.nominal.NominalTrajectory
+    nominal : trajectory.nominal.NominalTrajectory
     schedule : flight_sw.schedule.Schedule
     """
 

@@ -34,7 +34,7 @@ MAX_ALTITUDES_KM = (120, 20, 2)
 
 
 def _nominal(scenario):
-    from truth_sim.reference import build_nominal
+    from trajectory.design import build_nominal
 
     return build_nominal(scenario)
 

@@ -308,7 +308,7 @@ class TrajectoryStudy:
             "sensors.trn_position.enabled": False, "sensors.trn_angles.enabled": False,
             "trn.region": "none"})
         if nominal is None:
-            from truth_sim.reference import build_nominal
+            from trajectory.design import build_nominal
 
             nominal = build_nominal(base)
         self.nominal = nominal

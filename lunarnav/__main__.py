@@ -2,6 +2,6 @@
 
 import sys
 
-from lunarnav.cli import main
+from lunarnav_cli.main import main
 
 sys.exit(main())

@@ -2,8 +2,8 @@
 
 :func:`code_hash` is the one answer to "which code made this number": the sha256 of the
 source of every module of the project's packages (``lunarnav``, ``truth_sim``,
-``flight_sw``, ``lincov``, ``validation``) and of the files shipped with them (scenario
-files and other ``.toml`` data), taken over sorted relative paths. It is computed once
+``flight_sw``, ``trajectory``, ``lincov``, ``validation``, ``lunarnav_cli``) and of the
+files shipped with them (scenario files and other ``.toml`` data), taken over sorted relative paths. It is computed once
 per process (a few milliseconds) and used by every consumer: numba's cache location, the
 nominal-trajectory cache key, campaign manifests and their resume check, the Dask
 workers' source check and report provenance.
@@ -32,7 +32,8 @@ import sys
 import time
 
 #: The packages whose sources make a result.
-PACKAGES = ("lunarnav", "truth_sim", "flight_sw", "lincov", "validation")
+PACKAGES = ("lunarnav", "truth_sim", "flight_sw", "trajectory", "lincov", "validation",
+            "lunarnav_cli")
 #: File endings that belong to the code identity (modules and shipped data files).
 SUFFIXES = (".py", ".toml")
 #: Environment variable naming the root of the compiled-kernel cache.

@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from lunarnav.cli import main
+from lunarnav_cli.main import main
 from lunarnav.provenance import code_hash
 from lunarnav.scenario import load_scenario
 from validation import campaign as cp
@@ -178,7 +178,7 @@ def test_kill_and_resume_bit_identical(high, tmp_path):
     cp.run_campaign(high, ref, 3, runs=n_runs, executor=SerialExecutor(), t_end=t_end,
                     progress=False)
     out = str(tmp_path / "killed")
-    cmd = [sys.executable, "-m", "lunarnav.cli", "mc", "--scenario", "high", "--runs",
+    cmd = [sys.executable, "-m", "lunarnav_cli.main", "mc", "--scenario", "high", "--runs",
            str(n_runs), "--seed", "3", "--out", out, "--t-end", str(t_end), "--workers", "1",
            "--no-progress", "--json"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,

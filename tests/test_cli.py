@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from lunarnav.cli import build_parser, main
-from lunarnav.commands import _common
+from lunarnav_cli.main import build_parser, main
+from lunarnav_cli import _common
 from lunarnav.errors import InputError
 
 T_END = "60"

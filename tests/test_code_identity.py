@@ -131,7 +131,7 @@ def test_numba_cache_directory_is_the_code_identity():
 
 
 ENTRY_POINTS = {
-    "command line": "from lunarnav.cli import main",
+    "command line": "from lunarnav_cli.main import main",
     "truth_sim": "import truth_sim.simulator",
     "flight_sw": "import flight_sw.ekf",
     "lincov": "import lincov.engine",
@@ -298,7 +298,7 @@ import hashlib
 import numpy as np
 from lincov import run_lincov, studies
 from lunarnav.scenario import load_scenario
-from truth_sim.reference import build_nominal
+from trajectory.design import build_nominal
 from truth_sim.simulator import _run_kernel, prepare, simulate_run
 sc = load_scenario('high')
 nom = build_nominal(sc)

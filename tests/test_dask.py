@@ -252,7 +252,7 @@ def test_mc_cli_dask_local_matches_local_pool(tmp_path, capsys):
 
     import pandas as pd
 
-    from lunarnav.cli import main
+    from lunarnav_cli.main import main
 
     common = ["mc", "--scenario", "high", "--runs", "3", "--seed", "5", "--t-end", "60",
               "--no-progress", "--json"]

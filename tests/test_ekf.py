@@ -13,7 +13,7 @@ from lunarnav.models.measurements import LANDMARK_BELOW, LANDMARK_BORESIGHT, trn
 from lunarnav.rotations import dcm_to_quat, quat_from_rotvec, quat_mul
 from lunarnav.scenario import load_scenario
 from lunarnav.states import NAV, NAV_FULL
-from truth_sim.reference import build_nominal
+from trajectory.design import build_nominal
 
 GRAV = (GM_MOON, J2_MOON, R_J2_MOON, OMEGA_MOON)
 

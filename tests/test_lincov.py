@@ -9,7 +9,7 @@ from flight_sw.schedule import Schedule
 from lincov.engine import SOURCES, event_ticks, propagate_covariances, run_lincov
 from lincov.model import Measurement, Step
 from lunarnav.scenario import load_scenario
-from truth_sim.reference import build_nominal
+from trajectory.design import build_nominal
 
 
 # ---------------------------------------------------------------- toy problem

@@ -11,7 +11,7 @@ import pytest
 from lincov.engine import (SOURCES, reset_state, prepare, propagate_covariances, source_masks)
 from lunarnav import covariance as cv
 from lunarnav.scenario import load_scenario
-from truth_sim.reference import build_nominal
+from trajectory.design import build_nominal
 
 
 # ---------------------------------------------------------------- reference implementations

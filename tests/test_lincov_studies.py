@@ -8,10 +8,10 @@ import pytest
 
 from lincov import studies
 from lincov.engine import run_lincov
-from lunarnav.cli import main
+from lunarnav_cli.main import main
 from lunarnav.provenance import code_hash
 from lunarnav.scenario import load_scenario
-from truth_sim.reference import build_nominal
+from trajectory.design import build_nominal
 
 
 @pytest.fixture(scope="module")

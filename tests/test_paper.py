@@ -111,7 +111,7 @@ def test_outputs_written(tmp_path):
 def test_paper_comparison_command_equals_study_commands(tmp_path, capsys):
     """``study paper-comparison --json`` numbers equal ``study error-sources`` /
     ``sensor-config`` / ``trn-requirements`` on the same scenario."""
-    from lunarnav.cli import main
+    from lunarnav_cli.main import main
 
     assert main(["study", "paper-comparison", "--scenario", "high", "--out",
                  str(tmp_path / "cmp"), "--json"]) == 0

@@ -393,15 +393,15 @@ def test_warm_up_loads_the_kernel_from_a_cached_nominal(high, tmp_path, monkeypa
     import pickle
 
     from lunarnav.io import atomic_write_bytes
-    from truth_sim import reference
+    from trajectory import design
 
     sim.simulate_run(sim.prepare(high, t_end=1.0), 0, 1)  # the kernel is in numba's cache
     empty = tmp_path / "empty"
     empty.mkdir()
     assert _warm_up_in_subprocess(empty) == ["False", "0", "False"]
     monkeypatch.setenv("LUNARNAV_CACHE_DIR", str(tmp_path))
-    nom, path = reference._load_disk(high.trajectory, high.vehicle)
+    nom, path = design._load_disk(high.trajectory, high.vehicle)
     assert nom is None and path.startswith(str(tmp_path))
-    atomic_write_bytes(path, pickle.dumps(reference.build_nominal(high)))
-    assert reference.cached_nominal(high) is not None
+    atomic_write_bytes(path, pickle.dumps(design.build_nominal(high)))
+    assert design.cached_nominal(high) is not None
     assert _warm_up_in_subprocess(tmp_path) == ["True", "1", "False"]

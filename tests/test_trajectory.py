@@ -1,4 +1,4 @@
-"""Reference trajectories (truth_sim.reference), the nominal record, ``lunarnav trajectory``.
+"""Reference trajectories (trajectory.design), the nominal record, ``lunarnav trajectory``.
 
 Reference figures: /work/shared/reference/trajectories.md ("the recipe"), quoted next to
 each check with its tolerance.
@@ -17,10 +17,10 @@ import pytest
 from lunarnav.constants import G0, GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import lvlh_dcm
 from lunarnav.models.integrators import rk4_translational
-from lunarnav.nominal import NominalTrajectory, gravity_many, trn_regions_from_events
+from trajectory.nominal import NominalTrajectory, gravity_many, trn_regions_from_events
 from lunarnav.rotations import quat_conj, quat_mul, quat_propagate, quat_to_dcm, rotvec_from_quat
 from lunarnav.scenario import ScenarioError, load_scenario
-from truth_sim import reference as ref
+from trajectory import design as ref
 
 # recipe values (trajectories.md)
 RECIPE = {
@@ -292,7 +292,7 @@ def test_invalid_configuration_raises():
 
 
 def test_nominal_module_does_not_import_truth_sim():
-    code = "import sys, lunarnav.nominal; print(any(m.startswith('truth_sim') for m in sys.modules))"
+    code = "import sys, trajectory.nominal; print(any(m.startswith('truth_sim') for m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
@@ -371,7 +371,7 @@ def test_vertical_descent_profile_on_grid():
 
 # ------------------------------------------------------------------ command line
 def _run_cli(argv, monkeypatch, capsys):
-    from lunarnav.commands import trajectory as cmd
+    from lunarnav_cli import trajectory as cmd
 
     try:
         load_scenario("high")
@@ -435,7 +435,7 @@ def test_nominal_disk_cache_roundtrip_and_corruption(tmp_path, monkeypatch):
     rebuilt; an empty LUNARNAV_CACHE_DIR disables the disk cache."""
     import os
 
-    from truth_sim import reference as ref
+    from trajectory import design as ref
 
     monkeypatch.setenv("LUNARNAV_CACHE_DIR", str(tmp_path))
     cfg = ref.default_configs("low")

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from lunarnav.cli import main
+from lunarnav_cli.main import main
 from validation.trn_check import REL_OUTPUTS, RESULT_FILE, verdict_of
 
 

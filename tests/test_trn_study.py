@@ -11,11 +11,11 @@ from lincov.engine import run_lincov
 from lincov.trn_study import (PERFECT_FRACTION, REGIONS, SCHEDULES, Cell, StudyResult,
                               TrajectoryStudy, TrnStudyError, cell_scenario,
                               run_study, write_outputs)
-from lunarnav.cli import build_parser
+from lunarnav_cli.main import build_parser
 from lunarnav.constants import RHO_MOON
 from lunarnav.models import measurements as meas
 from lunarnav.scenario import load_scenario
-from truth_sim.reference import build_nominal
+from trajectory.design import build_nominal
 
 REQ = 100.0
 

@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 
-from lunarnav.cli import main
+from lunarnav_cli.main import main
 from lunarnav.scenario import SOURCE_NAMES, load_scenario
 from validation.compare import CHECKPOINTS, HEADLINE
 from validation.executors import LocalProcessExecutor

@@ -555,7 +555,7 @@ def prepare(scenario, t_end=None, coast_ticks=20, burn_ticks=10, nominal=None):
     nominal : optional NominalTrajectory of the scenario (default: built, cached)
     """
     if nominal is None:
-        from truth_sim.reference import build_nominal
+        from trajectory.design import build_nominal
 
         nominal = build_nominal(scenario)
     sim = scenario.simulation
@@ -774,7 +774,7 @@ def warm_up(scenario="high"):
     """
     try:
         from lunarnav.scenario import load_scenario
-        from truth_sim.reference import cached_nominal
+        from trajectory.design import cached_nominal
 
         sc = load_scenario(scenario)
         nominal = cached_nominal(sc)

@@ -443,7 +443,7 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
             os.path.join(out_dir, SCENARIO_FILE)):
         expected_rows = int(man["rows_per_run"])
     else:
-        from truth_sim.reference import build_nominal
+        from trajectory.design import build_nominal
         from truth_sim.simulator import prepare
 
         import pickle

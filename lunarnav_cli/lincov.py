@@ -9,7 +9,7 @@ summary.
 import json
 import os
 
-from lunarnav.commands._common import add_command, add_scenario_args, load_from_args, out_dir
+from lunarnav_cli._common import add_command, add_scenario_args, load_from_args, out_dir
 
 
 def add_parser(subparsers):

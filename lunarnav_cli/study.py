@@ -12,7 +12,7 @@ Only the argument parsers live at module level: the models load when a study run
 import json
 import os
 
-from lunarnav.commands._common import (add_command, add_max_failed_arg, add_no_fail_arg,
+from lunarnav_cli._common import (add_command, add_max_failed_arg, add_no_fail_arg,
                                        add_scenario_args, add_set_arg, load_from_args,
                                        max_failed_of, nonneg_int, out_dir, parse_sets,
                                        runs_failed_code, verdict_code)

@@ -1,6 +1,6 @@
 """``lunarnav trajectory``: fly a scenario's nominal trajectory, write it and plot it.
 
-Writes ``nominal.csv`` (:meth:`lunarnav.nominal.NominalTrajectory.to_csv`) and
+Writes ``nominal.csv`` (:meth:`trajectory.nominal.NominalTrajectory.to_csv`) and
 ``altitude_range.png`` (altitude vs range to the site, the paper's Fig. 2 style) to
 ``--out`` (default ``out/trajectory-<name>``); ``--json`` prints the summary of
 :func:`summary` as JSON, otherwise a short human-readable summary.
@@ -9,7 +9,7 @@ Writes ``nominal.csv`` (:meth:`lunarnav.nominal.NominalTrajectory.to_csv`) and
 import json
 import os
 
-from lunarnav.commands._common import add_command, add_scenario_args, load_from_args
+from lunarnav_cli._common import add_command, add_scenario_args, load_from_args
 
 #: Events reported by ``--json`` (s from deorbit start).
 JSON_EVENTS = ("deorbit", "pdi", "braking_end", "vertical_descent", "landing")
@@ -112,7 +112,7 @@ def _name_of(scenario, arg):
 
 def run(args):
     from lunarnav.io import save_figure
-    from truth_sim.reference import build_nominal
+    from trajectory.design import build_nominal
 
     scenario = load_from_args(args)
     name = _name_of(scenario, args.scenario)

@@ -18,7 +18,7 @@ import json
 import os
 import sys
 
-from lunarnav.commands._common import (EXIT_WORKERS_LOST, add_command,
+from lunarnav_cli._common import (EXIT_WORKERS_LOST, add_command,
                                        add_max_failed_arg, add_scenario_arg, add_set_arg,
                                        apply_sets, max_failed_of, nonneg_int, parse_sets,
                                        runs_failed_code)

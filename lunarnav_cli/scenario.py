@@ -14,7 +14,7 @@ in the file's own units (the value is TOML; a bare word is a string: ``--set trn
 import json
 import sys
 
-from lunarnav.commands._common import add_command, add_set_arg, apply_sets
+from lunarnav_cli._common import add_command, add_set_arg, apply_sets
 
 
 def add_parser(subparsers):

@@ -3,7 +3,7 @@
 Each subcommand lives in its own module and registers itself through
 ``add_parser(subparsers)`` and ``run(args) -> int``; heavy imports happen inside
 ``run`` so that ``lunarnav --help`` stays fast. Exit codes: see
-:mod:`lunarnav.commands._common` and the README.
+:mod:`lunarnav_cli._common` and the README.
 """
 
 import argparse
@@ -13,18 +13,18 @@ import sys
 import traceback
 
 from lunarnav import __version__
-from lunarnav.commands._common import EXIT_FAULT, EXIT_INTERRUPTED, EXIT_USAGE, HelpFormatter
 from lunarnav.errors import InputError
+from lunarnav_cli._common import EXIT_FAULT, EXIT_INTERRUPTED, EXIT_USAGE, HelpFormatter
 
 #: subcommand name -> module providing ``add_parser`` and ``run``
 COMMANDS = {
-    "scenario": "lunarnav.commands.scenario",
-    "trajectory": "lunarnav.commands.trajectory",
-    "mc": "lunarnav.commands.mc",
-    "lincov": "lunarnav.commands.lincov",
-    "budget": "lunarnav.commands.budget",
-    "study": "lunarnav.commands.study",
-    "validate": "lunarnav.commands.validate",
+    "scenario": "lunarnav_cli.scenario",
+    "trajectory": "lunarnav_cli.trajectory",
+    "mc": "lunarnav_cli.mc",
+    "lincov": "lunarnav_cli.lincov",
+    "budget": "lunarnav_cli.budget",
+    "study": "lunarnav_cli.study",
+    "validate": "lunarnav_cli.validate",
 }
 
 EPILOG = """exit codes:

@@ -1,6 +1,6 @@
 """The nominal (reference) trajectory record shared by the flight software and LinCov.
 
-Data only: the record is produced by ``truth_sim.reference.build_nominal`` and read by
+Data only: the record is produced by ``trajectory.design.build_nominal`` and read by
 the controller (eqs. 63-65 track it), the simulators and LinCov. This module never
 imports ``truth_sim``.
 

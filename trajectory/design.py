@@ -49,7 +49,7 @@ from lunarnav.constants import G0, GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_
 from lunarnav.frames import lvlh_dcm, moon_rotation_dcm, site_fixed_dcm
 from lunarnav.models.gravity import gravity_accel
 from lunarnav.models.integrators import rk4_translational
-from lunarnav.nominal import NominalTrajectory, trn_regions_from_events
+from trajectory.nominal import NominalTrajectory, trn_regions_from_events
 from lunarnav.rotations import (
     cross,
     dcm_to_quat,

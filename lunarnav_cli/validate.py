@@ -14,7 +14,7 @@ warning), 1 for disagree (0 with ``--no-fail``), 3 when more runs failed than
 import json
 import sys
 
-from lunarnav.commands._common import (EXIT_WORKERS_LOST, add_command,
+from lunarnav_cli._common import (EXIT_WORKERS_LOST, add_command,
                                        add_max_failed_arg, add_no_fail_arg, add_scenario_arg,
                                        add_set_arg, runs_failed_code, verdict_code)
 from lunarnav.errors import InputError
@@ -52,7 +52,7 @@ def add_parser(subparsers):
 
 
 def run(args):
-    from lunarnav.commands.mc import effective_scenario, parse_options
+    from lunarnav_cli.mc import effective_scenario, parse_options
 
     opts = parse_options(args)
     if opts["runs"] < 2:

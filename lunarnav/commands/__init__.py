@@ -1,1 +1,0 @@
-"""Subcommands of the ``lunarnav`` command line (one module each)."""
