@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lunarnav import cli
+from lunarnav_cli import main as cli
 from lunarnav.scenario import (SOURCE_NAMES, Scenario, ScenarioError, TrajectoryConfig, VehicleConfig,
                                _build, available_scenarios, load_scenario, schema_rows)
 from lunarnav.states import PARAM_BLOCKS, TRUTH, param_offset
