@@ -17,10 +17,10 @@ import pytest
 from lunarnav.constants import G0, GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import lvlh_dcm
 from lunarnav.models.integrators import rk4_translational
-from trajectory.nominal import NominalTrajectory, gravity_many, trn_regions_from_events
 from lunarnav.rotations import quat_conj, quat_mul, quat_propagate, quat_to_dcm, rotvec_from_quat
 from lunarnav.scenario import ScenarioError, load_scenario
 from trajectory import design as ref
+from trajectory.nominal import NominalTrajectory, gravity_many, trn_regions_from_events
 
 # recipe values (trajectories.md)
 RECIPE = {
@@ -274,6 +274,17 @@ def test_record_is_read_only_and_cached(nom):
     with pytest.raises(ValueError):
         nom.r_i[0, 0] = 0.0
     assert ref.build_nominal((nom.config, nom.vehicle)) is nom
+
+
+def test_cache_entry_naming_a_vanished_module_is_rebuilt(tmp_path, monkeypatch):
+    """A cached nominal pickled by code whose modules have since moved is a miss, not a crash."""
+    sc = load_scenario("high")
+    monkeypatch.setenv("LUNARNAV_CACHE_DIR", str(tmp_path))
+    nom, path = ref._load_disk(sc.trajectory, sc.vehicle)
+    assert nom is None and path.startswith(str(tmp_path))
+    with open(path, "wb") as fh:
+        fh.write(b"cno_such_module_of_lunarnav\nNominalTrajectory\n.")  # pickle: a global, stop
+    assert ref._load_disk(sc.trajectory, sc.vehicle) == (None, path)
 
 
 def test_trn_regions_from_events():

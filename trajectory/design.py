@@ -664,7 +664,7 @@ def _load_disk(traj, veh):
             nom = pickle.load(fh)
         if isinstance(nom, NominalTrajectory) and nom.config == traj and nom.vehicle == veh:
             return nom, path
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError):
+    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError, ImportError):
         pass
     return None, path
 
