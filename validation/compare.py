@@ -283,7 +283,70 @@ def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
     if multiplicity not in _MULTIPLICITY:
         raise ValueError(f"multiplicity must be one of {_MULTIPLICITY}, got {multiplicity!r}")
     times = _check_times(times)
-    T = times.size
+    head_names, names, samples, sigmas = _check_outputs(mc, lc, headline, times.size)
+    N, T = samples.shape[0], times.size
+    if (pv_errors is None) != (pv_cov is None):
+        raise ValueError("pv_errors and pv_cov go together: give both or neither")
+    if pv_errors is not None:
+        pv_errors = np.asarray(pv_errors, dtype=float)
+        if pv_errors.ndim != 3 or pv_errors.shape[:2] != (N, T):
+            raise ValueError(f"pv_errors must have shape (N, T, n) = ({N}, {T}, n), "
+                             f"got {pv_errors.shape}")
+    cp = _checkpoint_indices(checkpoints, times)
+
+    table = st.sigma_ratio_table(samples, sigmas, names, times, about_zero=about_zero,
+                                 alpha=alpha, tol=tol, kurtosis_threshold=kurtosis_threshold,
+                                 bootstrap=bootstrap, rng=rng)
+    _label_rows(table, headline, names, times, cp)
+    head = table["headline"].to_numpy()
+    M = int(np.count_nonzero(head))
+    if multiplicity == "binomial":
+        failed = head & ~table["equal"].to_numpy()
+        allowance = st.allowed_failures(M, alpha, failure_quantile)
+    else:
+        failed = head & (table["p_equal"].to_numpy() < st.bonferroni_alpha(alpha, M))
+        allowance = 0
+    table["failed"] = failed
+    n_failed = int(np.count_nonzero(failed))
+    min_runs = st.min_runs_for_equivalence(alpha, tol, about_zero)
+
+    summaries, fail_rows = _checkpoint_summaries(table, head_names, headline, times, cp,
+                                                 alpha, tol, about_zero)
+    fail_rows += _equality_failures(table[failed], tol)
+    failing = pd.DataFrame(fail_rows, columns=_FAILING_COLUMNS)
+
+    nees_df, nees_out, nees_allow = None, -1, -1
+    if pv_errors is not None:
+        nees_df = st.nees_series(pv_errors, pv_cov, times, alpha)
+        nees_out = int(np.count_nonzero(~nees_df["inside"].to_numpy()))
+        nees_allow = st.allowed_failures(T, alpha, failure_quantile)
+
+    rule = (f"binomial {100 * failure_quantile:g} % allowance" if multiplicity == "binomial"
+            else f"Bonferroni, level {alpha:g}/{M}")
+    count_text = f"{n_failed} of {M} headline equality tests failed (allowed {allowance}, {rule})"
+    verdict, reasons = _verdict(summaries, n_failed > allowance, count_text, N, min_runs, alpha,
+                                tol)
+    notes = _notes(table, head, M, alpha, kurtosis_threshold, nees_df, nees_out, nees_allow, T)
+
+    return Comparison(
+        table=table, nees=nees_df, checkpoints=summaries, failing=failing, verdict=verdict,
+        reasons=tuple(reasons), notes=tuple(notes), runs=int(N), comparisons=M,
+        failures=n_failed, allowed_failures=int(allowance), min_runs=int(min_runs),
+        nees_outside=nees_out, nees_allowed=nees_allow, times=times, headline=headline,
+        settings=dict(alpha=float(alpha), tol=float(tol), about_zero=bool(about_zero),
+                      multiplicity=multiplicity, failure_quantile=float(failure_quantile),
+                      kurtosis_threshold=float(kurtosis_threshold), bootstrap=int(bootstrap)))
+
+
+# The phases of build_comparison, in order: check the inputs, label the table rows, summarize
+# the checkpoints, group the equality failures, reach the verdict, write the notes.
+_FAILING_COLUMNS = ["kind", "output", "group", "where", "time", "status", "count", "ratio",
+                    "ratio_lo", "ratio_hi", "mean_over_sigma", "mean_ok", "gamma2",
+                    "runs_needed", "evidence"]
+
+
+def _check_outputs(mc, lc, headline, T):
+    """Headline names, all names (headline first), samples (N, T, K) and sigmas (T, K)."""
     if not isinstance(mc, dict) or not isinstance(lc, dict) or not mc:
         raise ValueError("mc and lc must be non-empty dicts output name -> array")
     if set(mc) != set(lc):
@@ -312,49 +375,47 @@ def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
         if s.shape != (T,):
             raise ValueError(f"lc[{n!r}] must have shape (T,) = {(T,)}, got {s.shape}")
         sig.append(s)
-    cp = _checkpoint_indices(checkpoints, times)
+    return head_names, names, np.stack(arrays, axis=2), np.stack(sig, axis=1)
 
-    table = st.sigma_ratio_table(np.stack(arrays, axis=2), np.stack(sig, axis=1), names, times,
-                                 about_zero=about_zero, alpha=alpha, tol=tol,
-                                 kurtosis_threshold=kurtosis_threshold, bootstrap=bootstrap,
-                                 rng=rng)
+
+def _label_rows(table, headline, names, times, cp):
+    """Insert the group, headline, phase and checkpoint columns (in place)."""
+    T = times.size
     group_of = {n: g for g, ns in headline.items() for n in ns}
     table.insert(1, "group", [group_of.get(n, "informative") for n in table["output"]])
     table.insert(2, "headline", table["group"] != "informative")
-    phase = np.tile(_phase(times, cp), len(names))
     cp_label = np.full(T, "", dtype=object)
     for name in CHECKPOINTS:
-        cp_label[cp[name][1]] = name if not cp_label[cp[name][1]] else cp_label[cp[name][1]] + "+" + name
-    table.insert(4, "phase", phase)
+        j = cp[name][1]
+        cp_label[j] = name if not cp_label[j] else cp_label[j] + "+" + name
+    table.insert(4, "phase", np.tile(_phase(times, cp), len(names)))
     table.insert(5, "checkpoint", np.tile(cp_label, len(names)))
 
-    head = table["headline"].to_numpy()
-    M = int(np.count_nonzero(head))
-    if multiplicity == "binomial":
-        failed = head & ~table["equal"].to_numpy()
-        allowance = st.allowed_failures(M, alpha, failure_quantile)
-    else:
-        failed = head & (table["p_equal"].to_numpy() < st.bonferroni_alpha(alpha, M))
-        allowance = 0
-    table["failed"] = failed
-    n_failed = int(np.count_nonzero(failed))
-    min_runs = st.min_runs_for_equivalence(alpha, tol, about_zero)
 
-    # checkpoint summaries
-    summaries = {}
-    fail_rows = []
+def _failing_row(kind, r, where, status, count, runs_needed, evidence):
+    return dict(kind=kind, output=r.output, group=r.group, where=where, time=float(r.time),
+                status=status, count=count, ratio=float(r.ratio), ratio_lo=float(r.ratio_lo),
+                ratio_hi=float(r.ratio_hi), mean_over_sigma=float(r.mean_over_sigma),
+                mean_ok=bool(r.mean_ok), gamma2=float(r.gamma2), runs_needed=runs_needed,
+                evidence=evidence)
+
+
+def _checkpoint_summaries(table, head_names, headline, times, cp, alpha, tol, about_zero):
+    """``{checkpoint: CheckpointSummary}`` and a failing row per headline item not shown
+    equivalent there."""
+    head = table["headline"].to_numpy()
+    summaries, fail_rows = {}, []
     for name in CHECKPOINTS:
         t_req, j = cp[name]
         rows = table[head & (table["time"] == times[j])]
         rows = rows.set_index("output", drop=False).loc[head_names]
-        status = {}
-        for out, r in rows.iterrows():
-            status[out] = ("equivalent" if r.equivalent else "outside" if r.outside
-                           else "undetermined")
+        status = {out: ("equivalent" if r.equivalent else "outside" if r.outside
+                        else "undetermined") for out, r in rows.iterrows()}
         group_ratios = {}
         for g, ns in headline.items():
             rr = rows.loc[list(ns)]
-            group_ratios[f"{g}_ratio"] = float(np.sqrt(np.sum(rr.sigma_mc**2) / np.sum(rr.sigma_lc**2)))
+            group_ratios[f"{g}_ratio"] = float(np.sqrt(np.sum(rr.sigma_mc**2)
+                                                       / np.sum(rr.sigma_lc**2)))
         summaries[name] = CheckpointSummary(
             name=name, time_requested=t_req, time=float(times[j]), index=j,
             group_ratios=group_ratios,
@@ -362,89 +423,61 @@ def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
             intervals={o: (float(r.ratio_lo), float(r.ratio_hi)) for o, r in rows.iterrows()},
             status=status, passed=all(v == "equivalent" for v in status.values()))
         for out, r in rows.iterrows():
-            if status[out] != "equivalent":
-                need = None
-                ev = _evidence(r, f"checkpoint {name}", tol)
-                if status[out] == "outside":
-                    ev += f"; outside +-{100 * tol:.0f} %"
-                else:
-                    need = st.runs_to_resolve(r.ratio, alpha, tol, about_zero)
-                    ev += "; neither within nor outside +-{:.0f} %{}".format(
-                        100 * tol, "" if need is None else f" (about {need} runs would decide)")
-                fail_rows.append(dict(kind="checkpoint", output=out, group=r.group, where=name,
-                                      time=float(r.time), status=status[out], count=1,
-                                      ratio=float(r.ratio), ratio_lo=float(r.ratio_lo),
-                                      ratio_hi=float(r.ratio_hi),
-                                      mean_over_sigma=float(r.mean_over_sigma),
-                                      mean_ok=bool(r.mean_ok), gamma2=float(r.gamma2),
-                                      runs_needed=need, evidence=ev))
-    # equality failures over all times, grouped by (output, phase)
-    ft = table[failed]
-    for (out, ph), grp in ft.groupby(["output", "phase"], sort=False):
+            if status[out] == "equivalent":
+                continue
+            need = None
+            ev = _evidence(r, f"checkpoint {name}", tol)
+            if status[out] == "outside":
+                ev += f"; outside +-{100 * tol:.0f} %"
+            else:
+                need = st.runs_to_resolve(r.ratio, alpha, tol, about_zero)
+                ev += "; neither within nor outside +-{:.0f} %{}".format(
+                    100 * tol, "" if need is None else f" (about {need} runs would decide)")
+            fail_rows.append(_failing_row("checkpoint", r, name, status[out], 1, need, ev))
+    return summaries, fail_rows
+
+
+def _equality_failures(failed_rows, tol):
+    """One failing row per (output, phase) with equality failures, at its worst time."""
+    rows = []
+    for (out, ph), grp in failed_rows.groupby(["output", "phase"], sort=False):
         worst = grp.iloc[int(np.argmax(np.abs(np.log(grp["ratio"].to_numpy()))))]
         ev = _evidence(worst, f"phase {ph}", tol).replace(
-            f" at phase {ph} (t = ", f": {len(grp)} equality failure(s) in phase {ph}, worst (t = ", 1)
-        fail_rows.append(dict(kind="equality", output=out, group=worst.group, where=ph,
-                              time=float(worst.time), status="unequal", count=int(len(grp)),
-                              ratio=float(worst.ratio), ratio_lo=float(worst.ratio_lo),
-                              ratio_hi=float(worst.ratio_hi),
-                              mean_over_sigma=float(worst.mean_over_sigma),
-                              mean_ok=bool(worst.mean_ok), gamma2=float(worst.gamma2),
-                              runs_needed=None, evidence=ev))
-    failing = pd.DataFrame(fail_rows, columns=[
-        "kind", "output", "group", "where", "time", "status", "count", "ratio", "ratio_lo",
-        "ratio_hi", "mean_over_sigma", "mean_ok", "gamma2", "runs_needed", "evidence"])
+            f" at phase {ph} (t = ", f": {len(grp)} equality failure(s) in phase {ph}, worst (t = ",
+            1)
+        rows.append(_failing_row("equality", worst, ph, "unequal", int(len(grp)), None, ev))
+    return rows
 
-    # NEES
-    nees_df, nees_out, nees_allow = None, -1, -1
-    if (pv_errors is None) != (pv_cov is None):
-        raise ValueError("pv_errors and pv_cov go together: give both or neither")
-    if pv_errors is not None:
-        pv = np.asarray(pv_errors, dtype=float)
-        if pv.ndim != 3 or pv.shape[:2] != (N, T):
-            raise ValueError(f"pv_errors must have shape (N, T, n) = ({N}, {T}, n), got {pv.shape}")
-        nees_df = st.nees_series(pv, pv_cov, times, alpha)
-        nees_out = int(np.count_nonzero(~nees_df["inside"].to_numpy()))
-        nees_allow = st.allowed_failures(T, alpha, failure_quantile)
 
-    # verdict
-    outside = [s for c in summaries.values() for o, s in c.status.items() if s == "outside"]
+def _verdict(summaries, too_many, count_text, N, min_runs, alpha, tol):
+    """``(verdict, reasons)`` from the checkpoint statuses and the failure count."""
+    outside = [f"{o} at {c.name}" for c in summaries.values()
+               for o, s in c.status.items() if s == "outside"]
     undetermined = [(c.name, o) for c in summaries.values() for o, s in c.status.items()
                     if s == "undetermined"]
-    too_many = n_failed > allowance
-    rule = (f"binomial {100 * failure_quantile:g} % allowance" if multiplicity == "binomial"
-            else f"Bonferroni, level {alpha:g}/{M}")
-    count_text = f"{n_failed} of {M} headline equality tests failed (allowed {allowance}, {rule})"
-    reasons = []
+    band = f"+-{100 * tol:.0f} %"
     if outside or too_many:
-        verdict = "disagree"
+        reasons = []
         if outside:
-            items = [f"{o} at {c.name}" for c in summaries.values()
-                     for o, s in c.status.items() if s == "outside"]
-            reasons.append(f"{len(items)} headline checkpoint item(s) demonstrably outside "
-                           f"+-{100 * tol:.0f} %: " + ", ".join(items))
-        if too_many:
-            reasons.append(count_text + ": more than chance explains")
-        else:
-            reasons.append(count_text)
-    elif N < min_runs:
-        verdict = "inconclusive"
-        reasons.append(f"N = {N} runs cannot demonstrate agreement within +-{100 * tol:.0f} % "
-                       f"at level {alpha:g}: at least {min_runs} runs are needed")
-        reasons.append(count_text)
-    elif undetermined:
-        verdict = "inconclusive"
-        reasons.append(f"{len(undetermined)} headline checkpoint item(s) neither shown within nor "
-                       f"outside +-{100 * tol:.0f} %: "
-                       + ", ".join(f"{o} at {c}" for c, o in undetermined))
-        reasons.append(count_text)
-    else:
-        verdict = "agree"
-        reasons.append(f"all {sum(len(c.status) for c in summaries.values())} headline checkpoint "
-                       f"items shown within +-{100 * tol:.0f} % (two one-sided tests at "
-                       f"{alpha:g})")
-        reasons.append(count_text)
+            reasons.append(f"{len(outside)} headline checkpoint item(s) demonstrably outside "
+                           f"{band}: " + ", ".join(outside))
+        reasons.append(count_text + (": more than chance explains" if too_many else ""))
+        return "disagree", reasons
+    if N < min_runs:
+        return "inconclusive", [
+            f"N = {N} runs cannot demonstrate agreement within {band} at level {alpha:g}: at "
+            f"least {min_runs} runs are needed", count_text]
+    if undetermined:
+        return "inconclusive", [
+            f"{len(undetermined)} headline checkpoint item(s) neither shown within nor outside "
+            f"{band}: " + ", ".join(f"{o} at {c}" for c, o in undetermined), count_text]
+    items = sum(len(c.status) for c in summaries.values())
+    return "agree", [f"all {items} headline checkpoint items shown within {band} (two one-sided "
+                     f"tests at {alpha:g})", count_text]
 
+
+def _notes(table, head, M, alpha, kurtosis_threshold, nees_df, nees_out, nees_allow, T):
+    """Informative notes that are not part of the verdict."""
     notes = []
     hb = table[head & ~table["mean_ok"].to_numpy()]
     if len(hb):
@@ -463,15 +496,7 @@ def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
     if len(info):
         notes.append(f"informative outputs: {len(info)} of {int(np.count_nonzero(~head))} "
                      "equality tests failed (not part of the verdict)")
-
-    return Comparison(
-        table=table, nees=nees_df, checkpoints=summaries, failing=failing, verdict=verdict,
-        reasons=tuple(reasons), notes=tuple(notes), runs=int(N), comparisons=M,
-        failures=n_failed, allowed_failures=int(allowance), min_runs=int(min_runs),
-        nees_outside=nees_out, nees_allowed=nees_allow, times=times, headline=headline,
-        settings=dict(alpha=float(alpha), tol=float(tol), about_zero=bool(about_zero),
-                      multiplicity=multiplicity, failure_quantile=float(failure_quantile),
-                      kurtosis_threshold=float(kurtosis_threshold), bootstrap=int(bootstrap)))
+    return notes
 
 
 # ------------------------------------------------------------------------ worst runs
