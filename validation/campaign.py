@@ -417,16 +417,7 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
     from validation.executors import SerialExecutor
 
     t_start = time.perf_counter()
-    if (runs is None) == (only is None):
-        raise CampaignError("give exactly one of --runs or --only")
-    if only is not None:
-        indices = sorted({int(k) for k in only})
-        if any(k < 0 for k in indices):
-            raise CampaignError("--only: run indices must be >= 0")
-    else:
-        if int(runs) < 0:
-            raise CampaignError(f"--runs must be >= 0, got {runs}")
-        indices = list(range(int(runs)))
+    indices = _run_indices(runs, only)
     if int(root_seed) < 0:
         raise CampaignError(f"--seed must be >= 0, got {root_seed}")
     identity = _identity(scenario, root_seed, t_end)
@@ -436,37 +427,74 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
     start = getattr(executor, "start", None)
     if start is not None:  # workers come up while the nominal is built
         start()
+    expected_rows = _write_setup(out_dir, scenario, identity, t_end)
+    os.makedirs(os.path.join(out_dir, RUNS_DIR), exist_ok=True)
 
+    records, todo, rejected = _stored_runs(out_dir, indices, expected_rows)
+    reused = len(records)
+    task = RunTask(out_dir, identity["scenario_hash"], root_seed, t_end)
+    _fly(executor, task, todo, records, len(indices), progress)
+    results = consolidate(out_dir, indices, records)
+    ensemble = ensemble_statistics(out_dir, _events(out_dir))
+    failures = [{"index": k, "seed": records[k]["seed"], "error": records[k]["error"],
+                 "status": records[k]["status"]} for k in indices if records[k]["status"] != 0]
+    summary = {"runs_completed": len(indices) - len(failures), "runs_failed": len(failures),
+               "runs_reused": reused, "runs_rejected": rejected,
+               "wall_s": round(time.perf_counter() - t_start, 3),
+               "results": results, "ensemble": ensemble}
+    atomic_write_json(os.path.join(out_dir, SUMMARY),
+                      dict(summary, failures=failures, indices=[indices[0], indices[-1]]
+                           if indices else [], n_runs=len(indices)))
+    return summary
+
+
+def _run_indices(runs, only):
+    """The sorted run indices of ``--runs N`` (0 .. N-1) or ``--only`` (exactly one given)."""
+    if (runs is None) == (only is None):
+        raise CampaignError("give exactly one of --runs or --only")
+    if only is not None:
+        indices = sorted({int(k) for k in only})
+        if any(k < 0 for k in indices):
+            raise CampaignError("--only: run indices must be >= 0")
+        return indices
+    if int(runs) < 0:
+        raise CampaignError(f"--runs must be >= 0, got {runs}")
+    return list(range(int(runs)))
+
+
+def _write_setup(out_dir, scenario, identity, t_end):
+    """Rows per run; on a new campaign, first write its scenario, nominal and manifest."""
     nom_path = os.path.join(out_dir, NOMINAL_FILE)
     man = read_manifest(out_dir)
     if man is not None and os.path.exists(nom_path) and os.path.exists(
             os.path.join(out_dir, SCENARIO_FILE)):
-        expected_rows = int(man["rows_per_run"])
-    else:
-        from trajectory.design import build_nominal
-        from truth_sim.simulator import prepare
+        return int(man["rows_per_run"])
+    import pickle
 
-        import pickle
+    from trajectory.design import build_nominal
+    from truth_sim.simulator import prepare
 
-        nominal = build_nominal(scenario)
-        try:
-            setup = prepare(scenario, t_end=t_end, nominal=nominal)
-        except ValueError as exc:
-            raise CampaignError(f"--t-end: {exc}") from None
-        expected_rows = int(setup.output_ticks.shape[0])
-        atomic_write_bytes(os.path.join(out_dir, SCENARIO_FILE), scenario.to_toml().encode())
-        atomic_write_bytes(nom_path, pickle.dumps(nominal, protocol=pickle.HIGHEST_PROTOCOL))
-        man = dict(identity)
-        man.update({"scenario_name": scenario.name, "rows_per_run": expected_rows,
-                    "versions": package_versions(),
-                    "seeding": "run k: numpy.random.SeedSequence(root_seed, spawn_key=(k,)), "
-                               "PCG64", "layout": "one row per run and output time"})
-        atomic_write_json(os.path.join(out_dir, MANIFEST), man)
-    os.makedirs(os.path.join(out_dir, RUNS_DIR), exist_ok=True)
+    nominal = build_nominal(scenario)
+    try:
+        setup = prepare(scenario, t_end=t_end, nominal=nominal)
+    except ValueError as exc:
+        raise CampaignError(f"--t-end: {exc}") from None
+    expected_rows = int(setup.output_ticks.shape[0])
+    atomic_write_bytes(os.path.join(out_dir, SCENARIO_FILE), scenario.to_toml().encode())
+    atomic_write_bytes(nom_path, pickle.dumps(nominal, protocol=pickle.HIGHEST_PROTOCOL))
+    man = dict(identity)
+    man.update({"scenario_name": scenario.name, "rows_per_run": expected_rows,
+                "versions": package_versions(),
+                "seeding": "run k: numpy.random.SeedSequence(root_seed, spawn_key=(k,)), "
+                           "PCG64", "layout": "one row per run and output time"})
+    atomic_write_json(os.path.join(out_dir, MANIFEST), man)
+    return expected_rows
 
-    records = {}
-    todo = []
-    rejected = []
+
+def _stored_runs(out_dir, indices, expected_rows):
+    """``(records, todo, rejected)``: the verified stored runs, the runs still to fly, and
+    the stored runs found damaged (reported on stderr; flown again)."""
+    records, todo, rejected = {}, [], []
     for k in indices:
         rec = verify_run(out_dir, k, expected_rows, rejected)
         if rec is None:
@@ -476,13 +504,17 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
     for r in rejected:
         print(f"mc: stored run {r['index']} rejected, running it again: {r['reason']}",
               file=sys.stderr)
-    reused = len(records)
-    task = RunTask(out_dir, identity["scenario_hash"], root_seed, t_end)
+    return records, todo, rejected
+
+
+def _fly(executor, task, todo, records, total, progress):
+    """Fly the runs ``todo`` on ``executor``, adding each record to ``records`` as it lands,
+    with a tqdm progress bar (rate, ETA, failures) on stderr when ``progress``."""
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(indices), initial=reused, unit="run", file=sys.stderr,
+        bar = tqdm(total=total, initial=len(records), unit="run", file=sys.stderr,
                    dynamic_ncols=True, smoothing=0.1, desc="mc")
     n_fail = sum(1 for r in records.values() if r["status"] != 0)
     try:
@@ -497,18 +529,6 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
     finally:
         if bar is not None:
             bar.close()
-    results = consolidate(out_dir, indices, records)
-    ensemble = ensemble_statistics(out_dir, _events(out_dir))
-    failures = [{"index": k, "seed": records[k]["seed"], "error": records[k]["error"],
-                 "status": records[k]["status"]} for k in indices if records[k]["status"] != 0]
-    summary = {"runs_completed": len(indices) - len(failures), "runs_failed": len(failures),
-               "runs_reused": reused, "runs_rejected": rejected,
-               "wall_s": round(time.perf_counter() - t_start, 3),
-               "results": results, "ensemble": ensemble}
-    atomic_write_json(os.path.join(out_dir, SUMMARY),
-                      dict(summary, failures=failures, indices=[indices[0], indices[-1]]
-                           if indices else [], n_runs=len(indices)))
-    return summary
 
 
 def _events(out_dir):
