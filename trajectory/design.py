@@ -34,6 +34,10 @@ the orbit (equivalently the deorbit time relative to the site's passage). The co
 duration is fixed by a Keplerian design (the time from apolune to the point of the
 descent orbit at the PDI altitude, with the configured perilune as guess) and
 rounded to the step grid.
+
+The module is one recipe (about 800 lines): the guidance kernels, the attitude rule, the
+two-unknown solve and the on-disk cache of its result read top to bottom in the order the
+nominal is built; importing a trajectory from another tool belongs in a module of its own.
 """
 
 import functools
