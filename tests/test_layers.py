@@ -217,3 +217,36 @@ def test_readme_layout_table_matches_the_tree():
         (p / "__init__.py").is_file() or p.name in ("tests", "benchmarks", "docs"))}
     assert listed == tree, (sorted(listed - tree), sorted(tree - listed))
     assert set(PACKAGES) <= listed
+
+
+def test_architecture_equation_table_names_functions_that_exist():
+    """Each function docs/architecture.md names for a paper equation exists: a dotted name
+    resolves, and a bare name is an attribute of a module named in the same row."""
+    import importlib
+    import re
+
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    table = text.split("## Paper equations", 1)[1]
+    rows = [line for line in table.splitlines() if line.startswith("| ") and "---" not in line]
+    assert len(rows) > 20
+    checked = 0
+    for row in rows[1:]:
+        tokens = re.findall(r"`([A-Za-z_][\w.]*)`", row)
+        modules = []
+        for tok in tokens:
+            if "." not in tok or tok.split(".")[0] not in PACKAGES:
+                continue
+            try:
+                mod, attr = importlib.import_module(tok), None
+            except ImportError:
+                path, attr = tok.rsplit(".", 1)
+                mod = importlib.import_module(path)
+                assert hasattr(mod, attr), f"{tok} (row {row[:40]!r})"
+            modules.append(mod)
+            checked += 1
+        for tok in tokens:
+            if "." in tok or not tok.isidentifier():
+                continue
+            assert any(hasattr(m, tok) for m in modules), f"{tok} in row {row[:40]!r}"
+            checked += 1
+    assert checked > 60
