@@ -1,0 +1,701 @@
+"""The scenario schema: one frozen dataclass per subsystem, each field declared once.
+
+Every field read from a scenario file carries its key's metadata (:class:`Key`: unit
+suffix, check, meaning, source) through :func:`field_`; a sub-table is a field whose type
+is another such dataclass (:func:`subtable`). Parsing, the conversion to SI, ``schema_rows()``,
+the key table of ``docs/scenarios.md`` and the JSON Schema are all generated from these
+declarations (:func:`keys` walks them). Fields hold SI values and are named without the
+unit suffix.
+"""
+
+import functools
+import math
+from dataclasses import dataclass, field, fields, replace
+
+import numpy as np
+
+from lunarnav.errors import InputError
+
+
+class ScenarioError(InputError):
+    """A scenario value is missing, unknown, of the wrong type or out of range.
+
+    The message names the field (dotted TOML path) and the problem. When several
+    problems are found at once the message holds one line per problem and
+    ``errors`` lists them as ``(path, problem)`` pairs.
+    """
+
+    def __init__(self, message, errors=()):
+        super().__init__(message)
+        self.errors = tuple(errors)
+
+
+# ===================================================================== key metadata
+
+#: Kinds of a key: a value (float, vec of n floats, list of >= 1 floats, bool, str, enum)
+#: or a table (a sub-table, a table of user-named sub-tables, the free-form overrides).
+VALUE_KINDS = ("float", "vec", "list", "bool", "str", "enum")
+TABLE_KINDS = ("table", "map", "overrides")
+#: Checks of a number: 'any' (finite), 'pos' (> 0), 'nonneg' (>= 0), 'tau' and 'dist'
+#: (> 0, inf allowed), 'corr' ([-1, 1]), 'frac' ((0, 1]), 'unit' ([0, 1]), ('range', lo, hi).
+_META = "lunarnav.scenario"
+
+
+@dataclass(frozen=True)
+class Key:
+    """What a scenario file holds for one dataclass field.
+
+    ``name`` is the field's name (SI, no suffix); ``unit`` the key's unit suffix ('' when
+    unitless); ``item`` the dataclass of a sub-table (kind 'table') or of each named
+    sub-table (kind 'map').
+    """
+
+    unit: str
+    check: object
+    doc: str
+    src: str
+    kind: str = "float"
+    n: int = 0
+    choices: tuple = ()
+    sigma3: bool = False
+    item: type = None
+    name: str = ""
+
+    @functools.cached_property
+    def key(self):
+        """The key as written: ``<name>[_3sigma][_<unit>]``."""
+        parts = [self.name]
+        if self.sigma3:
+            parts.append("3sigma")
+        if self.unit:
+            parts.append(self.unit)
+        return "_".join(parts)
+
+
+def field_(unit="", check="nonneg", doc="", src="", **kw):
+    """A dataclass field read from the scenario file (see :class:`Key` for the arguments)."""
+    return field(metadata={_META: Key(unit, check, doc, src, **kw)})
+
+
+@functools.cache
+def keys(cls):
+    """The :class:`Key` of every field of ``cls`` read from the file, in declaration order."""
+    out = []
+    for f in fields(cls):
+        meta = f.metadata.get(_META)
+        if meta is not None:
+            item = f.type if meta.kind == "table" else meta.item
+            out.append(replace(meta, name=f.name, item=item))
+    return tuple(out)
+
+
+def _flag(doc, src=""):
+    return field_("", "any", doc, src, kind="bool")
+
+
+def _tau(src, doc="time constant; inf = random constant"):
+    return field_("s", "tau", doc, src)
+
+
+def _vec(unit, n, check="any", doc="", src=""):
+    return field_(unit, check, doc, src, kind="vec", n=n)
+
+
+def _text(doc, src):
+    return field_("", "any", doc, src, kind="str")
+
+
+def subtable():
+    """A dataclass field holding a sub-table: the dataclass its annotation names."""
+    return field_("", "any", kind="table")
+
+
+_T2 = "Table 2"
+_T3 = "Table 3"
+_T4 = "Table 4"
+_T7 = "Table 7, spec.md"
+_T8 = "Table 8"
+_TR = "trajectories.md"
+_SPEC = "spec.md"
+_CHOICE = "project choice"
+_MOUNT_DOC = "mounting rotation vector: T_l^sensor = dcm_from_rotvec(rad)"
+
+
+# ===================================================================== trajectory, vehicle
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    """Reference-trajectory design (trajectories.md), SI units.
+
+    Guidance-frame 2-vectors are (downrange, up) in a site-centred frame whose x axis
+    points downrange (from the site toward where the lander goes) and y axis up.
+    """
+
+    name: str = _text("trajectory design name", _TR)
+    orbit_altitude: float = field_("km", "pos", "initial circular orbit altitude", _TR)
+    perilune_altitude: float = field_("km", "pos", "initial guess of the descent-orbit perilune "
+                                      "altitude", _TR)
+    site_latitude: float = field_("deg", ("range", -90.0, 90.0), "landing-site latitude", _TR)
+    site_longitude: float = field_("deg", ("range", -360.0, 360.0), "landing-site longitude", _TR)
+    orbit_inclination: float = field_("deg", ("range", 0.0, 180.0),
+                                      "orbit inclination, 0 = prograde equatorial", _TR)
+    pdi_range: float = field_("km", "pos", "surface distance to the site at PDI (target)", _TR)
+    pdi_altitude: float = field_("km", "pos", "altitude at PDI (target)", _TR)
+    braking_duration: float = field_("s", "pos", "braking phase duration, PDI to high gate", _TR)
+    high_gate_range: float = field_("km", "nonneg", "surface distance to the site at high gate", _TR)
+    high_gate_altitude: float = field_("km", "pos", "altitude at high gate", _TR)
+    high_gate_velocity: tuple = _vec("m_per_s", 2, doc="high-gate velocity (horizontal, vertical)",
+                                     src=_TR)
+    approach_duration: float = field_("s", "pos", "approach phase duration, high gate to "
+                                      "vertical-descent gate", _TR)
+    vd_gate_altitude: float = field_("m", "pos", "vertical-descent gate altitude above the site", _TR)
+    vd_gate_velocity: tuple = _vec("m_per_s", 2, doc="velocity at the vertical-descent gate "
+                                   "(downrange, up)", src=_TR)
+    vd_gate_acceleration: tuple = _vec("m_per_s2", 2, doc="approach target acceleration at the gate "
+                                       "(downrange, up)", src=_TR)
+    vd_deceleration: float = field_("m_per_s2", "pos", "net deceleration of the final vertical "
+                                    "descent", _TR)
+    touchdown_speed: float = field_("m_per_s", "pos", "touchdown speed", _TR)
+    open_loop_time: float = field_("s", "nonneg", "last part of each guided phase flown open loop",
+                                   _TR)
+    trn_region_duration: float = field_("s", "pos", "length of each TRN operating region",
+                                        "Section VI.B")
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Lander vehicle (trajectories.md "Vehicle"; spec.md Altair-class defaults), SI units."""
+
+    isp: float = field_("s", "pos", "specific impulse of the descent engine", _TR)
+    initial_thrust_accel: float = field_("m_per_s2", "pos", "full-throttle thrust acceleration at "
+                                         "PDI", _TR)
+    throttle_min: float = field_("", "unit", "minimum throttle (fraction of full thrust)", _TR)
+    throttle_max: float = field_("", "frac", "maximum throttle (fraction of full thrust)", _TR)
+    initial_mass: float = field_("kg", "pos", "mass at deorbit (Altair-class)", _CHOICE)
+    inertia: tuple = _vec("kg_m2", 3, "pos", "principal inertia (Ixx, Iyy, Izz), body axes "
+                          "(Altair-class)", _CHOICE)
+
+
+# ===================================================================== environment
+
+
+@dataclass(frozen=True)
+class GravityErrorConfig:
+    """Gravity-model error eps_grav (eq. 13, Table 4): distance-correlated Markov, per axis."""
+
+    compensation: bool = _flag("use the compensated gravity-error sigma", _T4)
+    sigma: float = field_("mgal", "nonneg", "gravity error 1-sigma per axis, uncompensated", _T4)
+    compensated_sigma: float = field_("mgal", "nonneg", "gravity error 1-sigma per axis, "
+                                      "compensated", _T4)
+    correlation_distance: float = field_("km", "dist", "correlation distance (tau = d/|v|)",
+                                         _T4 + ", spec.md")
+
+    @property
+    def effective_sigma(self):
+        """1-sigma in use (m/s^2): ``compensated_sigma`` when compensation is on."""
+        return self.compensated_sigma if self.compensation else self.sigma
+
+
+@dataclass(frozen=True)
+class NongravConfig:
+    """Random non-gravitational acceleration w_a (eq. 14), white, per inertial axis."""
+
+    noise: float = field_("mm_per_s_per_rts", "nonneg", "random non-gravitational acceleration "
+                          "amplitude per axis (S_a = noise^2)", _T4)
+
+
+@dataclass(frozen=True)
+class AttitudeDisturbanceConfig:
+    """Random angular acceleration w_alpha (eq. 15), white, per body axis."""
+
+    noise: float = field_("rad_per_s2_per_rts", "nonneg", "random angular acceleration amplitude "
+                          "per axis (S_alpha = noise^2)", _CHOICE)
+
+
+@dataclass(frozen=True)
+class MapTieConfig:
+    """Map-tie error: inertial position of the landing site r_o (1-sigma, site axes)."""
+
+    north_east: float = field_("m", "nonneg", "landing-site position error, north and east",
+                               "Section VI.A", sigma3=True)
+    radial: float = field_("m", "nonneg", "landing-site position error, radial", "Section VI.A",
+                           sigma3=True)
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    """Terrain-map error eps_map (3 states, site axes), two tiers (spec.md)."""
+
+    far: float = field_("m", "nonneg", "terrain-map error per axis beyond the tier radius",
+                        "Section VI.A", sigma3=True)
+    near: float = field_("m", "nonneg", "terrain-map error per axis within the tier radius",
+                         "Section VI.A", sigma3=True)
+    tier_radius: float = field_("km", "pos", "distance from the site where the map tier changes",
+                                "Section VI.A")
+    correlation_distance: float = field_("km", "dist", "terrain-map error correlation distance",
+                                         _SPEC)
+
+
+@dataclass(frozen=True)
+class EnvironmentConfig:
+    """Environment error models (Table 4, Section VI.A)."""
+
+    gravity: GravityErrorConfig = subtable()
+    nongrav: NongravConfig = subtable()
+    attitude_disturbance: AttitudeDisturbanceConfig = subtable()
+    map_tie: MapTieConfig = subtable()
+    map: MapConfig = subtable()
+
+
+# ===================================================================== initial errors
+
+
+@dataclass(frozen=True)
+class InitialErrorSet:
+    """Initial position/velocity errors at deorbit, 1-sigma in LVLH (Table 4, Section V)."""
+
+    downrange: float = field_("m", "pos", "downrange position error", _T4)
+    crosstrack: float = field_("m", "pos", "cross-track position error", _T4)
+    altitude: float = field_("m", "pos", "altitude error", _T4)
+    downrange_rate: float = field_("m_per_s", "pos", "downrange velocity error", _T4)
+    crosstrack_rate: float = field_("m_per_s", "pos", "cross-track velocity error", _T4)
+    altitude_rate: float = field_("m_per_s", "pos", "altitude-rate error", _T4)
+    corr_downrange_altitude_rate: float = field_("", "corr", "correlation downrange ~ altitude rate",
+                                                 _T4)
+    corr_downrange_rate_altitude: float = field_("", "corr", "correlation downrange rate ~ altitude",
+                                                 _T4)
+
+    def covariance(self):
+        """6x6 covariance (m, m/s) of (downrange, cross, altitude, and their rates)."""
+        s = np.array([self.downrange, self.crosstrack, self.altitude,
+                      self.downrange_rate, self.crosstrack_rate, self.altitude_rate])
+        c = np.eye(6)
+        c[0, 5] = c[5, 0] = self.corr_downrange_altitude_rate
+        c[3, 2] = c[2, 3] = self.corr_downrange_rate_altitude
+        return c * np.outer(s, s)
+
+
+@dataclass(frozen=True)
+class InitialErrorConfig:
+    """Initial state errors: the selected LVLH set plus attitude and rate errors.
+
+    ``sets`` is ``((name, InitialErrorSet), ...)`` sorted by name.
+    """
+
+    set: str = _text("name of the initial-error set in use", _T4)
+    attitude: float = field_("arcsec", "nonneg", "initial attitude error 1-sigma per body axis",
+                             _CHOICE)
+    angular_rate: float = field_("rad_per_s", "nonneg", "initial angular-rate dispersion 1-sigma "
+                                 "per axis", _CHOICE)
+    sets: tuple = field_("", "any", "named initial-error sets", kind="map", item=InitialErrorSet)
+
+    @property
+    def selected(self):
+        """The :class:`InitialErrorSet` named by ``set``."""
+        return dict(self.sets)[self.set]
+
+
+# ===================================================================== sensors
+
+
+@dataclass(frozen=True)
+class StarCameraConfig:
+    """Star camera (eqs. 30-31, Table 2)."""
+
+    enabled: bool = _flag("process star-camera measurements", _T2)
+    rate: float = field_("hz", "pos", "measurement rate", _T2)
+    mount_rotvec: tuple = _vec("deg", 3, doc=_MOUNT_DOC, src=_CHOICE)
+    misalignment: float = field_("arcsec", "nonneg", "misalignment per axis", _T2)
+    misalignment_tau: float = _tau(_T2)
+    noise: float = field_("arcsec", "nonneg", "measurement noise per axis", _T2)
+
+
+@dataclass(frozen=True)
+class AccelerometerConfig:
+    """Accelerometers (eqs. 24, 26, 28, Table 2); S_eta_accel = random_walk^2 I."""
+
+    enabled: bool = _flag("IMU accelerometers (must be true: model replacement)", _T2)
+    use_in_coast: bool = _flag("use accelerometer data in coast", _T2 + ", spec.md")
+    bias: float = field_("ug", "nonneg", "bias per axis", _T2)
+    bias_tau: float = _tau(_T2)
+    scale_factor: float = field_("ppm", "nonneg", "scale-factor error per axis", _T2)
+    scale_factor_tau: float = _tau(_T2)
+    misalignment: float = field_("arcsec", "nonneg", "misalignment per axis", _T2)
+    misalignment_tau: float = _tau(_T2)
+    random_walk: float = field_("m_per_s_per_rts", "nonneg", "velocity random walk per axis", _T2)
+
+
+@dataclass(frozen=True)
+class GyroConfig:
+    """Gyros (eqs. 25, 27, 29, Table 2); S_eta_gyro = angle_random_walk^2 I."""
+
+    enabled: bool = _flag("IMU gyros (must be true: model replacement)", _T2)
+    bias: float = field_("deg_per_h", "nonneg", "bias per axis", _T2)
+    bias_tau: float = _tau(_T2)
+    scale_factor: float = field_("ppm", "nonneg", "scale-factor error per axis", _T2)
+    scale_factor_tau: float = _tau(_T2)
+    misalignment: float = field_("arcsec", "nonneg", "misalignment per axis", _T2)
+    misalignment_tau: float = _tau(_T2)
+    angle_random_walk: float = field_("deg_per_rts", "nonneg", "angle random walk per axis", _T2)
+
+
+@dataclass(frozen=True)
+class AltimeterConfig:
+    """Altimeter (eqs. 32-33, Table 3)."""
+
+    enabled: bool = _flag("process altimeter measurements", _T3)
+    rate: float = field_("hz", "pos", "measurement rate", _T3)
+    min_altitude: float = field_("km", "nonneg", "lowest operating altitude", _T3 + ", spec.md")
+    max_altitude: float = field_("km", "pos", "highest operating altitude", _T3 + ", spec.md")
+    bias: float = field_("m", "nonneg", "bias", _T3)
+    bias_tau: float = _tau(_T3)
+    scale_factor: float = field_("percent", "nonneg", "scale-factor error",
+                                 _T3 + " (\"0.1% ppm\" = 0.1 %)")
+    scale_factor_tau: float = _tau(_T3)
+    terrain: float = field_("m", "nonneg", "terrain elevation error beyond terrain_near_range", _T3)
+    terrain_near: float = field_("m", "nonneg", "terrain elevation error within terrain_near_range",
+                                 _T3)
+    terrain_near_range: float = field_("km", "nonneg", "surface distance to the site of the terrain "
+                                       "tier", _T3)
+    terrain_correlation_distance: float = field_("m", "dist", "terrain error correlation distance",
+                                                 _T3)
+    noise_band_edges: tuple = field_("km", "nonneg", "altitude edges of the noise bands, increasing",
+                                     _T3, kind="list")
+    noise: tuple = field_("m", "nonneg", "noise 1-sigma in each band", _T3, kind="list")
+
+    def noise_at(self, altitude):
+        """Measurement-noise 1-sigma (m) at ``altitude`` (m); bands are [edge_k, edge_k+1)."""
+        edges = self.noise_band_edges
+        k = int(np.searchsorted(edges, altitude, side="right")) - 1
+        return self.noise[min(max(k, 0), len(self.noise) - 1)]
+
+
+@dataclass(frozen=True)
+class VelocimeterConfig:
+    """Velocimeter (eqs. 34-35, Table 3)."""
+
+    enabled: bool = _flag("process velocimeter measurements", _T3)
+    rate: float = field_("hz", "pos", "measurement rate", _T3)
+    min_altitude: float = field_("km", "nonneg", "lowest operating altitude", _T3 + ", spec.md")
+    max_altitude: float = field_("km", "pos", "highest operating altitude", _T3 + ", spec.md")
+    mount_rotvec: tuple = _vec("deg", 3, doc=_MOUNT_DOC, src=_CHOICE)
+    bias: float = field_("m_per_s", "nonneg", "bias per axis", _T3)
+    bias_tau: float = _tau(_T3)
+    scale_factor: float = field_("percent", "nonneg", "scale-factor error per axis", _T3)
+    scale_factor_tau: float = _tau(_T3)
+    misalignment: float = field_("arcsec", "nonneg", "misalignment per axis", _T3)
+    misalignment_tau: float = _tau(_T3)
+    noise: float = field_("m_per_s", "nonneg", "measurement noise per axis", _T3)
+
+
+@dataclass(frozen=True)
+class TrnPositionConfig:
+    """Position TRN (eqs. 39-40, Table 7). Per-axis values are in TRN-frame axes (x, y, z)."""
+
+    enabled: bool = _flag("process position-TRN measurements", _CHOICE)
+    rate: float = field_("hz", "pos", "measurement rate (schedule 'rate' only)", _SPEC)
+    mount_rotvec: tuple = _vec("deg", 3, doc=_MOUNT_DOC, src=_CHOICE)
+    sigma_pos: float = field_("m", "nonneg", "instrument accuracy sigma_pos", _T7)
+    bias_fractions: tuple = _vec("", 3, "nonneg", "bias 1-sigma / sigma_pos per TRN axis (x, y, z)",
+                                 _T7)
+    noise_fractions: tuple = _vec("", 3, "nonneg", "noise 1-sigma / sigma_pos per TRN axis "
+                                  "(x, y, z)", _T7)
+    bias_tau: float = _tau(_T7)
+    scale_factor: float = field_("percent", "nonneg", "scale-factor error per axis", _T7)
+    scale_factor_tau: float = _tau(_T7)
+    misalignment: float = field_("arcsec", "nonneg", "misalignment per axis", _T7)
+    misalignment_tau: float = _tau(_T7)
+
+    @property
+    def bias_sigma(self):
+        """Bias 1-sigma per TRN axis (m)."""
+        return tuple(self.sigma_pos * f for f in self.bias_fractions)
+
+    @property
+    def noise_sigma(self):
+        """Noise 1-sigma per TRN axis (m)."""
+        return tuple(self.sigma_pos * f for f in self.noise_fractions)
+
+
+@dataclass(frozen=True)
+class TrnAnglesConfig:
+    """Angles TRN (eqs. 36-38, Table 7): bias on the 3 misalignment states, noise per coordinate."""
+
+    enabled: bool = _flag("process angles-TRN measurements", _CHOICE)
+    rate: float = field_("hz", "pos", "measurement rate (schedule 'rate' only)", _SPEC)
+    mount_rotvec: tuple = _vec("deg", 3, doc=_MOUNT_DOC, src=_CHOICE)
+    sigma_ang: float = field_("arcsec", "nonneg", "angle bias (misalignment states) and noise "
+                              "sigma_ang", _T7)
+    sigma_fraction: float = field_("", "nonneg", "angle bias and noise 1-sigma / sigma_ang", _T7)
+    bias_tau: float = _tau(_T7)
+
+    @property
+    def sigma(self):
+        """Angle bias and focal-plane noise 1-sigma (rad)."""
+        return self.sigma_ang * self.sigma_fraction
+
+
+@dataclass(frozen=True)
+class SensorsConfig:
+    """All sensors."""
+
+    star_camera: StarCameraConfig = subtable()
+    accelerometer: AccelerometerConfig = subtable()
+    gyro: GyroConfig = subtable()
+    altimeter: AltimeterConfig = subtable()
+    velocimeter: VelocimeterConfig = subtable()
+    trn_position: TrnPositionConfig = subtable()
+    trn_angles: TrnAnglesConfig = subtable()
+
+
+# ===================================================================== TRN operation
+
+TRN_REGIONS = ("I", "II", "III", "IV", "V")
+TRN_SCHEDULES = ("start", "30s", "10s", "rate")
+
+
+def _window(region):
+    return _vec("s", 2, doc=f"region {region} window, s after PDI", src=_TR)
+
+
+def _interval(region, quantity):
+    return _vec("km", 2, "nonneg", doc=f"Table 8 region {region} {quantity} interval", src=_T8)
+
+
+@dataclass(frozen=True)
+class TrnWindows:
+    """TRN operating windows, (start, end) s after PDI (Table 8 via trajectories.md)."""
+
+    I: tuple = _window("I")
+    II: tuple = _window("II")
+    III: tuple = _window("III")
+    IV: tuple = _window("IV")
+    V: tuple = _window("V")
+
+
+@dataclass(frozen=True)
+class TrnTable8:
+    """The paper's Table 8 altitude and range intervals (m), for reference and tests."""
+
+    I_altitude: tuple = _interval("I", "altitude")
+    I_range: tuple = _interval("I", "range")
+    II_altitude: tuple = _interval("II", "altitude")
+    II_range: tuple = _interval("II", "range")
+    III_altitude: tuple = _interval("III", "altitude")
+    III_range: tuple = _interval("III", "range")
+    IV_altitude: tuple = _interval("IV", "altitude")
+    IV_range: tuple = _interval("IV", "range")
+    V_altitude: tuple = _interval("V", "altitude")
+    V_range: tuple = _interval("V", "range")
+
+
+@dataclass(frozen=True)
+class TrnConfig:
+    """TRN operating region and measurement schedule (Section VI.B, Table 8)."""
+
+    region: str = field_("", "any", "TRN operating region", _T8, kind="enum",
+                         choices=("none",) + TRN_REGIONS)
+    schedule: str = field_("", "any", "TRN measurement schedule", "Section VI.B", kind="enum",
+                           choices=TRN_SCHEDULES)
+    windows: TrnWindows = subtable()
+    table8: TrnTable8 = subtable()
+
+    def window(self, region=None):
+        """(start, end) s after PDI of ``region`` (default: the selected one)."""
+        region = self.region if region is None else region
+        if region not in TRN_REGIONS:
+            raise ScenarioError(f"trn.region: no window for region {region!r}")
+        return getattr(self.windows, region)
+
+    def measurement_times(self, region=None, schedule=None, rate=None):
+        """TRN measurement times (s after PDI) in the half-open window [start, end).
+
+        ``start``: one at the window start; ``30s`` / ``10s``: every 30 / 10 s;
+        ``rate``: every ``1/rate`` s (``rate`` in Hz, the TRN sensor's). Region ``none``
+        gives no times.
+        """
+        region = self.region if region is None else region
+        schedule = self.schedule if schedule is None else schedule
+        if region == "none":
+            return np.zeros(0)
+        t0, t1 = self.window(region)
+        if schedule == "start":
+            return np.array([t0])
+        if schedule == "rate":
+            if rate is None:
+                raise ScenarioError("trn.schedule: schedule 'rate' needs the TRN sensor's rate")
+            step = 1.0 / rate
+        else:
+            step = {"30s": 30.0, "10s": 10.0}[schedule]
+        n = int(math.floor((t1 - t0) / step - 1e-9)) + 1
+        return t0 + step * np.arange(n)
+
+
+# ===================================================================== actuators
+
+
+@dataclass(frozen=True)
+class ActuatorConfig:
+    """Thrust (eq. 20) or torque (eq. 21) error model: f, eps, b per axis and white noise.
+
+    The scale factor and misalignment, common to both; :class:`ThrustConfig` and
+    :class:`TorqueConfig` add the bias and the noise in their own units.
+    """
+
+    scale_factor: float = field_("percent", "nonneg", "scale-factor error per axis", _SPEC)
+    scale_factor_tau: float = _tau(_SPEC)
+    misalignment: float = field_("deg", "nonneg", "misalignment per axis", _SPEC)
+    misalignment_tau: float = _tau(_SPEC)
+
+
+@dataclass(frozen=True)
+class ThrustConfig(ActuatorConfig):
+    """Thrust error model (eq. 20): bias in m/s^2, noise in m/s/sqrt(s) (S_w, eq. 22)."""
+
+    bias: float = field_("m_per_s2", "nonneg", "thrust bias per axis", _SPEC)
+    bias_tau: float = _tau(_SPEC)
+    noise: float = field_("m_per_s_per_rts", "nonneg", "thrust white actuation noise amplitude per "
+                          "axis", _CHOICE)
+
+
+@dataclass(frozen=True)
+class TorqueConfig(ActuatorConfig):
+    """Torque error model (eq. 21): bias in N m, noise in N m sqrt(s) (S_w, eq. 23)."""
+
+    bias: float = field_("n_m", "nonneg", "torque bias per axis", _CHOICE)
+    bias_tau: float = _tau(_SPEC)
+    noise: float = field_("n_m_rts", "nonneg", "torque white actuation noise amplitude per axis",
+                          _CHOICE)
+
+
+@dataclass(frozen=True)
+class ActuatorsConfig:
+    """Thrust and torque actuators."""
+
+    thrust: ThrustConfig = subtable()
+    torque: TorqueConfig = subtable()
+
+
+# ===================================================================== control, filter, sources
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """PD control bandwidths (eqs. 63-64, spec.md); gains follow from them."""
+
+    translational_natural_frequency: float = field_("rad_per_s", "pos", "translational loop natural "
+                                                    "frequency", _SPEC)
+    translational_damping: float = field_("", "pos", "translational loop damping ratio", _SPEC)
+    attitude_natural_frequency: float = field_("rad_per_s", "pos", "attitude loop natural frequency",
+                                               _SPEC)
+    attitude_damping: float = field_("", "pos", "attitude loop damping ratio", _SPEC)
+
+    @property
+    def K_r(self):
+        """Position gain (1/s^2): wn^2."""
+        return self.translational_natural_frequency ** 2
+
+    @property
+    def K_v(self):
+        """Velocity gain (1/s): 2 zeta wn."""
+        return 2.0 * self.translational_damping * self.translational_natural_frequency
+
+    def attitude_gains(self, inertia):
+        """(K_theta, K_omega) 3x3 (N m/rad, N m s/rad) for principal ``inertia`` (kg m^2)."""
+        i_l = np.diag(np.asarray(inertia, dtype=float))
+        wn = self.attitude_natural_frequency
+        return i_l * wn ** 2, i_l * (2.0 * self.attitude_damping * wn)
+
+
+def _noise_scale(sensor):
+    return field_("", "pos", f"factor on the filter's {sensor} noise variance R", _CHOICE)
+
+
+@dataclass(frozen=True)
+class FilterNoiseScale:
+    """Factors on the filter's measurement-noise variance R, per sensor (tuning)."""
+
+    star_camera: float = _noise_scale("star_camera")
+    altimeter: float = _noise_scale("altimeter")
+    velocimeter: float = _noise_scale("velocimeter")
+    trn_position: float = _noise_scale("trn_position")
+    trn_angles: float = _noise_scale("trn_angles")
+
+
+@dataclass(frozen=True)
+class ModelSet:
+    """One copy of the error models: the truth's or the flight software's."""
+
+    environment: EnvironmentConfig = subtable()
+    initial_error: InitialErrorConfig = subtable()
+    sensors: SensorsConfig = subtable()
+    actuators: ActuatorsConfig = subtable()
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """The flight software's copy of the error models and its tuning knobs.
+
+    ``models`` equals the truth models with ``overrides`` (dotted keys, written units)
+    applied. ``process_noise_scale`` multiplies the filter's continuous process-noise
+    densities (S_a and the IMU noise densities); ``noise_scale`` multiplies R.
+    ``follow_sources``: when True the ``[sources]`` switches and scales also apply to
+    the filter's copy; by default they act on the truth only (fixed gains).
+    ``overrides`` is ``((dotted key, value as written), ...)`` sorted.
+    """
+
+    process_noise_scale: float = field_("", "nonneg", "factor on the filter's process-noise "
+                                        "densities", _CHOICE)
+    follow_sources: bool = _flag("apply [sources] to the filter's copy too", _CHOICE)
+    noise_scale: FilterNoiseScale = subtable()
+    overrides: tuple = field_("", "any", "dotted keys (quoted) of the error-model sections that "
+                              "change the filter's copy of the error models", _CHOICE,
+                              kind="overrides")
+    models: ModelSet = None
+
+
+@dataclass(frozen=True)
+class SourceSwitch:
+    """Switch and scale of one error source; ``scale`` multiplies its 1-sigma values."""
+
+    enabled: bool = _flag("source on/off", _CHOICE)
+    scale: float = field_("", "nonneg", "factor on the source's 1-sigma values", _CHOICE)
+
+    @property
+    def factor(self):
+        """Factor on the source's 1-sigma values and noise amplitudes (0 when disabled)."""
+        return self.scale if self.enabled else 0.0
+
+
+@dataclass(frozen=True)
+class SourcesConfig:
+    """Per-source switches for error budgets (each a :class:`SourceSwitch`)."""
+
+    initial_state: SourceSwitch = subtable()
+    gravity: SourceSwitch = subtable()
+    nongrav: SourceSwitch = subtable()
+    accel: SourceSwitch = subtable()
+    gyro: SourceSwitch = subtable()
+    starcam: SourceSwitch = subtable()
+    altimeter: SourceSwitch = subtable()
+    velocimeter: SourceSwitch = subtable()
+    trn_position: SourceSwitch = subtable()
+    trn_angles: SourceSwitch = subtable()
+    map: SourceSwitch = subtable()
+    map_tie: SourceSwitch = subtable()
+    actuators: SourceSwitch = subtable()
+    attitude_disturbance: SourceSwitch = subtable()
+
+
+SOURCE_NAMES = tuple(f.name for f in fields(SourcesConfig))
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """Time steps (s). The IMU step is an integer multiple of the dynamics step; sensor
+    periods and the output interval are integer multiples of the IMU step."""
+
+    dynamics_step: float = field_("s", "pos", "truth-dynamics integration step", _CHOICE)
+    imu_step: float = field_("s", "pos", "IMU sampling, navigation and control step", _CHOICE)
+    output_interval: float = field_("s", "pos", "interval of recorded outputs", _CHOICE)
