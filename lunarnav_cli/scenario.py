@@ -1,14 +1,17 @@
-"""``lunarnav scenario``: list the shipped scenarios, show one resolved in SI.
+"""``lunarnav scenario``: list the shipped scenarios, show one resolved in SI, print the schema.
 
 Usage::
 
     lunarnav scenario list
     lunarnav scenario show NAME|PATH [--json] [--set KEY=VALUE ...]
+    lunarnav scenario schema [--markdown]
 
 ``show`` prints one line per value: the SI field path, the SI value and unit, and the
 key and value as written in the file. ``--json`` prints the resolved SI values as a JSON
 object (non-finite numbers as the strings "inf"/"-inf"). ``--set`` applies an override
 in the file's own units (the value is TOML; a bare word is a string: ``--set trn.region=III``).
+``schema`` prints the JSON Schema (draft 2020-12) of a scenario file as written, or with
+``--markdown`` the key table of ``docs/scenarios.md``.
 """
 
 import json
@@ -18,10 +21,12 @@ from lunarnav_cli._common import add_command, add_set_arg, apply_sets
 
 
 def add_parser(subparsers):
-    """Register ``scenario`` and its ``list`` / ``show`` actions."""
-    p = add_command(subparsers, "scenario", "list or show scenarios",
-                    "List the shipped scenarios or show one resolved in SI.",
-                    ["lunarnav scenario list", "lunarnav scenario show high --json"])
+    """Register ``scenario`` and its ``list`` / ``show`` / ``schema`` actions."""
+    p = add_command(subparsers, "scenario", "list or show scenarios, print their schema",
+                    "List the shipped scenarios, show one resolved in SI, or print the schema "
+                    "of scenario files.",
+                    ["lunarnav scenario list", "lunarnav scenario show high --json",
+                     "lunarnav scenario schema > scenario.schema.json"])
     actions = p.add_subparsers(dest="scenario_action", metavar="ACTION")
     actions.required = True
     add_command(actions, "list", "list the shipped scenarios",
@@ -33,6 +38,12 @@ def add_parser(subparsers):
     show.add_argument("scenario", metavar="NAME|PATH", help="shipped scenario name or path to a .toml file")
     show.add_argument("--json", action="store_true", help="print the resolved SI values as JSON")
     add_set_arg(show)
+    schema = add_command(actions, "schema", "print the JSON Schema of a scenario file",
+                         "Print the JSON Schema (draft 2020-12) of a scenario file as written "
+                         "(keys with unit suffixes), or the Markdown key table of "
+                         "docs/scenarios.md.", "lunarnav scenario schema --markdown")
+    schema.add_argument("--markdown", action="store_true",
+                        help="print the key table of docs/scenarios.md instead")
     p.set_defaults(func=run)
     return p
 
@@ -76,9 +87,17 @@ def format_table(scenario):
 
 
 def run(args):
-    """Run ``scenario list`` or ``scenario show``; returns the exit code."""
-    from lunarnav.scenario import available_scenarios, load_scenario
+    """Run ``scenario list``, ``show`` or ``schema``; returns the exit code."""
+    from lunarnav.scenario import (available_scenarios, load_scenario, scenario_json_schema,
+                                   scenario_markdown)
 
+    if args.scenario_action == "schema":
+        if args.markdown:
+            sys.stdout.write(scenario_markdown())
+        else:
+            json.dump(scenario_json_schema(), sys.stdout, indent=2, ensure_ascii=False)
+            sys.stdout.write("\n")
+        return 0
     if args.scenario_action == "list":
         for name in available_scenarios():
             s = load_scenario(name)

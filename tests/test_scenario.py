@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from lunarnav_cli import main as cli
-from lunarnav.scenario import (SOURCE_NAMES, Scenario, ScenarioError, TrajectoryConfig, VehicleConfig,
-                               _build, available_scenarios, load_scenario, schema_rows)
+from lunarnav.scenario import (SOURCE_NAMES, ActuatorConfig, Scenario, ScenarioError, TrajectoryConfig,
+                               VehicleConfig, _build, available_scenarios, load_scenario, schema_rows)
 from lunarnav.states import PARAM_BLOCKS, TRUTH, param_offset
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -496,3 +496,44 @@ def test_trn_angles_sigma_fraction_scales_bias_and_noise():
         np.testing.assert_allclose(sig[k:k + 3], sa / 3.0)
     with pytest.raises(ScenarioError, match="sensors.trn_angles.sigma_fraction"):
         sc.with_overrides({"sensors.trn_angles.sigma_fraction": -1.0})
+
+
+def test_filter_overrides_must_be_a_table(high):
+    with pytest.raises(ScenarioError, match=r"^filter\.overrides: expected a table of dotted keys"):
+        high.with_overrides({"filter.overrides": 3})
+    nested = high.with_overrides({"filter.overrides": {"sensors": {"gyro": {"bias_deg_per_h": 0.04}}}})
+    assert nested.filter.overrides == (("sensors.gyro.bias_deg_per_h", 0.04),)
+
+
+def test_thrust_and_torque_tables_keep_their_own_units(high):
+    assert isinstance(high.actuators.thrust, ActuatorConfig)
+    assert isinstance(high.actuators.torque, ActuatorConfig)
+    assert high.actuators.torque.bias == 1.0 and high.actuators.thrust.bias == pytest.approx(1e-3)
+    with pytest.raises(ScenarioError, match=r"^actuators\.torque\.bias_m_per_s2: unknown key \(unit "
+                                            r"mix-up\?\): written in m/s\^2, but bias is expected in "
+                                            r"N m; use bias_n_m"):
+        high.with_overrides({"actuators.torque.bias_m_per_s2": 1.0})
+
+
+def test_every_file_field_is_declared_with_its_key():
+    """Each dataclass field read from a file carries its key metadata; only derived fields
+    (the Scenario's provenance, the filter's resolved models) do not."""
+    import dataclasses
+
+    from lunarnav.scenario import schema
+
+    derived = {"source_path", "content_hash", "_raw", "_entries", "models"}
+    seen = set()
+
+    def walk(cls):
+        if cls in seen:
+            return
+        seen.add(cls)
+        declared = {k.name for k in schema.keys(cls)}
+        assert {f.name for f in dataclasses.fields(cls)} - declared <= derived, cls
+        for k in schema.keys(cls):
+            if k.item is not None:
+                walk(k.item)
+
+    walk(Scenario)
+    assert len(seen) == 31

@@ -155,7 +155,10 @@ def scenario_markdown():
 
 
 def _describe(k):
-    return f"{_meaning(k)} [{_unit_text(k)}; {_allowed_text(k)}] ({k.src})"
+    """Meaning, [unit; allowed] and source of one key, for the JSON Schema."""
+    unit = _unit_text(k)
+    limits = _allowed_text(k) if unit == "-" else f"{unit}; {_allowed_text(k)}"
+    return f"{_meaning(k)} [{limits}] ({k.src})"
 
 
 def _bounds(check):

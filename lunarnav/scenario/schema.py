@@ -32,12 +32,9 @@ class ScenarioError(InputError):
 
 # ===================================================================== key metadata
 
-#: Kinds of a key: a value (float, vec of n floats, list of >= 1 floats, bool, str, enum)
-#: or a table (a sub-table, a table of user-named sub-tables, the free-form overrides).
-VALUE_KINDS = ("float", "vec", "list", "bool", "str", "enum")
+#: Kinds of a key that hold a table: a sub-table, a table of user-named sub-tables, and the
+#: free-form table of the filter's overrides.
 TABLE_KINDS = ("table", "map", "overrides")
-#: Checks of a number: 'any' (finite), 'pos' (> 0), 'nonneg' (>= 0), 'tau' and 'dist'
-#: (> 0, inf allowed), 'corr' ([-1, 1]), 'frac' ((0, 1]), 'unit' ([0, 1]), ('range', lo, hi).
 _META = "lunarnav.scenario"
 
 
@@ -46,8 +43,12 @@ class Key:
     """What a scenario file holds for one dataclass field.
 
     ``name`` is the field's name (SI, no suffix); ``unit`` the key's unit suffix ('' when
-    unitless); ``item`` the dataclass of a sub-table (kind 'table') or of each named
-    sub-table (kind 'map').
+    unitless). ``kind``: a value ('float', 'vec' of ``n`` floats, 'list' of >= 1 floats,
+    'bool', 'str', 'enum' of ``choices``) or one of :data:`TABLE_KINDS`, with ``item`` the
+    dataclass of the sub-table (kind 'table') or of each named sub-table (kind 'map').
+    ``check`` of a number: 'any' (finite), 'pos' (> 0), 'nonneg' (>= 0), 'tau' and 'dist'
+    (> 0, inf allowed), 'corr' ([-1, 1]), 'frac' ((0, 1]), 'unit' ([0, 1]) or
+    ``('range', lo, hi)``. ``sigma3``: written as 3-sigma, stored as 1-sigma.
     """
 
     unit: str
