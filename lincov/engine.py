@@ -20,7 +20,7 @@ attitude and site-relative position; never the 165 x 165 history).
 Cost (high baseline: 2108 steps, 2289 updates): one Taylor pass per step discretizes the
 model and every noise group at once (:func:`lunarnav.covariance.discretize_multi`); the
 updates only touch the rows of the gain and the columns of ``H_aug``
-(:func:`lunarnav.covariance.joseph_update_sparse`). In a budget, sources of random
+(:func:`lunarnav.covariance.joseph_update_inplace`). In a budget, sources of random
 constants only are carried as sensitivity matrices and the others as covariances on the
 states they can reach (:class:`_Budget`); results equal the plain full-matrix loop to
 round-off (``tests/test_lincov_fast.py`` keeps that loop as the reference).
@@ -34,7 +34,7 @@ import numpy as np
 from flight_sw.schedule import SENSORS, build_schedule
 from lincov.model import NOISE_INPUTS, LinearModel
 from lunarnav.covariance import (csr_rows, density_stack, discretize_multi, joseph_stack,
-                                 joseph_update_sparse, kalman_gain, markov_q, propagate,
+                                 joseph_update_inplace, kalman_gain, markov_q, propagate,
                                  propagate_stack, select_blocks, select_sparse, select_stack)
 from lunarnav.covariance import psi_propagate as cv_psi_propagate
 from lunarnav.covariance import psi_update as cv_psi_update
@@ -575,10 +575,10 @@ def propagate_covariances(model, schedule, ticks, masks=None, check_consistency=
             sensor = int(schedule.meas_sensor[e])
             m = model.measurement(b, sensor)
             k_hat, _, _ = kalman_gain(p_hat, m.h_nav, m.r_filter)
-            joseph_update_sparse(p_hat, k_hat, m.h_nav, m.r_filter)
+            joseph_update_inplace(p_hat, k_hat, m.h_nav, m.r_filter)
             k_aug = np.zeros((n_aug, k_hat.shape[1]))
             k_aug[nav_in_struct] = -k_hat          # L = [0; K_hat], Joseph gain -L
-            joseph_update_sparse(c, k_aug, m.h_aug, m.r_truth)
+            joseph_update_inplace(c, k_aug, m.h_aug, m.r_truth)
             if budget is not None:
                 budget.update(k_aug, m.h_aug, m.r_truth, sensor)
             n_upd += 1

@@ -415,62 +415,55 @@ def kalman_gain(p, h, r):
 
 
 @njit(cache=True)
-def joseph_update(p, k, h, r):
-    """Joseph-form update ``(I - K H) P (I - K H)^T + K R K^T`` (eq. 61), valid for any gain.
-
-    ``O(m n^2)`` with ``m`` the measurement dimension; returns a new symmetric matrix.
-    """
-    n = p.shape[0]
-    m = h.shape[0]
-    w = h @ p                      # (m, n)
-    hw = w @ h.T + r               # (m, m) = H P H^T + R
-    u = k @ hw                     # (n, m)
-    out = np.empty_like(p)
-    for i in range(n):
-        for j in range(i, n):
-            acc = p[i, j]
-            for a in range(m):
-                acc += -k[i, a] * w[a, j] - w[a, i] * k[j, a] + 0.5 * (u[i, a] * k[j, a] + k[i, a] * u[j, a])
-            out[i, j] = acc
-            out[j, i] = acc
-    return out
-
-
-@njit(cache=True)
-def joseph_update_sparse(p, k, h, r):
-    """In-place :func:`joseph_update` exploiting the zero rows of ``K`` and columns of ``H``.
-
-    ``P <- (I - K H) P (I - K H)^T + K R K^T`` (eq. 61). With ``W = H P`` (only the rows
-    of ``P`` at the nonzero columns of ``H``) and ``U = K (W H^T + R)``, only the rows and
-    columns of ``P`` where ``K`` is nonzero change:
-    ``P_ij += -K_i W_j - W_i K_j + (U_i K_j + K_i U_j) / 2``. Cost ``O(m n (nh + nk))``.
+def innovation_products(p, h, r):
+    """``W = H P`` and ``H P H^T + R`` from the nonzero columns of ``H`` only.
 
     Parameters
     ----------
-    p : (n, n) symmetric covariance, updated in place (any memory layout)
-    k : (n, m) gain; h : (m, n) measurement matrix; r : (m, m) noise covariance
+    p : (n, n) symmetric covariance; h : (m, n) measurement matrix; r : (m, m) noise
+
+    Returns
+    -------
+    w (m, n), hw (m, m); ``W^T`` is the numerator ``P H^T`` of the gain (eq. 62).
     """
     n = p.shape[0]
     m = h.shape[0]
-    rows = nonzero_columns(k.T)
     cols = nonzero_columns(h)
-    nk = rows.size
-    nh = cols.size
     w = np.zeros((m, n))
     for a in range(m):
-        for cc in range(nh):
-            hv = h[a, cols[cc]]
+        for c in cols:
+            hv = h[a, c]
             if hv != 0.0:
-                src = cols[cc]
                 for j in range(n):
-                    w[a, j] += hv * p[src, j]
+                    w[a, j] += hv * p[c, j]
     hw = np.empty((m, m))
     for a in range(m):
         for b in range(m):
             acc = r[a, b]
-            for cc in range(nh):
-                acc += w[a, cols[cc]] * h[b, cols[cc]]
+            for c in cols:
+                acc += w[a, c] * h[b, c]
             hw[a, b] = acc
+    return w, hw
+
+
+@njit(cache=True)
+def joseph_apply(p, k, w, hw):
+    """Joseph-form update (eq. 61) of ``p`` in place, given ``W`` and ``H P H^T + R``.
+
+    ``(I - K H) P (I - K H)^T + K R K^T = P - K W - W^T K^T + K (H P H^T + R) K^T``,
+    valid for any gain. With ``U = K (H P H^T + R)`` only the rows and columns of ``P``
+    where ``K`` is nonzero change: ``P_ij += -K_i W_j - W_i K_j + (U_i K_j + K_i U_j) / 2``.
+    Cost ``O(m n nk)`` with ``nk`` the nonzero rows of ``K``.
+
+    Parameters
+    ----------
+    p : (n, n) symmetric covariance, updated in place (any memory layout)
+    k : (n, m) gain; w : (m, n) ``H P``; hw : (m, m) ``H P H^T + R``
+    (:func:`innovation_products`)
+    """
+    n, m = k.shape
+    rows = nonzero_columns(k.T)
+    nk = rows.size
     kr = np.empty((nk, m))
     for ii in range(nk):
         for a in range(m):
@@ -501,6 +494,30 @@ def joseph_update_sparse(p, k, h, r):
                 v = p[i, j] + d[ii, j]
                 p[i, j] = v
                 p[j, i] = v
+
+
+@njit(cache=True)
+def joseph_update_inplace(p, k, h, r):
+    """``P <- (I - K H) P (I - K H)^T + K R K^T`` (eq. 61) in place, for any gain.
+
+    Exploits the zero columns of ``H`` and the zero rows of ``K``
+    (:func:`innovation_products`, :func:`joseph_apply`).
+
+    Parameters
+    ----------
+    p : (n, n) symmetric covariance, updated in place (any memory layout)
+    k : (n, m) gain; h : (m, n) measurement matrix; r : (m, m) noise covariance
+    """
+    w, hw = innovation_products(p, h, r)
+    joseph_apply(p, k, w, hw)
+
+
+@njit(cache=True)
+def joseph_update(p, k, h, r):
+    """:func:`joseph_update_inplace` on a copy: returns the new (n, n) covariance."""
+    out = p.copy()
+    joseph_update_inplace(out, k, h, r)
+    return out
 
 
 @njit(cache=True)
@@ -651,7 +668,7 @@ def propagate_stack(cs, idx, na, pos, todo, nd, phi_dd, phi_dp, phi_p, q_stack, 
 
 @njit(cache=True)
 def joseph_stack(cs, idx, na, pos, todo, k, h, r, r_on, flags):
-    """:func:`joseph_update_sparse` for every source ``s`` with ``todo[s]``.
+    """:func:`joseph_update_inplace` for every source ``s`` with ``todo[s]``.
 
     The source sees the measurement noise ``r`` when ``r_on[s]``, none otherwise.
     ``flags[s] = 1`` (and no change) when the update would reach states outside its set.
@@ -688,7 +705,7 @@ def joseph_stack(cs, idx, na, pos, todo, k, h, r, r_on, flags):
         rs = np.zeros((m, m))
         if r_on[s]:
             rs[:, :] = r
-        joseph_update_sparse(cs[s, :n_s, :n_s], kl, hl, rs)
+        joseph_update_inplace(cs[s, :n_s, :n_s], kl, hl, rs)
 
 
 @njit(cache=True)

@@ -173,7 +173,7 @@ def test_propagate_sparse_columns_match_dense():
     np.testing.assert_allclose(got_py, got, rtol=0, atol=1e-12 * np.abs(ref).max())
 
 
-def test_joseph_update_sparse_matches_dense():
+def test_joseph_update_inplace_matches_dense():
     rng = np.random.default_rng(13)
     n, m = 30, 3
     a = rng.normal(size=(n, n))
@@ -186,13 +186,15 @@ def test_joseph_update_sparse_matches_dense():
     r = np.diag(rng.uniform(0.5, 2.0, m))
     ref = _joseph_ref(p, k, h, r)
     got = p.copy()
-    cv.joseph_update_sparse(got, k, h, r)
+    cv.joseph_update_inplace(got, k, h, r)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
     assert np.array_equal(got, got.T)
-    np.testing.assert_allclose(got, cv.joseph_update(p, k, h, r), rtol=0,
-                               atol=1e-12 * np.abs(ref).max())
+    assert np.array_equal(got, cv.joseph_update(p, k, h, r))
+    untouched = np.ones(n, dtype=bool)
+    untouched[12:25] = False                                # rows and columns outside K
+    assert np.array_equal(got[np.ix_(untouched, untouched)], p[np.ix_(untouched, untouched)])
     got_py = p.copy()
-    cv.joseph_update_sparse.py_func(got_py, k, h, r)
+    cv.joseph_update_inplace.py_func(got_py, k, h, r)
     np.testing.assert_allclose(got_py, got, rtol=0, atol=1e-12 * np.abs(ref).max())
 
 
