@@ -48,7 +48,8 @@ from numba import njit
 
 from flight_sw.navigation import imu_noise_density, nav_jacobian
 from flight_sw.starcam import starcam_derived, starcam_prediction
-from lunarnav.covariance import discretize, markov_q, nonzero_columns, propagate
+from lunarnav.covariance import (discretize, innovation_products, joseph_apply, markov_q,
+                                 propagate)
 from lunarnav.frames import lvlh_dcm, site_dcm
 from lunarnav.models.measurements import (altimeter_nav_rows, trn_angles_nav_rows,
                                           trn_position_nav_rows, velocimeter_nav_rows)
@@ -198,11 +199,10 @@ def ekf_update_inplace(x_nav_full, p, resid, h, r_cov):
     """Kalman update (eqs. 56-62) of ``x_nav_full`` (82,) and ``p`` (81, 81) in place.
 
     The same update as :func:`ekf_update`, exploiting the sparsity of ``h`` (m, 81) and
-    the symmetry of ``p``: with ``W = H P`` (only the rows of ``P`` at the nonzero columns
-    of ``H``), ``S = W H^T + R`` and ``K = W^T S^-1`` (Cholesky solve), the Joseph form
-    ``(I - K H) P (I - K H)^T + K R K^T = P - K W - W^T K^T + K S K^T`` costs
-    ``O(m n^2 / 2)`` on one triangle. Returns the normalized innovation squared
-    ``resid^T S^-1 resid``. A non-finite residual or covariance diagonal, or an ``S``
+    the symmetry of ``p``: with ``W = H P`` and ``S = W H^T + R``
+    (:func:`lunarnav.covariance.innovation_products`), ``K = W^T S^-1`` (Cholesky solve)
+    and the Joseph form of :func:`lunarnav.covariance.joseph_apply`. Returns the
+    normalized innovation squared ``resid^T S^-1 resid``. A non-finite residual or covariance diagonal, or an ``S``
     that is not positive definite, fills the state with NaN, leaves ``p`` and returns NaN.
     """
     n = p.shape[0]
@@ -217,21 +217,7 @@ def ekf_update_inplace(x_nav_full, p, resid, h, r_cov):
     if not ok:
         x_nav_full[:] = np.nan
         return np.nan
-    cols = nonzero_columns(h)
-    w = np.zeros((m, n))
-    for a in range(m):
-        for c in cols:
-            hv = h[a, c]
-            if hv != 0.0:
-                for j in range(n):
-                    w[a, j] += hv * p[c, j]
-    hw = np.empty((m, m))  # H P H^T + R
-    for a in range(m):
-        for b in range(m):
-            acc = r_cov[a, b]
-            for c in cols:
-                acc += w[a, c] * h[b, c]
-            hw[a, b] = acc
+    w, hw = innovation_products(p, h, r_cov)
     s = 0.5 * (hw + hw.T)
     rhs = np.empty((m, n + 1))
     for a in range(m):
@@ -243,25 +229,14 @@ def ekf_update_inplace(x_nav_full, p, resid, h, r_cov):
         x_nav_full[:] = np.nan
         return np.nan
     k = np.empty((n, m))
-    g = np.empty((n, m))  # 0.5 K (H P H^T + R) - W^T
     dx = np.zeros(n)
     for i in range(n):
         for a in range(m):
             k[i, a] = sol[a, i]
     for i in range(n):
         for a in range(m):
-            acc = 0.0
-            for b in range(m):
-                acc += k[i, b] * hw[b, a]
-            g[i, a] = 0.5 * acc - w[a, i]
             dx[i] += k[i, a] * resid[a]
-    for i in range(n):
-        for j in range(i, n):
-            acc = p[i, j]
-            for a in range(m):
-                acc += k[i, a] * g[j, a] + g[i, a] * k[j, a]
-            p[i, j] = acc
-            p[j, i] = acc
+    joseph_apply(p, k, w, hw)
     nis = 0.0
     for a in range(m):
         nis += resid[a] * sol[a, n]
