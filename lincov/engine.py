@@ -22,12 +22,18 @@ model and every noise group at once (:func:`lunarnav.covariance.discretize_multi
 updates only touch the rows of the gain and the columns of ``H_aug``
 (:func:`lunarnav.covariance.joseph_update_inplace`). In a budget, sources of random
 constants only are carried as sensitivity matrices and the others as covariances on the
-states they can reach (:class:`_Budget`); results equal the plain full-matrix loop to
-round-off (``tests/test_lincov_fast.py`` keeps that loop as the reference).
+states they can reach (:class:`_Budget`); results equal a dense textbook loop to
+round-off (``tests/test_lincov_fast.py`` keeps one as the reference).
+
+The loop (:func:`propagate_covariances`) has the hooks of the studies built on it: a
+start state and a stop tick, a :class:`Reuse` of discretized intervals and
+measurements across runs, a :class:`Trial` of other accuracies and a callback before
+each update.
 """
 
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -460,9 +466,209 @@ def event_ticks(schedule, max_step_coast, max_step_powered, extra=()):
     return np.unique(np.array(ticks, dtype=np.int64))
 
 
+# ---------------------------------------------------------------- pieces of the loop
+def initial_state(model, masks=None):
+    """The state of the loop at deorbit: ``(0, C, P_hat, {source: C0_s})``.
+
+    ``C`` (n_aug, n_aug) structured order, ``P_hat`` (81, 81) navigation layout; the
+    filter's initial covariance is its model of the truth one.
+    """
+    c = np.zeros((model.n_aug, model.n_aug))
+    ti = model.truth_in_struct
+    c[np.ix_(ti, ti)] = model.initial_truth_covariance("truth")
+    p0f = model.initial_truth_covariance("filter")
+    p_hat = p0f[np.ix_(model.nav_in_truth, model.nav_in_truth)].copy()
+    return 0, c, p_hat, {b: masks[b]["c0"] for b in (masks or {})}
+
+
+class Interval(NamedTuple):
+    """One propagation interval, discretized (structured order, :mod:`lunarnav.covariance`).
+
+    ``q_dd`` is the dense-block noise of ``C``; ``q_src`` (n_groups, nd, nd) its parts per
+    budget noise group (:meth:`_Budget.noise_densities`), ``q_dd`` alone without a budget.
+    ``var_p`` (n_aug - nd,) and ``var_h`` (69,) are the steady-state Markov variances
+    (truth, filter) that set the driving noise.
+    """
+
+    phi_dd: np.ndarray
+    phi_dp: np.ndarray
+    phi_p: np.ndarray
+    q_dd: np.ndarray
+    q_src: np.ndarray
+    var_p: np.ndarray
+    ph_dd: np.ndarray
+    ph_dp: np.ndarray
+    ph_p: np.ndarray
+    qh_dd: np.ndarray
+    var_h: np.ndarray
+
+
+def discretize_interval(model, schedule, a, b, budget=None):
+    """:class:`Interval` of the ticks ``[a, b]``: one :func:`discretize_multi` pass for the
+    truth model and every noise group of ``budget`` (a :class:`_Budget` or None), one for
+    the onboard model."""
+    step = schedule.step
+    dt = (b - a) * step
+    s = model.step(a * step, b * step, bool(schedule.accel_on[a]), bool(schedule.thrusting[a]))
+    if budget is None:
+        dens = np.array([(s.b_w * s.s_w) @ s.b_w.T])
+    else:
+        # the total is the sum of the sources' noise and of the inputs no source owns
+        dens = budget.noise_densities(s.b_w, s.s_w)
+    phi_dd, phi_dp, phi_p, q_src = discretize_multi(s.f_dd, s.f_dp, s.lam, dens, dt)
+    q_dd = q_src[0] if budget is None else q_src.sum(axis=0)
+    ph_dd, ph_dp, ph_p, qh = discretize_multi(s.fh_dd, s.fh_dp, s.lam_h, s.sh_dd[None], dt)
+    return Interval(phi_dd, phi_dp, phi_p, q_dd, q_src, s.var_p, ph_dd, ph_dp, ph_p, qh[0],
+                    s.var_h)
+
+
+class Reuse:
+    """Discretized intervals and linearized measurements kept across runs of one model.
+
+    Neither depends on the covariances, so runs that share a model and grid intervals
+    (the trials of a study) compute each once. Intervals are kept with and without a
+    budget (its noise groups): the runs that share one :class:`Reuse` and have a budget
+    have the same ``masks``.
+    """
+
+    def __init__(self):
+        self.intervals = {}
+        self.measurements = {}
+
+    def interval(self, model, schedule, a, b, budget):
+        key = (a, b, budget is None)
+        hit = self.intervals.get(key)
+        if hit is None:
+            hit = self.intervals[key] = discretize_interval(model, schedule, a, b, budget)
+        return hit
+
+    def measurement(self, model, tick, sensor):
+        hit = self.measurements.get((tick, sensor))
+        if hit is None:
+            hit = self.measurements[(tick, sensor)] = model.measurement(tick, sensor)
+        return hit
+
+
+@dataclass(frozen=True)
+class Trial:
+    """A variant of the scenario's accuracies for one run (a study's trial instrument).
+
+    ``markov`` indices into the Markov variances ``var_p`` and ``var_h`` of every
+    :class:`Interval` take ``var_truth`` and ``var_filter``; the measurements of ``sensor``
+    (code of :mod:`flight_sw.schedule`) take the noise covariances ``r_truth`` and
+    ``r_filter`` (m, m).
+    """
+
+    sensor: int
+    markov: np.ndarray
+    var_truth: np.ndarray
+    var_filter: np.ndarray
+    r_truth: np.ndarray
+    r_filter: np.ndarray
+
+    def variances(self, var_p, var_h):
+        vp, vh = var_p.copy(), var_h.copy()
+        vp[self.markov] = self.var_truth
+        vh[self.markov] = self.var_filter
+        return vp, vh
+
+
+def propagate_interval(model, iv, c, p_hat, budget, trial=None):
+    """``C``, ``P_hat`` and the budget over one :class:`Interval` (in place)."""
+    var_p, var_h = (iv.var_p, iv.var_h) if trial is None else trial.variances(iv.var_p, iv.var_h)
+    q_p = markov_q(iv.phi_p, var_p)
+    propagate(c, model.nd, iv.phi_dd, iv.phi_dp, iv.phi_p, iv.q_dd, q_p)
+    propagate(p_hat, model.nd_nav, iv.ph_dd, iv.ph_dp, iv.ph_p, iv.qh_dd,
+              markov_q(iv.ph_p, var_h))
+    if budget is not None:
+        budget.propagate(iv.phi_dd, iv.phi_dp, iv.phi_p, iv.q_src, q_p)
+
+
+def apply_resets(resets, c, p_hat, budget):
+    """Tier switches: fresh independent draws (:class:`lincov.model.Reset`), owned by one
+    source of the budget."""
+    for rs in resets:
+        reset_state(c, rs.truth_struct, rs.var_truth)
+        reset_state(c, rs.nav_struct, None)
+        if budget is not None:
+            budget.reset(rs)
+        reset_state(p_hat, rs.nav_index, rs.var_filter)
+
+
+def update(model, m, c, p_hat, budget, trial=None):
+    """One measurement ``m`` (:class:`lincov.model.Measurement`): the onboard gain and
+    Joseph update of ``P_hat``, then the Joseph update of ``C`` and of the budget with
+    ``L = [0; K_hat]`` (in place); the noise is the ``trial``'s for its sensor."""
+    if trial is not None and m.sensor == trial.sensor:
+        r_truth, r_filter = trial.r_truth, trial.r_filter
+    else:
+        r_truth, r_filter = m.r_truth, m.r_filter
+    k_hat, _, _ = kalman_gain(p_hat, m.h_nav, r_filter)
+    joseph_update_inplace(p_hat, k_hat, m.h_nav, r_filter)
+    k_aug = np.zeros((model.n_aug, k_hat.shape[1]))
+    k_aug[model.nav_in_struct] = -k_hat          # L = [0; K_hat], Joseph gain -L
+    joseph_update_inplace(c, k_aug, m.h_aug, r_truth)
+    if budget is not None:
+        budget.update(k_aug, m.h_aug, r_truth, m.sensor)
+
+
+class _Outputs:
+    """The selected blocks at the output ticks of one run."""
+
+    def __init__(self, model, out_ticks, names, check_consistency):
+        self.model = model
+        self.ticks = out_ticks
+        self.pos = {int(k): i for i, k in enumerate(out_ticks)}
+        n_out = out_ticks.size
+        no, nd_, nh = (model.sel_err.shape[0], model.sel_disp.shape[0], model.sel_onb.shape[0])
+        self.nav_err = np.zeros((n_out, no, no))
+        self.disp = np.zeros((n_out, nd_, nd_))
+        self.onb = np.zeros((n_out, nh, nh))
+        self.lvlh = np.zeros((n_out, 3, 3))
+        self.names = list(names)
+        self.bud = np.zeros((len(self.names),) + self.nav_err.shape)
+        self.bud_d = np.zeros((len(self.names),) + self.disp.shape)
+        self.cons = np.zeros(n_out) if check_consistency else None
+        self.se_cols, self.se_sel = _support(model.sel_err)
+        self.sd_cols, self.sd_sel = _support(model.sel_disp)
+        self.csr = [csr_rows(np.asarray(x, dtype=float))
+                    for x in (model.sel_err, model.sel_disp, model.sel_onb)]
+        self.me_csr = csr_rows(np.asarray(model.m_err, dtype=float)) if check_consistency else None
+
+    def record(self, tick, step, c, p_hat, budget):
+        i = self.pos.get(tick)
+        if i is None:
+            return
+        se, sd, so = self.csr
+        self.nav_err[i] = select_sparse(c, *se)
+        self.disp[i] = select_sparse(c, *sd)
+        self.onb[i] = select_sparse(p_hat, *so)
+        self.lvlh[i] = self.model.lvlh_at(tick * step)
+        if budget is not None:
+            budget.select_into(self.se_cols, self.se_sel, self.bud, i)
+            budget.select_into(self.sd_cols, self.sd_sel, self.bud_d, i)
+        if self.cons is not None:
+            e = select_sparse(c, *self.me_csr)
+            d = np.sqrt(np.maximum(np.outer(np.diag(p_hat), np.diag(p_hat)), 0.0))
+            ok = d > 0
+            self.cons[i] = float(np.max(np.abs(e - p_hat)[ok] / d[ok])) if ok.any() else 0.0
+
+    def result(self, schedule):
+        return dict(t=schedule.times(self.ticks), ticks=self.ticks, nav_error=self.nav_err,
+                    dispersion=self.disp, onboard=self.onb, lvlh=self.lvlh,
+                    budget={b: self.bud[k] for k, b in enumerate(self.names)},
+                    budget_dispersion={b: self.bud_d[k] for k, b in enumerate(self.names)},
+                    consistency=self.cons)
+
+
 def propagate_covariances(model, schedule, ticks, masks=None, check_consistency=False,
-                          start=None, stop_tick=None, on_tick=None):
+                          start=None, stop_tick=None, on_tick=None, reuse=None, trial=None,
+                          on_update=None, outputs=True):
     """The covariance loop of LinCov, generic over the model (see :class:`lincov.model.LinearModel`).
+
+    Per interval of ``ticks``: propagation (:func:`propagate_interval`), resets
+    (:func:`apply_resets`), the measurements of the interval's end tick (:func:`update`)
+    and the outputs.
 
     Parameters
     ----------
@@ -472,126 +678,65 @@ def propagate_covariances(model, schedule, ticks, masks=None, check_consistency=
         ``initial_truth_covariance(which)``, ``resets`` ({tick: [Reset]}) and ``lvlh_at(t)``
     schedule : flight_sw.schedule.Schedule
     ticks : propagation grid (from :func:`event_ticks`)
-    masks : budget sources (from :func:`source_masks`) or None
+    masks : budget sources (from :func:`source_masks`, or groups of them) or None
     start : optional ``(tick, c, p_hat, c_src)`` state to start from (copied)
     stop_tick : stop after processing this tick (returns the state there)
     on_tick : optional callback ``f(tick, c, p_hat)`` after each processed tick (the arrays
         are updated in place afterwards: copy them to keep them)
+    reuse : optional :class:`Reuse` holding (and receiving) the discretized intervals and
+        the measurements (one per set of ``masks``)
+    trial : optional :class:`Trial` replacing some Markov variances and one sensor's noise
+    on_update : optional callback ``f(tick, measurement, c)`` before each measurement update
+        (``c`` is updated in place afterwards)
+    outputs : record at every output tick (False: at the last tick only)
 
     Returns
     -------
-    dict with the output histories and the final state.
+    dict with the output histories and the final ``state`` ``(tick, c, p_hat, c_src)``.
     """
     masks = masks or {}
     step = schedule.step
-    nd, nd_nav = model.nd, model.nd_nav
     if start is None:
-        c = np.zeros((model.n_aug, model.n_aug))
-        ti = model.truth_in_struct
-        c[np.ix_(ti, ti)] = model.initial_truth_covariance("truth")
-        p0f = model.initial_truth_covariance("filter")
-        p_hat = p0f[np.ix_(model.nav_in_truth, model.nav_in_truth)].copy()
-        c_src = {b: masks[b]["c0"] for b in masks}
-        t0_tick = 0
+        t0_tick, c, p_hat, c_src = initial_state(model, masks)
     else:
         t0_tick, c, p_hat, c_src = start
-        c, p_hat = np.array(c, dtype=float), np.array(p_hat, dtype=float)
-        c_src = {b: np.asarray(v, dtype=float) for b, v in c_src.items()}
+    c, p_hat = np.array(c, dtype=float), np.array(p_hat, dtype=float)
+    c_src = {b: np.asarray(v, dtype=float) for b, v in c_src.items()}
     budget = _Budget(model, masks, c_src) if masks else None
-    ticks = ticks[ticks >= t0_tick]
+    keep = ticks >= t0_tick
+    out_keep = schedule.output_ticks >= t0_tick
     if stop_tick is not None:
-        ticks = ticks[ticks <= stop_tick]
-    out_ticks = schedule.output_ticks[(schedule.output_ticks >= t0_tick)]
-    if stop_tick is not None:
-        out_ticks = out_ticks[out_ticks <= stop_tick]
-    n_out = out_ticks.size
-    out_pos = {int(k): i for i, k in enumerate(out_ticks)}
-    no = model.sel_err.shape[0]
-    nav_err = np.zeros((n_out, no, no))
-    disp = np.zeros((n_out, model.sel_disp.shape[0], model.sel_disp.shape[0]))
-    onb = np.zeros((n_out, model.sel_onb.shape[0], model.sel_onb.shape[0]))
-    lvlh = np.zeros((n_out, 3, 3))
-    names = list(masks)
-    bud_arr = np.zeros((len(names),) + nav_err.shape)
-    bud_d_arr = np.zeros((len(names),) + disp.shape)
-    cons = np.zeros(n_out) if check_consistency else None
+        keep &= ticks <= stop_tick
+        out_keep &= schedule.output_ticks <= stop_tick
+    ticks = ticks[keep]
+    out = _Outputs(model, schedule.output_ticks[out_keep] if outputs else ticks[-1:], masks,
+                   check_consistency)
     meas_start = np.searchsorted(schedule.meas_tick, ticks, side="left")
     meas_stop = np.searchsorted(schedule.meas_tick, ticks, side="right")
-    se_cols, se_sel = _support(model.sel_err)
-    sd_cols, sd_sel = _support(model.sel_disp)
-    accel_on = np.asarray(schedule.accel_on, dtype=bool)
-    thrusting = np.asarray(schedule.thrusting, dtype=bool)
-    nav_in_struct = np.asarray(model.nav_in_struct)
-    n_aug = model.n_aug
-
-    se_csr, sd_csr, so_csr = (csr_rows(np.asarray(x, dtype=float))
-                              for x in (model.sel_err, model.sel_disp, model.sel_onb))
-    me_csr = csr_rows(np.asarray(model.m_err, dtype=float)) if check_consistency else None
-
-    def record(i, tick):
-        nav_err[i] = select_sparse(c, *se_csr)
-        disp[i] = select_sparse(c, *sd_csr)
-        onb[i] = select_sparse(p_hat, *so_csr)
-        lvlh[i] = model.lvlh_at(tick * step)
-        if budget is not None:
-            budget.select_into(se_cols, se_sel, bud_arr, i)
-            budget.select_into(sd_cols, sd_sel, bud_d_arr, i)
-        if cons is not None:
-            e = select_sparse(c, *me_csr)
-            d = np.sqrt(np.maximum(np.outer(np.diag(p_hat), np.diag(p_hat)), 0.0))
-            ok = d > 0
-            cons[i] = float(np.max(np.abs(e - p_hat)[ok] / d[ok])) if ok.any() else 0.0
-
     n_steps = n_upd = 0
-    if int(ticks[0]) in out_pos:
-        record(out_pos[int(ticks[0])], int(ticks[0]))
+    out.record(int(ticks[0]), step, c, p_hat, budget)
     for j in range(1, ticks.size):
         a, b = int(ticks[j - 1]), int(ticks[j])
-        dt = (b - a) * step
-        s = model.step(a * step, b * step, bool(accel_on[a]), bool(thrusting[a]))
-        if budget is None:
-            dens = [(s.b_w * s.s_w) @ s.b_w.T]
+        if reuse is None:
+            iv = discretize_interval(model, schedule, a, b, budget)
         else:
-            # the total is the sum of the sources' noise and of the inputs no source owns
-            dens = budget.noise_densities(s.b_w, s.s_w)
-        phi_dd, phi_dp, phi_p, q_all = discretize_multi(s.f_dd, s.f_dp, s.lam, np.array(dens), dt)
-        q_dd = q_all[0] if budget is None else q_all.sum(axis=0)
-        q_p = markov_q(phi_p, s.var_p)
-        propagate(c, nd, phi_dd, phi_dp, phi_p, q_dd, q_p)
-        ph_dd, ph_dp, ph_p, qh = discretize_multi(s.fh_dd, s.fh_dp, s.lam_h, s.sh_dd[None], dt)
-        propagate(p_hat, nd_nav, ph_dd, ph_dp, ph_p, qh[0], markov_q(ph_p, s.var_h))
-        if budget is not None:
-            budget.propagate(phi_dd, phi_dp, phi_p, q_all, q_p)
+            iv = reuse.interval(model, schedule, a, b, budget)
+        propagate_interval(model, iv, c, p_hat, budget, trial)
         n_steps += 1
-        # resets at tier switches: fresh independent draws, owned by one source
-        for rs in model.resets.get(b, ()):
-            reset_state(c, rs.truth_struct, rs.var_truth)
-            reset_state(c, rs.nav_struct, None)
-            if budget is not None:
-                budget.reset(rs)
-            reset_state(p_hat, rs.nav_index, rs.var_filter)
-        # measurements at tick b
+        apply_resets(model.resets.get(b, ()), c, p_hat, budget)
         for e in range(meas_start[j], meas_stop[j]):
             sensor = int(schedule.meas_sensor[e])
-            m = model.measurement(b, sensor)
-            k_hat, _, _ = kalman_gain(p_hat, m.h_nav, m.r_filter)
-            joseph_update_inplace(p_hat, k_hat, m.h_nav, m.r_filter)
-            k_aug = np.zeros((n_aug, k_hat.shape[1]))
-            k_aug[nav_in_struct] = -k_hat          # L = [0; K_hat], Joseph gain -L
-            joseph_update_inplace(c, k_aug, m.h_aug, m.r_truth)
-            if budget is not None:
-                budget.update(k_aug, m.h_aug, m.r_truth, sensor)
+            m = model.measurement(b, sensor) if reuse is None else reuse.measurement(model, b,
+                                                                                     sensor)
+            if on_update is not None:
+                on_update(b, m, c)
+            update(model, m, c, p_hat, budget, trial)
             n_upd += 1
-        if b in out_pos:
-            record(out_pos[b], b)
+        out.record(b, step, c, p_hat, budget)
         if on_tick is not None:
             on_tick(b, c, p_hat)
     c_out = budget.covariances() if budget is not None else c_src
-    bud = {b: bud_arr[k] for k, b in enumerate(names)}
-    bud_d = {b: bud_d_arr[k] for k, b in enumerate(names)}
-    return dict(t=schedule.times(out_ticks), ticks=out_ticks, nav_error=nav_err, dispersion=disp,
-                onboard=onb, lvlh=lvlh, budget=bud, budget_dispersion=bud_d, consistency=cons,
-                n_steps=n_steps, n_updates=n_upd,
+    return dict(out.result(schedule), n_steps=n_steps, n_updates=n_upd,
                 state=(int(ticks[-1]), c, p_hat, c_out))
 
 

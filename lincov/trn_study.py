@@ -18,12 +18,12 @@ Method
   that state, overwrites the TRN blocks with the trial's steady-state variances and
   continues to landing. The result equals a full run of the cell's scenario with
   :func:`lincov.engine.run_lincov` (tested to 1e-9).
-* The passes run the covariance loop of :func:`lincov.engine.propagate_covariances`
-  (same kernels of :mod:`lunarnav.covariance`, same order of operations, same budget
-  bookkeeping) with caches shared by every cell and trial: the discretized transition
-  and process noise of every interval and the measurement partials of every event do
-  not depend on sigma and are computed once per trajectory; a trial only redoes the
-  covariance arithmetic with its own TRN Markov variances and TRN noise covariance.
+* The passes are runs of the engine's loop :func:`lincov.engine.propagate_covariances`
+  (the budget groups are its budget sources). The discretized intervals and the
+  measurement partials do not depend on sigma: one :class:`lincov.engine.Reuse` per
+  trajectory computes each once for every cell and trial; a trial
+  (:class:`lincov.engine.Trial`) only redoes the covariance arithmetic with its own TRN
+  Markov variances and TRN noise covariances.
 * Landing error ``L(sigma)`` increases with sigma. ``L`` of a perfect instrument (sigma
   -> 0; a zero noise is singular, so sigma = :data:`PERFECT_FRACTION` times the
   scenario's working value is used) decides feasibility. Otherwise the root of
@@ -57,11 +57,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flight_sw.schedule import TRN_ANGLES, TRN_POSITION, build_schedule
-from lincov.engine import GROUPS, SOURCES, event_ticks, reset_state, source_masks
+from lincov.engine import (GROUPS, SOURCES, Reuse, Trial, event_ticks, initial_state,
+                           propagate_covariances, reset_state, source_masks)
 from lincov.model import ND_N, ND_T, LinearModel
 from lunarnav.constants import RHO_MOON, UNIT_TO_SI
-from lunarnav.covariance import (discretize, joseph_update, kalman_gain, markov_q,
-                                 process_noise, propagate)
 from lunarnav.errors import InputError
 from lunarnav.scenario import TRN_REGIONS, Scenario, load_scenario
 from lunarnav.states import PARAM_GROUPS, TRUTH, param_offset
@@ -268,13 +267,12 @@ def group_masks(model, groups=None):
 
 @dataclass
 class _CellPlan:
-    """Sigma-independent data of one cell: schedule, grid, start tick, events."""
+    """Sigma-independent data of one cell: schedule, grid, start tick."""
 
     schedule: object
     grid: np.ndarray              # full propagation grid of the cell (engine event_ticks)
     t0: int                       # tick of the shared state the tail starts from
     first_trn_tick: int
-    meas: tuple                   # ((tick, (sensor, ...)), ...) for ticks after t0
 
 
 class TrajectoryStudy:
@@ -332,11 +330,7 @@ class TrajectoryStudy:
         step = self.schedule.step
         self.model.precompute(np.concatenate([0.5 * (allt[1:] + allt[:-1]) * step, allt * step,
                                               [nominal.t[0]]]))
-        self._steps = {}
-        self._qsrc = {}
-        self._meas = {}
-        self._out_ticks = frozenset(int(k) for k in self.schedule.output_ticks)
-        self._cache_from = min(p.t0 for p in self._plans.values())
+        self._reuse = Reuse()
         self._prefix(budget)
         self.setup_s = time.perf_counter() - t_start
 
@@ -403,105 +397,28 @@ class TrajectoryStudy:
         k = int(diff[0]) if diff.size else n
         if k == 0:
             raise TrnStudyError(f"{self.name}: region {region} starts at deorbit; nothing to share")
-        t0 = int(gb[k - 1])
-        after = sched.meas_tick > t0
-        meas = {}
-        for tk, sc_code in zip(sched.meas_tick[after], sched.meas_sensor[after]):
-            meas.setdefault(int(tk), []).append(int(sc_code))
-        return _CellPlan(schedule=sched, grid=grid, t0=t0, first_trn_tick=first,
-                         meas=tuple((k_, tuple(v)) for k_, v in sorted(meas.items())))
+        return _CellPlan(schedule=sched, grid=grid, t0=int(gb[k - 1]), first_trn_tick=first)
 
     def _prefix(self, budget):
-        """One shared pass (TRN off) from deorbit, stopped at every cell's start tick."""
-        self.masks = group_masks(self.model) if budget else {}
-        m = self.model
-        c = np.zeros((m.n_aug, m.n_aug))
-        ti = m.truth_in_struct
-        c[np.ix_(ti, ti)] = m.initial_truth_covariance("truth")
-        p0f = m.initial_truth_covariance("filter")
-        p_hat = p0f[np.ix_(m.nav_in_truth, m.nav_in_truth)].copy()
-        c_src = {g: mk["c0"].copy() for g, mk in self.masks.items()}
-        meas = {}
-        for tk, code in zip(self.schedule.meas_tick, self.schedule.meas_sensor):
-            meas.setdefault(int(tk), []).append(int(code))
-        stops = sorted({p.t0 for p in self._plans.values()})
-        self._states = {}
-        self._prefix_hist = _History(self.masks)
-        tick = 0
-        self._prefix_hist.add(self, 0, c, c_src)
-        for t0 in stops:
-            ticks = self.grid[(self.grid >= tick) & (self.grid <= t0)]
-            if ticks[-1] != t0:
-                raise RuntimeError(f"shared pass: tick {t0} is not on the propagation grid")
-            c, p_hat, c_src = self._loop(ticks, meas, c, p_hat, c_src, self.masks,
-                                         history=self._prefix_hist)
-            self._states[t0] = (t0, c.copy(), p_hat.copy(), {g: v.copy() for g, v in c_src.items()})
-            tick = t0
+        """One shared pass (TRN off) from deorbit, stopped at every cell's start tick.
 
-    def _loop(self, ticks, meas, c, p_hat, c_src, masks, trial=None, history=None, on_fix=None):
-        """The covariance loop of :func:`lincov.engine.propagate_covariances` over ``ticks``.
-
-        Same kernels, same order of operations; the discretized intervals and measurement
-        partials come from caches shared by every cell. ``trial``: None (the shared
-        scenario's values) or ``(sensor code, idx, var_t, var_f, r_t, r_f)`` replacing the
-        TRN Markov variances (truth, filter) and the TRN noise covariances. ``on_fix``:
-        optional ``f(tick, measurement, c)`` before each update of the trial's TRN sensor.
-        Updates and returns ``(c, p_hat, c_src)``.
+        Keeps the state at each stop and, with the budget groups, the relative navigation
+        error (total and per group) at the output ticks (:func:`_rel_rows`).
         """
-        m = self.model
-        nd, nd_nav = m.nd, m.nd_nav
-        resets = m.resets
-        out_ticks = self._out_ticks
-        vp_cache = {}
-        for j in range(1, ticks.size):
-            a, b = int(ticks[j - 1]), int(ticks[j])
-            st, q_src = self._step(a, b, masks)
-            phi_dd, phi_dp, phi_p, q_dd, var_p, ph_dd, ph_dp, ph_p, qh_dd, var_h = st
-            if trial is not None:
-                key = (id(var_p), id(var_h))
-                vv = vp_cache.get(key)
-                if vv is None:
-                    vp = var_p.copy()
-                    vp[trial[1]] = trial[2]
-                    vh = var_h.copy()
-                    vh[trial[1]] = trial[3]
-                    vv = vp_cache[key] = (vp, vh)
-                var_p, var_h = vv
-            q_p = markov_q(phi_p, var_p)
-            propagate(c, nd, phi_dd, phi_dp, phi_p, q_dd, q_p)
-            propagate(p_hat, nd_nav, ph_dd, ph_dp, ph_p, qh_dd, markov_q(ph_p, var_h))
-            if masks:
-                for g, mk in masks.items():
-                    propagate(c_src[g], nd, phi_dd, phi_dp, phi_p, q_src[g], q_p * mk["markov"])
-            for rs in resets.get(b, ()):
-                reset_state(c, rs.truth_struct, rs.var_truth)
-                reset_state(c, rs.nav_struct, None)
-                for g, mk in masks.items():
-                    own = rs.owner in mk["resets"]
-                    reset_state(c_src[g], rs.truth_struct, rs.var_truth if own else None)
-                    reset_state(c_src[g], rs.nav_struct, None)
-                reset_state(p_hat, rs.nav_index, rs.var_filter)
-            for sensor in meas.get(b, ()):
-                mm = self._measurement(b, sensor)
-                if trial is not None and sensor == trial[0]:
-                    r_truth, r_filter = trial[4], trial[5]
-                    if on_fix is not None:
-                        on_fix(b, mm, c)
-                else:
-                    r_truth, r_filter = mm.r_truth, mm.r_filter
-                k_hat, _, _ = kalman_gain(p_hat, mm.h_nav, r_filter)
-                p_hat = joseph_update(p_hat, k_hat, mm.h_nav, r_filter)
-                ell = np.zeros((m.n_aug, k_hat.shape[1]))
-                ell[m.nav_in_struct] = k_hat
-                c = joseph_update(c, -ell, mm.h_aug, r_truth)
-                if masks:
-                    zero_r = np.zeros_like(r_truth)
-                    for g, mk in masks.items():
-                        r_s = r_truth if sensor in mk["sensors"] else zero_r
-                        c_src[g] = joseph_update(c_src[g], -ell, mm.h_aug, r_s)
-            if history is not None and b in out_ticks:
-                history.add(self, b, c, c_src)
-        return c, p_hat, c_src
+        self.masks = group_masks(self.model) if budget else {}
+        self._states = {}
+        state = initial_state(self.model, self.masks)
+        ticks, rows = [np.zeros(1, dtype=np.int64)], [_rel_rows_of_state(self, state)]
+        for t0 in sorted({p.t0 for p in self._plans.values()}):
+            if not np.any(self.grid == t0):
+                raise RuntimeError(f"shared pass: tick {t0} is not on the propagation grid")
+            out = propagate_covariances(self.model, self.schedule, self.grid, self.masks,
+                                        start=state, stop_tick=t0)
+            new = out["ticks"] > state[0]          # the start tick is already recorded
+            ticks.append(out["ticks"][new])
+            rows.append(_rel_rows(out)[new])
+            state = self._states[t0] = out["state"]
+        self._prefix_hist = (np.concatenate(ticks), np.concatenate(rows))
 
     # ------------------------------------------------------------ scenarios
     def scenario_for(self, type_, region, schedule, sigma):
@@ -522,57 +439,18 @@ class TrajectoryStudy:
                                 f"{', '.join(self.regions)})")
         return self._plans[key]
 
-    # ------------------------------------------------------------ cached model pieces
-    def _step(self, a, b, masks=None):
-        """Discretized interval [a, b] (and the budget groups' noise when ``masks``).
-
-        Cached from the earliest cell start on (every cell and trial shares them).
-        """
-        key = (a, b)
-        hit = self._steps.get(key)
-        if hit is not None and (not masks or key in self._qsrc):
-            return hit, (self._qsrc[key] if masks else None)
-        m, sch = self.model, self.schedule
-        dt = (b - a) * sch.step
-        s = m.step(a * sch.step, b * sch.step, bool(sch.accel_on[a]), bool(sch.thrusting[a]))
-        if hit is None:
-            s_dd = (s.b_w * s.s_w) @ s.b_w.T
-            phi_dd, phi_dp, phi_p, q_dd = discretize(s.f_dd, s.f_dp, s.lam, s_dd, dt)
-            ph_dd, ph_dp, ph_p, qh_dd = discretize(s.fh_dd, s.fh_dp, s.lam_h, s.sh_dd, dt)
-            hit = (phi_dd, phi_dp, phi_p, q_dd, s.var_p, ph_dd, ph_dp, ph_p, qh_dd, s.var_h)
-        q_src = None
-        if masks:
-            q_src = {}
-            for g, mk in masks.items():
-                cols = mk["cols"]
-                if cols.size:
-                    bw = s.b_w[:, cols]
-                    q_src[g] = process_noise(s.f_dd, (bw * s.s_w[cols]) @ bw.T, dt)
-                else:
-                    q_src[g] = np.zeros((m.nd, m.nd))
-        if a >= self._cache_from:
-            self._steps[key] = hit
-            if masks:
-                self._qsrc[key] = q_src
-        return hit, q_src
-
-    def _measurement(self, tick, sensor):
-        key = (tick, sensor)
-        hit = self._meas.get(key)
-        if hit is None:
-            hit = self.model.measurement(tick, sensor)
-            self._meas[key] = hit
-        return hit
-
-    def _trial_arrays(self, sc, type_):
-        """Sigma-dependent pieces: TRN Markov variances (truth, filter) and TRN noise R."""
+    # ------------------------------------------------------------ one trial
+    def _trial(self, sc, type_):
+        """The engine :class:`lincov.engine.Trial` of a cell's scenario: TRN Markov
+        variances (truth, filter) and TRN noise covariances."""
         idx = self._param_index(type_)
         sig_t, _ = sc.param_sigma_tau("truth")
         sig_f, _ = sc.param_sigma_tau("filter")
         name = _SENSOR[type_]
-        r_t = np.diag(sc.measurement_noise(name, "truth") ** 2)
-        r_f = np.diag(sc.measurement_noise(name, "filter") ** 2)
-        return idx, sig_t[idx] ** 2, sig_f[idx] ** 2, r_t, r_f
+        return Trial(sensor=_CODE[type_], markov=idx, var_truth=sig_t[idx] ** 2,
+                     var_filter=sig_f[idx] ** 2,
+                     r_truth=np.diag(sc.measurement_noise(name, "truth") ** 2),
+                     r_filter=np.diag(sc.measurement_noise(name, "filter") ** 2))
 
     def _start_state(self, plan, type_, var_t, var_f, masks=None):
         """Copy of the shared state at the cell's start with the trial's TRN blocks."""
@@ -599,14 +477,13 @@ class TrajectoryStudy:
                 src[g] = cs
         return (tick, c, p_hat, src)
 
-    # ------------------------------------------------------------ one trial
     def landing_error(self, type_, region, schedule, sigma):
         """LinCov relative navigation position error at landing (m, 3-sigma) at ``sigma``.
 
         ``sigma``: m (position TRN) or rad (angles TRN), > 0. The truth and the filter
         carry the same TRN accuracy (the filter is re-designed for the trial).
         """
-        c, _ = self._continue(type_, region, schedule, sigma)
+        c = self._continue(type_, region, schedule, sigma)["state"][1]
         rel = self.model.sel_err[9:12]
         return float(3.0 * math.sqrt(max(float(np.trace(rel @ c @ rel.T)), 0.0)))
 
@@ -625,28 +502,30 @@ class TrajectoryStudy:
         out = []
 
         def probe(tick, mm, c):
-            h = mm.h_aug
-            out.append((tick * self.schedule.step,
-                        float(np.sqrt(max(np.linalg.eigvalsh(h @ c @ h.T)[-1], 0.0)))))
+            if mm.sensor == TRN_ANGLES:
+                h = mm.h_aug
+                out.append((tick * self.schedule.step,
+                            float(np.sqrt(max(np.linalg.eigvalsh(h @ c @ h.T)[-1], 0.0)))))
 
         self._continue(type_, region, schedule, sigma, on_fix=probe)
         return out
 
-    def _continue(self, type_, region, schedule, sigma, masks=None, history=None, on_fix=None):
-        """From the shared state at the cell's start to landing at accuracy ``sigma``."""
+    def _continue(self, type_, region, schedule, sigma, masks=None, on_fix=None):
+        """From the shared state at the cell's start to landing at accuracy ``sigma``.
+
+        Returns the output of :func:`lincov.engine.propagate_covariances` (recorded at
+        every output tick with ``masks``, at landing only without).
+        """
         plan = self.plan(type_, region, schedule)
-        sc = self.scenario_for(type_, region, schedule, sigma)
-        idx, var_t, var_f, r_t, r_f = self._trial_arrays(sc, type_)
-        _, c, p_hat, c_src = self._start_state(plan, type_, var_t, var_f, masks=masks)
-        ticks = plan.grid[plan.grid >= plan.t0]
-        trial = (_CODE[type_], idx, var_t, var_f, r_t, r_f)
-        if history is not None:
-            history.add(self, plan.t0, c, c_src)
-        c, p_hat, c_src = self._loop(ticks, dict(plan.meas), c, p_hat, c_src, masks or {},
-                                     trial=trial, history=history, on_fix=on_fix)
-        if int(ticks[-1]) != self.schedule.n_ticks:
+        trial = self._trial(self.scenario_for(type_, region, schedule, sigma), type_)
+        start = self._start_state(plan, type_, trial.var_truth, trial.var_filter, masks=masks)
+        out = propagate_covariances(self.model, plan.schedule, plan.grid, masks, start=start,
+                                    reuse=self._reuse, trial=trial, on_update=on_fix,
+                                    outputs=bool(masks))
+        if out["state"][0] != self.schedule.n_ticks:
             raise RuntimeError("the continuation did not reach landing")
-        return c, c_src
+        out["start"] = start
+        return out
 
     # ------------------------------------------------------------ root finding
     def solve(self, type_, region, schedule, requirement_m=REQUIREMENT_M, rtol=RTOL):
@@ -765,12 +644,13 @@ class TrajectoryStudy:
         if not math.isfinite(sigma):
             raise TrnStudyError(f"budget: {cell} has no finite required accuracy")
         plan = self.plan(cell.type, cell.region, cell.schedule)
-        hist = _History(self.masks)
-        self._continue(cell.type, cell.region, cell.schedule, sigma, masks=self.masks,
-                       history=hist)
-        pre = self._prefix_hist.arrays(before=plan.t0)
-        tail = hist.arrays()
-        ticks = np.concatenate([pre["ticks"], tail["ticks"]])
+        tail = self._continue(cell.type, cell.region, cell.schedule, sigma, masks=self.masks)
+        pre_ticks, pre_rows = self._prefix_hist
+        before = pre_ticks < plan.t0
+        after = tail["ticks"] > plan.t0
+        ticks = np.concatenate([pre_ticks[before], [plan.t0], tail["ticks"][after]])
+        rows = np.concatenate([pre_rows[before], _rel_rows_of_state(self, tail["start"]),
+                               _rel_rows(tail)[after]])
         if np.any(np.diff(ticks) <= 0):
             raise RuntimeError("budget history is not in time order")
         step = self.schedule.step
@@ -788,40 +668,27 @@ class TrajectoryStudy:
         t_end = max(trn_t[-1], min(w_end, t[-1]))
         frame = {"t": t[sel], "altitude_m": alt, "range_m": rng,
                  "trn_window": (t[sel] >= trn_t[0] - 1e-9) & (t[sel] <= t_end + 1e-9)}
-        frame["total"] = np.concatenate([pre["total"], tail["total"]])[sel]
-        for g in self.masks:
-            frame[g] = np.concatenate([pre[g], tail[g]])[sel]
+        frame["total"] = rows[sel, 0]
+        for k, g in enumerate(self.masks):
+            frame[g] = rows[sel, 1 + k]
         frame["rss"] = np.sqrt(sum(frame[g] ** 2 for g in self.masks))
         return pd.DataFrame(frame)
 
 
-class _History:
-    """3-sigma relative navigation error (total and per group) at output ticks."""
+def _rel_rows(out):
+    """(n_out, 1 + n_groups) 3-sigma relative navigation position error (m) at the output
+    ticks of an engine run: total, then one column per budget group."""
+    covs = [out["nav_error"]] + list(out["budget"].values())
+    return np.stack([3.0 * np.sqrt(np.maximum(np.trace(c[:, 9:12, 9:12], axis1=1, axis2=2),
+                                              0.0)) for c in covs], axis=1)
 
-    def __init__(self, masks):
-        self.names = tuple(masks)
-        self.ticks = []
-        self.rows = []
 
-    def add(self, study, tick, c, c_src):
-        rel = study.model.sel_err[9:12]
-        vals = [3.0 * math.sqrt(max(float(np.trace(rel @ c @ rel.T)), 0.0))]
-        for g in self.names:
-            vals.append(3.0 * math.sqrt(max(float(np.trace(rel @ c_src[g] @ rel.T)), 0.0)))
-        if self.ticks and self.ticks[-1] == tick:
-            self.rows[-1] = vals
-        else:
-            self.ticks.append(int(tick))
-            self.rows.append(vals)
-
-    def arrays(self, before=None):
-        ticks = np.array(self.ticks, dtype=np.int64)
-        rows = np.array(self.rows, dtype=float).reshape(len(self.rows), 1 + len(self.names))
-        keep = ticks < before if before is not None else np.ones(ticks.size, bool)
-        out = {"ticks": ticks[keep], "total": rows[keep, 0]}
-        for k, g in enumerate(self.names):
-            out[g] = rows[keep, 1 + k]
-        return out
+def _rel_rows_of_state(study, state):
+    """(1, 1 + n_groups) :func:`_rel_rows` of a loop state ``(tick, c, p_hat, c_src)``."""
+    rel = study.model.sel_err[9:12]
+    covs = [state[1]] + [state[3][g] for g in study.masks]
+    return np.array([[3.0 * math.sqrt(max(float(np.trace(rel @ c @ rel.T)), 0.0))
+                      for c in covs]])
 
 
 # ===================================================================== the study

@@ -1,14 +1,17 @@
 """The optimized LinCov kernels and loop against straightforward reference implementations.
 
-The references below are the plain forms the fast paths replace: one Taylor series per
-quantity (``_discretize_ref``), the dense structured propagation, the dense Joseph update
-and one full 165 x 165 covariance per budget source (``_propagate_ref``).
+The kernel references are the plain forms the fast paths replace: one Taylor series per
+quantity (``_discretize_ref``), the dense structured propagation (``_propagate_ref``) and
+the dense Joseph update (``_joseph_ref``). The loop's reference (``_dense_reference``) is
+written independently from the definitions: full dense matrices, one Van Loan exponential
+per interval, textbook Joseph updates and one full 165 x 165 covariance per budget source.
 """
 
 import numpy as np
 import pytest
 
-from lincov.engine import (SOURCES, reset_state, prepare, propagate_covariances, source_masks)
+from flight_sw.schedule import ALTIMETER, STARCAM
+from lincov.engine import SOURCES, Trial, prepare, propagate_covariances, source_masks
 from lunarnav import covariance as cv
 from lunarnav.scenario import load_scenario
 from trajectory.design import build_nominal
@@ -51,28 +54,67 @@ def _joseph_ref(p, k, h, r):
     return 0.5 * (out + out.T)
 
 
-def _loop_ref(model, schedule, ticks, masks):
-    """The LinCov loop in its plain form: every covariance full (165 x 165), every update
-    the plain Joseph kernel, separate series for Phi, Q and each source's noise."""
-    step = schedule.step
-    nd, nd_nav = model.nd, model.nd_nav
-    c = np.zeros((model.n_aug, model.n_aug))
-    ti = model.truth_in_struct
-    c[np.ix_(ti, ti)] = model.initial_truth_covariance("truth")
-    p_hat = model.initial_truth_covariance("filter")[np.ix_(model.nav_in_truth,
-                                                             model.nav_in_truth)].copy()
-    c_src = {b: masks[b]["c0"].copy() for b in masks}
-    out_pos = {int(k): i for i, k in enumerate(schedule.output_ticks)}
+# ---------------------------------------------------------------- the loop, dense reference
+def _expm(a):
+    """``exp(a)``: Taylor series (degree 18) on ``a / 2^k`` with ``|a / 2^k|_inf <= 1/2``,
+    then ``k`` squarings (truncation below 1e-22 relative)."""
+    k = max(0, int(np.ceil(np.log2(max(np.abs(a).sum(axis=1).max(), 1e-300) / 0.5))))
+    x = a / 2.0 ** k
+    out, term = np.eye(a.shape[0]), np.eye(a.shape[0])
+    for m in range(1, 19):
+        term = term @ x / m
+        out = out + term
+    for _ in range(k):
+        out = out @ out
+    return out
+
+
+def _van_loan(f, s, dt):
+    """``Phi = exp(F dt)`` and ``Q = int_0^dt exp(F u) S exp(F u)^T du`` from one exponential
+    of ``[[-F, S], [0, F^T]] dt`` (Van Loan 1978)."""
+    n = f.shape[0]
+    a = np.zeros((2 * n, 2 * n))
+    a[:n, :n], a[:n, n:], a[n:, n:] = -f, s, f.T
+    e = _expm(a * dt)
+    phi = e[n:, n:].T
+    return phi, phi @ e[:n, n:]
+
+
+def _full(f_dd, f_dp, lam):
+    """The full dynamics matrix ``[[F_dd, F_dp], [0, diag(lam)]]``."""
+    nd = f_dd.shape[0]
+    f = np.zeros((nd + lam.size,) * 2)
+    f[:nd, :nd], f[:nd, nd:], f[nd:, nd:] = f_dd, f_dp, np.diag(lam)
+    return f
+
+
+def _redraw(c, idx, var):
+    """A fresh independent draw of the states ``idx``: no correlation, variance ``var``."""
+    c[idx, :] = 0.0
+    c[:, idx] = 0.0
+    if var is not None:
+        c[idx, idx] = var
+
+
+def _dense_reference(model, schedule, ticks, masks, start):
+    """The LinCov loop written from its definitions, every covariance full and dense.
+
+    Per interval: ``Phi`` and the dense-noise ``Q`` of the full continuous model from one
+    Van Loan exponential, the Markov driving noise ``var (1 - exp(2 lam dt))`` on the
+    diagonal, ``C <- Phi C Phi^T + Q``; the tier resets; per measurement the onboard gain
+    ``K = P H^T (H P H^T + R)^-1``, ``P <- (I - K H) P (I - K H)^T + K R K^T`` and, with
+    ``L = [0; K]`` on the navigation rows, ``C <- (I + L H_aug) C (I + L H_aug)^T + L R L^T``.
+    A budget source carries its own full covariance: its initial blocks, its dense noise
+    columns, its Markov noise, its sensors' measurement noise and its resets.
+    Returns the final ``(C, P_hat, {source: C_s})`` and ``S C S^T`` (nav error) at the
+    output ticks after the start.
+    """
+    step, nd, n = schedule.step, model.nd, model.n_aug
+    _, c, p_hat, c_src = start
+    c, p_hat = c.copy(), p_hat.copy()
+    c_src = {b: v.copy() for b, v in c_src.items()}
     se = model.sel_err
-    nav_err = np.zeros((len(out_pos), se.shape[0], se.shape[0]))
-    bud = {b: np.zeros_like(nav_err) for b in masks}
-
-    def record(i):
-        nav_err[i] = se @ c @ se.T
-        for b in masks:
-            bud[b][i] = se @ c_src[b] @ se.T
-
-    record(out_pos[int(ticks[0])])
+    nav_err = {}
     m_start = np.searchsorted(schedule.meas_tick, ticks, side="left")
     m_stop = np.searchsorted(schedule.meas_tick, ticks, side="right")
     for j in range(1, ticks.size):
@@ -80,42 +122,53 @@ def _loop_ref(model, schedule, ticks, masks):
         dt = (b - a) * step
         s = model.step(a * step, b * step, bool(schedule.accel_on[a]),
                        bool(schedule.thrusting[a]))
-        phi_dd, phi_dp, phi_p, q_dd = _discretize_ref(s.f_dd, s.f_dp, s.lam,
-                                                      (s.b_w * s.s_w) @ s.b_w.T, dt)
-        q_p = cv.markov_q(phi_p, s.var_p)
-        _propagate_ref(c, nd, phi_dd, phi_dp, phi_p, q_dd, q_p)
-        ph = _discretize_ref(s.fh_dd, s.fh_dp, s.lam_h, s.sh_dd, dt)
-        _propagate_ref(p_hat, nd_nav, *ph, cv.markov_q(ph[2], s.var_h))
+
+        def noise(cols):
+            g = s.b_w[:, cols]
+            out = np.zeros((n, n))
+            out[:nd, :nd] = (g * s.s_w[cols]) @ g.T
+            return out
+
+        f = _full(s.f_dd, s.f_dp, s.lam)
+        phi, q = _van_loan(f, noise(np.arange(s.s_w.size)), dt)
+        q_p = s.var_p * (1.0 - np.exp(2.0 * s.lam * dt))
+        q[nd:, nd:] += np.diag(q_p)
+        c = phi @ c @ phi.T + q
+        fh = _full(s.fh_dd, s.fh_dp, s.lam_h)
+        sh = np.zeros(fh.shape)
+        sh[:model.nd_nav, :model.nd_nav] = s.sh_dd
+        phi_h, q_h = _van_loan(fh, sh, dt)
+        q_h[model.nd_nav:, model.nd_nav:] += np.diag(s.var_h * (1.0 - np.exp(2.0 * s.lam_h * dt)))
+        p_hat = phi_h @ p_hat @ phi_h.T + q_h
         for name, mk in masks.items():
-            bw = s.b_w[:, mk["cols"]]
-            qs = cv.process_noise(s.f_dd, (bw * s.s_w[mk["cols"]]) @ bw.T, dt)
-            _propagate_ref(c_src[name], nd, phi_dd, phi_dp, phi_p, qs, q_p * mk["markov"])
+            q_s = _van_loan(f, noise(mk["cols"]), dt)[1] if mk["cols"].size else np.zeros((n, n))
+            q_s[nd:, nd:] += np.diag(q_p * mk["markov"])
+            c_src[name] = phi @ c_src[name] @ phi.T + q_s
         for rs in model.resets.get(b, ()):
-            reset_state(c, rs.truth_struct, rs.var_truth)
-            reset_state(c, rs.nav_struct, None)
+            _redraw(c, rs.truth_struct, rs.var_truth)
+            _redraw(c, rs.nav_struct, None)
             for name, mk in masks.items():
-                own = rs.owner in mk["resets"]
-                reset_state(c_src[name], rs.truth_struct, rs.var_truth if own else None)
-                reset_state(c_src[name], rs.nav_struct, None)
-            reset_state(p_hat, rs.nav_index, rs.var_filter)
+                _redraw(c_src[name], rs.truth_struct,
+                        rs.var_truth if rs.owner in mk["resets"] else None)
+                _redraw(c_src[name], rs.nav_struct, None)
+            _redraw(p_hat, rs.nav_index, rs.var_filter)
         for e in range(m_start[j], m_stop[j]):
             sensor = int(schedule.meas_sensor[e])
             m = model.measurement(b, sensor)
-            k_hat = p_hat @ m.h_nav.T @ np.linalg.inv(m.h_nav @ p_hat @ m.h_nav.T + m.r_filter)
-            p_hat = cv.joseph_update(p_hat, k_hat, m.h_nav, m.r_filter)
-            ell = np.zeros((model.n_aug, k_hat.shape[1]))
-            ell[model.nav_in_struct] = k_hat
-            c = cv.joseph_update(c, -ell, m.h_aug, m.r_truth)
+            h, r = m.h_nav, m.r_filter
+            k = p_hat @ h.T @ np.linalg.inv(h @ p_hat @ h.T + r)
+            a_nav = np.eye(p_hat.shape[0]) - k @ h
+            p_hat = a_nav @ p_hat @ a_nav.T + k @ r @ k.T
+            ell = np.zeros((n, k.shape[1]))
+            ell[model.nav_in_struct] = k
+            a_aug = np.eye(n) + ell @ m.h_aug
+            c = a_aug @ c @ a_aug.T + ell @ m.r_truth @ ell.T
             for name, mk in masks.items():
                 r_s = m.r_truth if sensor in mk["sensors"] else np.zeros_like(m.r_truth)
-                c_src[name] = cv.joseph_update(c_src[name], -ell, m.h_aug, r_s)
-        if b in out_pos:
-            record(out_pos[b])
-    return nav_err, bud
-
-
-def _rss3(cov, k=0):
-    return 3.0 * np.sqrt(np.trace(cov[:, 3 * k:3 * k + 3, 3 * k:3 * k + 3], axis1=1, axis2=2))
+                c_src[name] = a_aug @ c_src[name] @ a_aug.T + ell @ r_s @ ell.T
+        if b in set(schedule.output_ticks.tolist()):
+            nav_err[b] = se @ c @ se.T
+    return c, p_hat, c_src, nav_err
 
 
 # ---------------------------------------------------------------- kernels, random inputs
@@ -367,22 +420,60 @@ _SUBSET = ("initial_state", "map", "gyro", "nongrav", "actuators", "altimeter", 
            "trn_position_noise")
 
 
-def test_high_baseline_equals_reference_loop(high_setup):
+def _window(sched, ticks, model, before=6, after=6):
+    """The grid ticks around the map tier switch (powered flight, star camera and altimeter
+    fixes, a reset owned by the map)."""
+    (tick,) = model.resets
+    i = int(np.searchsorted(ticks, tick))
+    return ticks[i - before:i + after + 1]
+
+
+def _normalized(a, b, c_ref):
+    """``max |a - b|`` scaled by the total's standard deviations ``sqrt(C_ii C_jj)``."""
+    d = np.sqrt(np.maximum(np.diag(c_ref), 1e-300))
+    return float(np.max(np.abs(a - b) / np.outer(d, d)))
+
+
+def test_engine_equals_dense_reference(high_setup):
+    """The engine's loop against :func:`_dense_reference` over a window of the high baseline
+    with a budget of every representation, from the same state.
+
+    Both evaluate the same linear recursion in double precision: each interval and update
+    costs a few ``n eps ~ 165 x 1.1e-16 ~ 2e-14`` of the standard deviations (the series
+    truncate below 1e-17, the Joseph form is stable), about 1e-12 after the window's dozen
+    intervals and two dozen updates. 1e-9 leaves that three orders of margin and is
+    far below any change of the model: the last check shows a 1e-4 relative change of
+    one sensor's noise is seen.
+    """
     nominal, sched, model, ticks = high_setup
     masks = source_masks(model, _SUBSET)
-    fast = propagate_covariances(model, sched, ticks, masks)
-    ref_nav, ref_bud = _loop_ref(model, sched, ticks, masks)
-    ev = [sched.events[e] for e in ("pdi", "braking_end", "landing")]
-    at = np.searchsorted(fast["ticks"], ev)
-    for k in (0, 3):                         # position and site-relative position
-        np.testing.assert_allclose(_rss3(fast["nav_error"], k)[at], _rss3(ref_nav, k)[at],
-                                   rtol=1e-9)
-    scale = np.abs(ref_nav).max(axis=(1, 2))[:, None, None]
-    assert np.max(np.abs(fast["nav_error"] - ref_nav) / scale) <= 1e-9
+    win = _window(sched, ticks, model)
+    assert sched.thrusting[win[0]] and model.resets.keys() <= set(win.tolist())
+    m = (sched.meas_tick > win[0]) & (sched.meas_tick <= win[-1])
+    assert {STARCAM, ALTIMETER} <= set(sched.meas_sensor[m].tolist())
+    start = propagate_covariances(model, sched, ticks, masks, stop_tick=int(win[0]))["state"]
+    stop = int(win[-1])
+    fast = propagate_covariances(model, sched, win, masks, start=start, stop_tick=stop)
+    c, p_hat, c_src, nav_err = _dense_reference(model, sched, win, masks, start)
+    _, c_f, p_f, src_f = fast["state"]
+    assert _normalized(c_f, c, c) <= 1e-9
+    assert _normalized(p_f, p_hat, p_hat) <= 1e-9
     for b in _SUBSET:
-        assert np.max(np.abs(fast["budget"][b] - ref_bud[b]) / scale) <= 1e-9, b
-    assert np.all(fast["budget"]["trn_position_noise"] == 0.0)
-    assert np.any(fast["budget"]["map"] != 0.0) or np.all(ref_bud["map"] == 0.0)
+        assert _normalized(src_f[b], c_src[b], c) <= 1e-9, b
+    assert np.all(src_f["trn_position_noise"] == 0.0)
+    assert np.any(src_f["map"] != 0.0)
+    after = fast["ticks"] > win[0]
+    assert nav_err and sorted(nav_err) == fast["ticks"][after].tolist()
+    for t, got in zip(fast["ticks"][after], fast["nav_error"][after]):
+        assert _normalized(got, nav_err[t], nav_err[t]) <= 1e-9
+    # the comparison sees a 1e-4 change of the star camera's true noise
+    r = model.measurement(int(sched.meas_tick[m][0]), STARCAM).r_truth
+    none = np.zeros(0, dtype=int)
+    off = Trial(sensor=STARCAM, markov=none, var_truth=np.zeros(0), var_filter=np.zeros(0),
+                r_truth=r * (1.0 + 1e-4), r_filter=r)
+    worse = propagate_covariances(model, sched, win, masks, start=start, stop_tick=stop,
+                                  trial=off)["state"]
+    assert _normalized(worse[1], c, c) > 1e-7
 
 
 def test_restart_from_saved_state_continues_the_run(high_setup):

@@ -95,7 +95,8 @@ def test_line_of_sight_uncertainty_of_the_fixes(study):
     assert study.los_uncertainty("position", "I", "10s", 20.0) == []
     los = study.los_uncertainty("angles", "I", "10s", 2e-3)
     plan = study.plan("angles", "I", "10s")
-    n_fix = sum(TRN_ANGLES in sensors for sensors in dict(plan.meas).values())
+    sched = plan.schedule
+    n_fix = int(np.sum((sched.meas_sensor == TRN_ANGLES) & (sched.meas_tick > plan.t0)))
     assert len(los) == n_fix == 6
     t = [x for x, _ in los]
     assert t == sorted(t) and all(p > 0 for _, p in los)
