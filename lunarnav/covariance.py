@@ -15,6 +15,10 @@ is ``Phi = [[Phi_dd, Phi_dp], [0, diag(phi_p)]]`` with ``Phi_dd = expm(F_dd dt)`
 ``Phi_dp[:, j] = int_0^dt expm(F_dd (dt - s)) f_dp[:, j] exp(lam_j s) ds``, all exact for
 a model held constant over the step; the dense-block process noise is exact too.
 No full-matrix exponential is ever formed: only ``nd x nd`` series.
+
+The module is longer than 800 lines on purpose: every structure-aware kernel is here,
+sharing the ``[dynamic | Markov]`` convention and the private sparse helpers, and the
+budget stack kernels call the single-covariance ones.
 """
 
 import numpy as np
@@ -190,13 +194,123 @@ def _csr_left(ptr, ind, val, x, out):
 
 
 @njit(cache=True)
+def _halvings(f, lam_max, dt):
+    """``k`` and ``h = dt / 2^k`` with ``(|F|_inf + lam_max) h <= _THETA``."""
+    x = (_inf_norm(f) + lam_max) * dt
+    k = 0
+    while x > _THETA:
+        x *= 0.5
+        k += 1
+    return k, dt * 0.5 ** k
+
+
+@njit(cache=True)
+def _phi_series(ptr, ind, val_h, nd):
+    """``Phi(h) = sum_n a^n / n!`` with ``a = F h`` in compressed rows."""
+    phi = np.eye(nd)
+    term = np.eye(nd)
+    tmp = np.empty((nd, nd))
+    for n in range(1, _N_TAYLOR + 1):
+        inv_n = 1.0 / n
+        _csr_left(ptr, ind, val_h, term, tmp)  # a^n / n! = a (a^(n-1) / (n-1)!) / n
+        for i in range(nd):
+            for j in range(nd):
+                v = tmp[i, j] * inv_n
+                term[i, j] = v
+                phi[i, j] += v
+    return phi
+
+
+@njit(cache=True)
+def _coupling_series(ptr, ind, val_h, t, shift, h):
+    """Coupling columns ``g_j = Gamma(F - lam_j I)(h) f_j``: the vector series of ``t``
+    (nd, nc) = the nonzero columns ``f_j`` with the shifts ``lam_j h`` (1, nc)."""
+    nd, nc = t.shape
+    t = t.copy()
+    g = t * h
+    at = np.empty((nd, nc))
+    for n in range(1, _N_TAYLOR + 1):
+        inv_n = 1.0 / n
+        _csr_left(ptr, ind, val_h, t, at)
+        w = h / (n + 1)
+        for i in range(nd):
+            for jj in range(nc):
+                v = (at[i, jj] - t[i, jj] * shift[0, jj]) * inv_n
+                t[i, jj] = v
+                g[i, jj] += v * w
+    return g
+
+
+@njit(cache=True)
+def _noise_series(ptr, ind, val, s_stack, h):
+    """``Q_s(h) = sum_n h^{n+1} / (n+1)! m_n`` with ``m_0 = S_s``,
+    ``m_n = F m_{n-1} + m_{n-1} F^T`` (symmetric), for every density of ``s_stack``."""
+    ns, nd = s_stack.shape[0], s_stack.shape[1]
+    tmp = np.empty((nd, nd))
+    m = np.empty((ns, nd, nd))
+    for s in range(ns):
+        for i in range(nd):
+            for j in range(nd):
+                m[s, i, j] = 0.5 * (s_stack[s, i, j] + s_stack[s, j, i])
+    q = m * h
+    c = h
+    for n in range(1, _N_TAYLOR + 1):
+        c *= h / (n + 1)
+        for s in range(ns):
+            ms = m[s]
+            qs = q[s]
+            _csr_left(ptr, ind, val, ms, tmp)    # F m; m F^T is its transpose
+            for i in range(nd):
+                for j in range(i, nd):
+                    v = tmp[i, j] + tmp[j, i]
+                    ms[i, j] = v
+                    ms[j, i] = v
+                    qs[i, j] += c * v
+                    if j != i:
+                        qs[j, i] += c * v
+    return q
+
+
+@njit(cache=True)
+def _doublings(phi, g, shift, q, h, k):
+    """``k`` doublings from ``h``: ``Phi(2h) = Phi(h)^2``,
+    ``g_j(2h) = g_j(h) + exp(-lam_j h) Phi(h) g_j(h)``, ``Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T``.
+
+    Returns ``Phi`` (nd, nd), ``g`` (nd, nc) and the stacked ``Q`` (ns * nd, nd).
+    """
+    ns, nd = q.shape[0], q.shape[1]
+    nc = g.shape[1]
+    hl = h
+    phit = np.empty((nd, nd))
+    qv = q.reshape(ns * nd, nd)
+    for _ in range(k):
+        if nc > 0:
+            g = g + (phi @ g) * np.exp(-shift * (hl / h))
+        if ns > 0:
+            phit[:, :] = phi.T
+            y = qv @ phit                    # q_s Phi^T
+            yt = np.empty_like(y)            # Phi q_s
+            for s in range(ns):
+                o = s * nd
+                for i in range(nd):
+                    for j in range(nd):
+                        yt[o + i, j] = y[o + j, i]
+            z = yt @ phit                    # Phi q_s Phi^T
+            qv = qv + _sym_blocks(z, nd, ns)
+        phi = phi @ phi
+        hl *= 2.0
+    return phi, g, qv
+
+
+@njit(cache=True)
 def discretize_multi(f_dd, f_dp, lam, s_stack, dt):
     """:func:`discretize` for several noise densities sharing one model (one Taylor pass).
 
-    The series of ``Phi_dd`` on ``h = dt / 2^k``, the coupling columns and every
-    ``Q_dd[s] = int_0^h e^{Fu} S[s] e^{F^T u} du`` are built in the same loop (products by
-    the sparse ``F h`` only); the ``k`` doublings reuse each ``Phi(h 2^i)`` for all of them.
-    The coupling column of a Markov state of rate ``lam_j`` is
+    The series of ``Phi_dd`` on ``h = dt / 2^k`` (:func:`_phi_series`), the coupling
+    columns (:func:`_coupling_series`) and every
+    ``Q_dd[s] = int_0^h e^{Fu} S[s] e^{F^T u} du`` (:func:`_noise_series`) use products by
+    the sparse ``F h`` only; the ``k`` doublings reuse each ``Phi(h 2^i)`` for all of them
+    (:func:`_doublings`). The coupling column of a Markov state of rate ``lam_j`` is
     ``exp(lam_j dt) Gamma(F - lam_j I) f_dp[:, j]``, evaluated as a vector series (shift
     ``lam_j h`` per column) and doubled with
     ``Gamma_j(2h) = Gamma_j(h) + exp(-lam_j h) Phi(h) Gamma_j(h)``; only the nonzero columns
@@ -226,82 +340,17 @@ def discretize_multi(f_dd, f_dp, lam, s_stack, dt):
     for jj in range(nc):
         if abs(lam[nz[jj]]) > lmax:
             lmax = abs(lam[nz[jj]])
-    norm = _inf_norm(f)
-    x = (norm + lmax) * dt
-    k = 0
-    while x > _THETA:
-        x *= 0.5
-        k += 1
-    h = dt * 0.5 ** k
+    k, h = _halvings(f, lmax, dt)
     ptr, ind, val = _csr(f)
     val_h = val * h                            # a = F h in compressed rows
-    phi = np.eye(nd)
-    term = np.eye(nd)
-    tmp = np.empty((nd, nd))
-    # coupling columns: g = Gamma_j(h) f_j
     shift = np.empty((1, nc))
     t = np.empty((nd, nc))
     for jj in range(nc):
         t[:, jj] = fdp[:, nz[jj]]
         shift[0, jj] = lam[nz[jj]] * h
-    g = t * h
-    at = np.empty((nd, nc))
-    # noise: m_n = F m_{n-1} + m_{n-1} F^T (symmetric), q = sum h^{n+1}/(n+1)! m_n
-    m = np.empty((ns, nd, nd))
-    for s in range(ns):
-        for i in range(nd):
-            for j in range(nd):
-                m[s, i, j] = 0.5 * (s_stack[s, i, j] + s_stack[s, j, i])
-    q = m * h
-    c = h
-    for n in range(1, _N_TAYLOR + 1):
-        inv_n = 1.0 / n
-        _csr_left(ptr, ind, val_h, term, tmp)  # a^n / n! = a (a^(n-1) / (n-1)!) / n
-        for i in range(nd):
-            for j in range(nd):
-                v = tmp[i, j] * inv_n
-                term[i, j] = v
-                phi[i, j] += v
-        if nc > 0:
-            _csr_left(ptr, ind, val_h, t, at)
-            w = h / (n + 1)
-            for i in range(nd):
-                for jj in range(nc):
-                    v = (at[i, jj] - t[i, jj] * shift[0, jj]) * inv_n
-                    t[i, jj] = v
-                    g[i, jj] += v * w
-        c *= h / (n + 1)
-        for s in range(ns):
-            ms = m[s]
-            qs = q[s]
-            _csr_left(ptr, ind, val, ms, tmp)    # F m; m F^T is its transpose
-            for i in range(nd):
-                for j in range(i, nd):
-                    v = tmp[i, j] + tmp[j, i]
-                    ms[i, j] = v
-                    ms[j, i] = v
-                    qs[i, j] += c * v
-                    if j != i:
-                        qs[j, i] += c * v
-    hl = h
-    phit = np.empty((nd, nd))
-    qv = q.reshape(ns * nd, nd)
-    for _ in range(k):
-        if nc > 0:
-            g = g + (phi @ g) * np.exp(-shift * (hl / h))
-        if ns > 0:
-            phit[:, :] = phi.T
-            y = qv @ phit                    # q_s Phi^T
-            yt = np.empty_like(y)            # Phi q_s
-            for s in range(ns):
-                o = s * nd
-                for i in range(nd):
-                    for j in range(nd):
-                        yt[o + i, j] = y[o + j, i]
-            z = yt @ phit                    # Phi q_s Phi^T
-            qv = qv + _sym_blocks(z, nd, ns)
-        phi = phi @ phi
-        hl *= 2.0
+    phi, g, qv = _doublings(_phi_series(ptr, ind, val_h, nd),
+                            _coupling_series(ptr, ind, val_h, t, shift, h), shift,
+                            _noise_series(ptr, ind, val, s_stack, h), h, k)
     phi_dp = np.zeros((nd, npar))
     for jj in range(nc):
         e = np.exp(lam[nz[jj]] * dt)
