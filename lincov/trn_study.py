@@ -46,197 +46,34 @@ Public API::
     cell_scenario(cell_or_result, sigma=None) -> Scenario
     write_outputs(study, out_dir) -> [paths]
     add_parser(study_subparsers); run(args)     # ``lunarnav study trn-requirements``
+
+The cells, their results and scenarios are defined in :mod:`lincov.trn_cells`, the
+reports in :mod:`lincov.trn_outputs`; this module re-exports their public names.
 """
 
 import dataclasses
 import math
-import os
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from flight_sw.schedule import TRN_ANGLES, TRN_POSITION, build_schedule
-from lincov.engine import (GROUPS, SOURCES, Reuse, Trial, event_ticks, initial_state,
+from lincov.engine import (SOURCES, Reuse, Trial, event_ticks, initial_state,
                            propagate_covariances, reset_state, source_masks)
 from lincov.model import ND_N, ND_T, LinearModel
-from lunarnav.constants import RHO_MOON, UNIT_TO_SI
-from lunarnav.errors import InputError
-from lunarnav.scenario import TRN_REGIONS, Scenario, load_scenario
+from lincov.trn_cells import (BUDGET_GROUPS, PERFECT_FRACTION, REGIONS, REQUIREMENT_M, RTOL,
+                              SCHEDULE_LABELS, SCHEDULES, SENSOR_NAMES, SIGMA_UNITS,
+                              TRAJECTORIES, TRN_TYPES, Cell, CellResult, TrnStudyError,
+                              base_scenario, cell_scenario, check_choice, check_sigma,
+                              trn_overrides, working_sigma)
+from lincov.trn_outputs import grid_markdown, plot_budget, plot_grids, write_outputs
+from lunarnav.constants import RHO_MOON
 from lunarnav.states import PARAM_GROUPS, TRUTH, param_offset
 
-#: Landing relative navigation error requirement (m, 3-sigma), Section VI.
-REQUIREMENT_M = 100.0
-TRAJECTORIES = ("high", "low")
-TRN_TYPES = ("position", "angles")
-REGIONS = TRN_REGIONS                       # ("I", "II", "III", "IV", "V")
-SCHEDULES = ("start", "30s", "10s")
-SCHEDULE_LABELS = {"start": "one at start", "30s": "every 30 s", "10s": "every 10 s"}
-#: Unit of the required sigma per TRN type (SI).
-SIGMA_UNITS = {"position": "m", "angles": "rad"}
-#: A perfect instrument: sigma = PERFECT_FRACTION x the scenario's working sigma.
-PERFECT_FRACTION = 1e-6
-#: Budget groups of the relative navigation error (Figs. A1-A10), engine names.
-BUDGET_GROUPS = GROUPS["trn"]
-#: Default relative convergence of the root finding (sigma and landing error).
-RTOL = 0.005
-
-_SENSOR = {"position": "trn_position", "angles": "trn_angles"}
 _CODE = {"position": TRN_POSITION, "angles": TRN_ANGLES}
 _PARAMS = {"position": PARAM_GROUPS["trnpos"], "angles": PARAM_GROUPS["trnang"]}
-_ARCSEC = UNIT_TO_SI["arcsec"]
 _MAX_EVALS = 40
-
-
-class TrnStudyError(InputError):
-    """A TRN-requirement request is invalid (unknown region, type, negative sigma, ...)."""
-
-
-def check_choice(what, value, choices):
-    if value not in choices:
-        raise TrnStudyError(f"{what}: unknown value {value!r}; expected one of "
-                            f"{', '.join(map(str, choices))}")
-
-
-def check_sigma(sigma, what="sigma"):
-    try:
-        s = float(sigma)
-    except (TypeError, ValueError):
-        raise TrnStudyError(f"{what}: expected a number, got {sigma!r}") from None
-    if not math.isfinite(s) or s <= 0.0:
-        raise TrnStudyError(f"{what}: the TRN instrument accuracy must be a finite positive "
-                            f"number (SI: m or rad), got {sigma!r}")
-    return s
-
-
-# ===================================================================== cells and results
-
-
-@dataclass(frozen=True)
-class Cell:
-    """One cell of the study: trajectory (scenario name), TRN type, region, schedule."""
-
-    trajectory: str
-    type: str
-    region: str
-    schedule: str
-
-    def __post_init__(self):
-        if not isinstance(self.trajectory, str) or not self.trajectory:
-            raise TrnStudyError(f"trajectory: expected a scenario name, got {self.trajectory!r}")
-        check_choice("type", self.type, TRN_TYPES)
-        check_choice("region", self.region, REGIONS)
-        check_choice("schedule", self.schedule, SCHEDULES)
-
-
-@dataclass(frozen=True)
-class CellResult:
-    """Required TRN accuracy of one cell.
-
-    ``required_sigma`` (m or rad, :data:`SIGMA_UNITS`) gives a landing relative error of
-    ``requirement_m`` 3-sigma; None when the cell is infeasible ("cannot meet"), in which
-    case ``landing_error_perfect_m`` is what a perfect instrument achieves.
-    ``landing_error_m`` is the landing error at ``required_sigma`` (or the perfect one).
-    ``evaluations``: the (sigma, landing error) pairs the solver tried, in order.
-    """
-
-    cell: Cell
-    feasible: bool
-    required_sigma: float
-    landing_error_perfect_m: float
-    landing_error_m: float
-    sigma_perfect: float
-    requirement_m: float
-    evaluations: tuple = ()
-    runtime_s: float = 0.0
-
-    @property
-    def unit(self):
-        return SIGMA_UNITS[self.cell.type]
-
-    def to_json(self):
-        """The cell as the ``--json`` record."""
-        return {"trajectory": self.cell.trajectory, "type": self.cell.type,
-                "region": self.cell.region, "schedule": self.cell.schedule,
-                "feasible": bool(self.feasible),
-                "required_sigma": None if self.required_sigma is None
-                or not math.isfinite(self.required_sigma) else float(self.required_sigma),
-                "landing_error_perfect_m": float(self.landing_error_perfect_m)}
-
-    def label(self):
-        """Grid text: ``3.2 m`` / ``1.2e-04 rad`` or ``cannot meet (123 m)``."""
-        if not self.feasible:
-            return f"cannot meet ({self.landing_error_perfect_m:.0f} m)"
-        if not math.isfinite(self.required_sigma):
-            return "any accuracy"
-        if self.cell.type == "position":
-            return f"{self.required_sigma:.3g} m"
-        return f"{self.required_sigma:.3g} rad ({self.required_sigma / _ARCSEC:.3g} arcsec)"
-
-
-# ===================================================================== scenario of a cell
-
-
-def _trn_overrides(type_, region, schedule, sigma):
-    """Dotted overrides turning one TRN sensor on with region, schedule and accuracy."""
-    other = "angles" if type_ == "position" else "position"
-    ov = {f"sensors.{_SENSOR[type_]}.enabled": True,
-          f"sensors.{_SENSOR[other]}.enabled": False,
-          "trn.region": region, "trn.schedule": schedule}
-    if sigma is not None:
-        if type_ == "position":
-            ov["sensors.trn_position.sigma_pos_m"] = float(sigma)
-        else:
-            ov["sensors.trn_angles.sigma_ang_arcsec"] = float(sigma) / _ARCSEC
-    return ov
-
-
-def _base_scenario(scenario):
-    if isinstance(scenario, Scenario):
-        return scenario
-    if isinstance(scenario, str):
-        return load_scenario(scenario)
-    raise TrnStudyError(f"scenario: expected a Scenario or a scenario name, got {scenario!r}")
-
-
-def cell_scenario(cell, sigma=None, scenario=None):
-    """The scenario of one cell with the TRN accuracy ``sigma`` (SI).
-
-    Parameters
-    ----------
-    cell : :class:`Cell` or :class:`CellResult` (then ``sigma`` defaults to its
-        ``required_sigma``)
-    sigma : m (position) or rad (angles); required for a :class:`Cell` or an infeasible result
-    scenario : the base Scenario (default: ``load_scenario(cell.trajectory)``)
-
-    Returns
-    -------
-    Scenario with the cell's TRN sensor enabled, its region and schedule selected, the
-    other TRN sensor off, and the accuracy set for the truth and the filter alike.
-    """
-    if isinstance(cell, CellResult):
-        if sigma is None:
-            if not cell.feasible:
-                raise TrnStudyError(f"{cell.cell}: cannot meet the requirement; pass sigma= "
-                                    "to build its scenario at another accuracy")
-            sigma = cell.required_sigma
-        cell = cell.cell
-    if not isinstance(cell, Cell):
-        raise TrnStudyError(f"cell: expected a Cell or CellResult, got {cell!r}")
-    if sigma is None:
-        raise TrnStudyError("sigma: a Cell has no accuracy of its own; pass sigma= (m or rad)")
-    s = check_sigma(sigma)
-    base = _base_scenario(scenario if scenario is not None else cell.trajectory)
-    return base.with_overrides(_trn_overrides(cell.type, cell.region, cell.schedule, s))
-
-
-def _working_sigma(scenario, type_):
-    """The scenario's own TRN accuracy (SI), the scale of the search."""
-    s = scenario.sensors
-    v = s.trn_position.sigma_pos if type_ == "position" else s.trn_angles.sigma_ang
-    if v > 0.0:
-        return float(v)
-    return 10.0 if type_ == "position" else 100.0 * _ARCSEC
 
 
 # ===================================================================== group masks
@@ -292,7 +129,7 @@ class TrajectoryStudy:
     def __init__(self, scenario, regions=REGIONS, budget=True, nominal=None,
                  max_step_coast=2.0, max_step_powered=1.0):
         t_start = time.perf_counter()
-        base = _base_scenario(scenario)
+        base = base_scenario(scenario)
         regions = tuple(regions)
         for r in regions:
             check_choice("region", r, REGIONS)
@@ -314,7 +151,7 @@ class TrajectoryStudy:
         self.model = LinearModel(self.prefix_scenario, nominal, self.schedule)
         self.grid = event_ticks(self.schedule, *self.max_step,
                                 extra=tuple(self.model.resets) + self.model.tier_ticks)
-        self.working_sigma = {t: _working_sigma(base, t) for t in TRN_TYPES}
+        self.working_sigma = {t: working_sigma(base, t) for t in TRN_TYPES}
         self._check_filter_follows()
         # plans of every cell (sigma-independent), then one nominal cache for all of them
         self._plans = {}
@@ -342,13 +179,13 @@ class TrajectoryStudy:
             sig_t, _ = sc.param_sigma_tau("truth")
             sig_f, _ = sc.param_sigma_tau("filter")
             idx = self._param_index(typ)
-            r_t = sc.measurement_noise(_SENSOR[typ], "truth")
-            r_f = sc.measurement_noise(_SENSOR[typ], "filter")
-            scale = math.sqrt(getattr(sc.filter.noise_scale, _SENSOR[typ]))
+            r_t = sc.measurement_noise(SENSOR_NAMES[typ], "truth")
+            r_f = sc.measurement_noise(SENSOR_NAMES[typ], "filter")
+            scale = math.sqrt(getattr(sc.filter.noise_scale, SENSOR_NAMES[typ]))
             if not (np.allclose(sig_t[idx], sig_f[idx], rtol=1e-12, atol=0.0)
                     and np.allclose(r_t * scale, r_f, rtol=1e-12, atol=0.0)):
                 raise TrnStudyError(
-                    f"{self.name}: the filter's {_SENSOR[typ]} accuracy does not follow the "
+                    f"{self.name}: the filter's {SENSOR_NAMES[typ]} accuracy does not follow the "
                     "truth (filter.overrides or source switches fix it); the requirement "
                     "study re-designs the filter for every trial accuracy")
 
@@ -366,7 +203,7 @@ class TrajectoryStudy:
         """The cell's schedule: the shared one plus its TRN events (as build_schedule)."""
         sched = self.schedule
         step = sched.step
-        cfg = getattr(scenario.sensors, _SENSOR[type_])
+        cfg = getattr(scenario.sensors, SENSOR_NAMES[type_])
         rel = scenario.trn.measurement_times(rate=cfg.rate)
         t_pdi = float(self.nominal.events["pdi"])
         t = np.array([int(round(float(t_pdi + x) / step)) for x in rel], dtype=np.int64)
@@ -427,7 +264,7 @@ class TrajectoryStudy:
         check_choice("region", region, REGIONS)
         check_choice("schedule", schedule, SCHEDULES)
         s = check_sigma(sigma)
-        return self.base.with_overrides(_trn_overrides(type_, region, schedule, s))
+        return self.base.with_overrides(trn_overrides(type_, region, schedule, s))
 
     def plan(self, type_, region, schedule):
         check_choice("type", type_, TRN_TYPES)
@@ -446,7 +283,7 @@ class TrajectoryStudy:
         idx = self._param_index(type_)
         sig_t, _ = sc.param_sigma_tau("truth")
         sig_f, _ = sc.param_sigma_tau("filter")
-        name = _SENSOR[type_]
+        name = SENSOR_NAMES[type_]
         return Trial(sensor=_CODE[type_], markov=idx, var_truth=sig_t[idx] ** 2,
                      var_filter=sig_f[idx] ** 2,
                      r_truth=np.diag(sc.measurement_noise(name, "truth") ** 2),
@@ -822,150 +659,8 @@ def run_study(trajectories=TRAJECTORIES, types=TRN_TYPES, regions=REGIONS, sched
                        budget_s=bsec)
 
 
-# ===================================================================== outputs
-
-
-def grid_markdown(study, trajectory, type_):
-    import pandas as pd
-
-    from lunarnav.io import markdown_table
-
-    text = study.grid(trajectory, type_, text=True)
-    text = text.assign(schedule=[SCHEDULE_LABELS[s] for s in text["schedule"]])
-    unit = "sigma_pos (m)" if type_ == "position" else "sigma_ang (rad, arcsec in brackets)"
-    head = (f"## {type_.capitalize()} TRN, {trajectory} trajectory\n\nRequired instrument "
-            f"accuracy {unit} for a landing relative navigation error of "
-            f"{study.requirement_m:g} m 3-sigma. Rows: schedule; columns: region. "
-            "\"cannot meet (X m)\": even a perfect instrument leaves X m 3-sigma.")
-    if type_ == "angles":
-        head += (" These are linear (LinCov) results: where the line of sight to the "
-                 "landmark is uncertain the nonlinear closed loop can miss them (Monte Carlo "
-                 "checks in docs/trn_study.md); confirm a cell with "
-                 "`lunarnav study trn-check`.")
-    return head + "\n\n" + markdown_table(pd.DataFrame(text))
-
-
-def plot_grids(study):
-    """The four grids as one Figure of tables; infeasible cells shaded."""
-    from matplotlib.figure import Figure
-
-    trajs = []
-    for r in study.results:
-        if r.cell.trajectory not in trajs:
-            trajs.append(r.cell.trajectory)
-    types = [t for t in TRN_TYPES if any(r.cell.type == t for r in study.results)]
-    fig = Figure(figsize=(7.5 * len(trajs), 2.4 * len(types)))
-    axes = fig.subplots(len(types), len(trajs), squeeze=False)
-    for i, typ in enumerate(types):
-        for j, tr in enumerate(trajs):
-            ax = axes[i][j]
-            ax.axis("off")
-            text = study.grid(tr, typ, text=True)
-            cols = [c for c in text.columns if c != "schedule"]
-            cells, colours = [], []
-            for _, row in text.iterrows():
-                cells.append([row[c].replace(" (", "\n(") for c in cols])
-                colours.append(["0.78" if row[c].startswith("cannot") else "white" for c in cols])
-            tab = ax.table(cellText=cells, cellColours=colours, colLabels=cols,
-                           rowLabels=[SCHEDULE_LABELS[s] for s in text["schedule"]],
-                           loc="center", cellLoc="center")
-            tab.auto_set_font_size(False)
-            tab.set_fontsize(7.5)
-            tab.scale(1.0, 2.0)
-            unit = "sigma_pos" if typ == "position" else "sigma_ang"
-            ax.set_title(f"{typ} TRN, {tr} trajectory: required {unit} "
-                         f"({study.requirement_m:g} m 3-sigma at landing)", fontsize=9)
-    fig.tight_layout()
-    return fig
-
-
-def plot_budget(frame, result, window=None, ax=None):
-    """Relative navigation error budget against altitude (Figs. A1-A10 design); returns
-    the Figure (``ax``: draw into these axes)."""
-    from matplotlib.figure import Figure
-
-    if ax is None:
-        ax = Figure(figsize=(8, 5)).add_subplot()
-    fig = ax.figure
-    x = np.maximum(frame["altitude_m"].to_numpy(), 10.0) / 1e3     # clip at 10 m (log axis)
-    ax.loglog(x, frame["total"], color="k", lw=2, label="total")
-    labels = {"map": "map error", "map_tie": "map-tie", "inertial_instruments":
-              "baseline inertial instruments", "trn_instrument": "TRN instrument",
-              "other": "other (initial state, gravity, disturbances, actuators)"}
-    for g in BUDGET_GROUPS:
-        y = frame[g].to_numpy()
-        if np.any(y > 0):
-            ax.loglog(x, np.where(y > 0, y, np.nan), label=labels.get(g, g))
-    if window is not None:
-        ax.axvspan(max(min(window), 10.0) / 1e3, max(window) / 1e3, color="0.9", zorder=0,
-                   label="TRN operating region")
-    top = float(np.nanmax(frame["total"].to_numpy()))
-    ax.set_ylim(1.0, 2.0 * top)
-    ax.axhline(result.requirement_m, color="r", ls=":", lw=1)
-    ax.invert_xaxis()
-    ax.set_xlabel("altitude (km)")
-    ax.set_ylabel("3-sigma relative position error (m)")
-    c = result.cell
-    ax.set_title(f"{c.trajectory} trajectory, {c.type} TRN, region {c.region}, every 10 s: "
-                 f"sigma = {result.required_sigma:.3g} {result.unit}", fontsize=10)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
-def write_outputs(study, out_dir, plots=True):
-    """Write the grids (CSV, Markdown, PNG), the cells (CSV, JSON) and the budgets.
-
-    Returns the list of written paths.
-    """
-    import pandas as pd
-
-    from lunarnav.io import atomic_write_json, atomic_write_text, save_figure, write_csv
-
-    os.makedirs(out_dir, exist_ok=True)
-    paths = []
-    trajs = []
-    for r in study.results:
-        if r.cell.trajectory not in trajs:
-            trajs.append(r.cell.trajectory)
-    types = [t for t in TRN_TYPES if any(r.cell.type == t for r in study.results)]
-    md = [f"# TRN instrument requirements\n\nLanding relative navigation error requirement "
-          f"{study.requirement_m:g} m 3-sigma; sigma in SI ({SIGMA_UNITS['position']} for "
-          f"position, {SIGMA_UNITS['angles']} for angles).\n"]
-    for typ in types:
-        for tr in trajs:
-            stem = f"trn_{typ}_{tr}"
-            paths.append(write_csv(study.grid(tr, typ, text=True),
-                                   os.path.join(out_dir, stem + ".csv")))
-            md.append(grid_markdown(study, tr, typ))
-    paths.append(atomic_write_text(os.path.join(out_dir, "trn_requirements.md"), "\n".join(md)))
-    rows = []
-    for r in study.results:
-        rec = r.to_json()
-        rec.update(unit=r.unit, landing_error_m=r.landing_error_m, sigma_perfect=r.sigma_perfect,
-                   evaluations=len(r.evaluations), requirement_m=r.requirement_m)
-        rows.append(rec)
-    paths.append(write_csv(pd.DataFrame(rows), os.path.join(out_dir, "trn_cells.csv")))
-    paths.append(atomic_write_json(os.path.join(out_dir, "trn_cells.json"), study.to_json()))
-    if plots:
-        paths.append(save_figure(plot_grids(study), os.path.join(out_dir, "trn_requirements.png")))
-    for (tr, typ, reg), frame in study.budgets.items():
-        stem = f"budget_{tr}_{typ}_{reg}_10s"
-        paths.append(write_csv(frame, os.path.join(out_dir, stem + ".csv")))
-        if plots:
-            res = study.cell(tr, typ, reg, "10s")
-            alt = frame["altitude_m"].to_numpy()
-            inside = frame["trn_window"].to_numpy(dtype=bool)
-            window = (alt[inside].min(), alt[inside].max()) if inside.any() else None
-            paths.append(save_figure(plot_budget(frame, res, window),
-                                     os.path.join(out_dir, stem + ".png")))
-    return [str(p) for p in paths]
-
-
-
 __all__ = ["REQUIREMENT_M", "TRAJECTORIES", "TRN_TYPES", "REGIONS", "SCHEDULES", "SIGMA_UNITS",
-           "PERFECT_FRACTION", "BUDGET_GROUPS", "TrnStudyError", "Cell", "CellResult",
+           "SCHEDULE_LABELS", "RTOL", "PERFECT_FRACTION", "BUDGET_GROUPS", "TrnStudyError", "Cell", "CellResult",
            "TrajectoryStudy", "StudyResult", "run_study", "cell_scenario", "group_masks",
            "write_outputs", "plot_grids", "plot_budget", "grid_markdown", "check_choice",
            "check_sigma"]
