@@ -18,12 +18,12 @@ Method
   that state, overwrites the TRN blocks with the trial's steady-state variances and
   continues to landing. The result equals a full run of the cell's scenario with
   :func:`lincov.engine.run_lincov` (tested to 1e-9).
-* The passes run the covariance loop of :func:`lincov.engine.propagate_covariances`
-  (same kernels of :mod:`lunarnav.covariance`, same order of operations, same budget
-  bookkeeping) with caches shared by every cell and trial: the discretized transition
-  and process noise of every interval and the measurement partials of every event do
-  not depend on sigma and are computed once per trajectory; a trial only redoes the
-  covariance arithmetic with its own TRN Markov variances and TRN noise covariance.
+* The passes are runs of the engine's loop :func:`lincov.engine.propagate_covariances`
+  (the budget groups are its budget sources). The discretized intervals and the
+  measurement partials do not depend on sigma: one :class:`lincov.engine.Reuse` per
+  trajectory computes each once for every cell and trial; a trial
+  (:class:`lincov.engine.Trial`) only redoes the covariance arithmetic with its own TRN
+  Markov variances and TRN noise covariances.
 * Landing error ``L(sigma)`` increases with sigma. ``L`` of a perfect instrument (sigma
   -> 0; a zero noise is singular, so sigma = :data:`PERFECT_FRACTION` times the
   scenario's working value is used) decides feasibility. Otherwise the root of
@@ -46,198 +46,34 @@ Public API::
     cell_scenario(cell_or_result, sigma=None) -> Scenario
     write_outputs(study, out_dir) -> [paths]
     add_parser(study_subparsers); run(args)     # ``lunarnav study trn-requirements``
+
+The cells, their results and scenarios are defined in :mod:`lincov.trn_cells`, the
+reports in :mod:`lincov.trn_outputs`; this module re-exports their public names.
 """
 
 import dataclasses
 import math
-import os
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from flight_sw.schedule import TRN_ANGLES, TRN_POSITION, build_schedule
-from lincov.engine import GROUPS, SOURCES, event_ticks, reset_state, source_masks
+from lincov.engine import (SOURCES, Reuse, Trial, event_ticks, initial_state,
+                           propagate_covariances, reset_state, source_masks)
 from lincov.model import ND_N, ND_T, LinearModel
-from lunarnav.constants import RHO_MOON, UNIT_TO_SI
-from lunarnav.covariance import (discretize, joseph_update, kalman_gain, markov_q,
-                                 process_noise, propagate)
-from lunarnav.errors import InputError
-from lunarnav.scenario import TRN_REGIONS, Scenario, load_scenario
+from lincov.trn_cells import (BUDGET_GROUPS, PERFECT_FRACTION, REGIONS, REQUIREMENT_M, RTOL,
+                              SCHEDULE_LABELS, SCHEDULES, SENSOR_NAMES, SIGMA_UNITS,
+                              TRAJECTORIES, TRN_TYPES, Cell, CellResult, TrnStudyError,
+                              base_scenario, cell_scenario, check_choice, check_sigma,
+                              trn_overrides, working_sigma)
+from lincov.trn_outputs import grid_markdown, plot_budget, plot_grids, write_outputs
+from lunarnav.constants import RHO_MOON
 from lunarnav.states import PARAM_GROUPS, TRUTH, param_offset
 
-#: Landing relative navigation error requirement (m, 3-sigma), Section VI.
-REQUIREMENT_M = 100.0
-TRAJECTORIES = ("high", "low")
-TRN_TYPES = ("position", "angles")
-REGIONS = TRN_REGIONS                       # ("I", "II", "III", "IV", "V")
-SCHEDULES = ("start", "30s", "10s")
-SCHEDULE_LABELS = {"start": "one at start", "30s": "every 30 s", "10s": "every 10 s"}
-#: Unit of the required sigma per TRN type (SI).
-SIGMA_UNITS = {"position": "m", "angles": "rad"}
-#: A perfect instrument: sigma = PERFECT_FRACTION x the scenario's working sigma.
-PERFECT_FRACTION = 1e-6
-#: Budget groups of the relative navigation error (Figs. A1-A10), engine names.
-BUDGET_GROUPS = GROUPS["trn"]
-#: Default relative convergence of the root finding (sigma and landing error).
-RTOL = 0.005
-
-_SENSOR = {"position": "trn_position", "angles": "trn_angles"}
 _CODE = {"position": TRN_POSITION, "angles": TRN_ANGLES}
 _PARAMS = {"position": PARAM_GROUPS["trnpos"], "angles": PARAM_GROUPS["trnang"]}
-_ARCSEC = UNIT_TO_SI["arcsec"]
 _MAX_EVALS = 40
-
-
-class TrnStudyError(InputError):
-    """A TRN-requirement request is invalid (unknown region, type, negative sigma, ...)."""
-
-
-def check_choice(what, value, choices):
-    if value not in choices:
-        raise TrnStudyError(f"{what}: unknown value {value!r}; expected one of "
-                            f"{', '.join(map(str, choices))}")
-
-
-def check_sigma(sigma, what="sigma"):
-    try:
-        s = float(sigma)
-    except (TypeError, ValueError):
-        raise TrnStudyError(f"{what}: expected a number, got {sigma!r}") from None
-    if not math.isfinite(s) or s <= 0.0:
-        raise TrnStudyError(f"{what}: the TRN instrument accuracy must be a finite positive "
-                            f"number (SI: m or rad), got {sigma!r}")
-    return s
-
-
-# ===================================================================== cells and results
-
-
-@dataclass(frozen=True)
-class Cell:
-    """One cell of the study: trajectory (scenario name), TRN type, region, schedule."""
-
-    trajectory: str
-    type: str
-    region: str
-    schedule: str
-
-    def __post_init__(self):
-        if not isinstance(self.trajectory, str) or not self.trajectory:
-            raise TrnStudyError(f"trajectory: expected a scenario name, got {self.trajectory!r}")
-        check_choice("type", self.type, TRN_TYPES)
-        check_choice("region", self.region, REGIONS)
-        check_choice("schedule", self.schedule, SCHEDULES)
-
-
-@dataclass(frozen=True)
-class CellResult:
-    """Required TRN accuracy of one cell.
-
-    ``required_sigma`` (m or rad, :data:`SIGMA_UNITS`) gives a landing relative error of
-    ``requirement_m`` 3-sigma; None when the cell is infeasible ("cannot meet"), in which
-    case ``landing_error_perfect_m`` is what a perfect instrument achieves.
-    ``landing_error_m`` is the landing error at ``required_sigma`` (or the perfect one).
-    ``evaluations``: the (sigma, landing error) pairs the solver tried, in order.
-    """
-
-    cell: Cell
-    feasible: bool
-    required_sigma: float
-    landing_error_perfect_m: float
-    landing_error_m: float
-    sigma_perfect: float
-    requirement_m: float
-    evaluations: tuple = ()
-    runtime_s: float = 0.0
-
-    @property
-    def unit(self):
-        return SIGMA_UNITS[self.cell.type]
-
-    def to_json(self):
-        """The cell as the ``--json`` record."""
-        return {"trajectory": self.cell.trajectory, "type": self.cell.type,
-                "region": self.cell.region, "schedule": self.cell.schedule,
-                "feasible": bool(self.feasible),
-                "required_sigma": None if self.required_sigma is None
-                or not math.isfinite(self.required_sigma) else float(self.required_sigma),
-                "landing_error_perfect_m": float(self.landing_error_perfect_m)}
-
-    def label(self):
-        """Grid text: ``3.2 m`` / ``1.2e-04 rad`` or ``cannot meet (123 m)``."""
-        if not self.feasible:
-            return f"cannot meet ({self.landing_error_perfect_m:.0f} m)"
-        if not math.isfinite(self.required_sigma):
-            return "any accuracy"
-        if self.cell.type == "position":
-            return f"{self.required_sigma:.3g} m"
-        return f"{self.required_sigma:.3g} rad ({self.required_sigma / _ARCSEC:.3g} arcsec)"
-
-
-# ===================================================================== scenario of a cell
-
-
-def _trn_overrides(type_, region, schedule, sigma):
-    """Dotted overrides turning one TRN sensor on with region, schedule and accuracy."""
-    other = "angles" if type_ == "position" else "position"
-    ov = {f"sensors.{_SENSOR[type_]}.enabled": True,
-          f"sensors.{_SENSOR[other]}.enabled": False,
-          "trn.region": region, "trn.schedule": schedule}
-    if sigma is not None:
-        if type_ == "position":
-            ov["sensors.trn_position.sigma_pos_m"] = float(sigma)
-        else:
-            ov["sensors.trn_angles.sigma_ang_arcsec"] = float(sigma) / _ARCSEC
-    return ov
-
-
-def _base_scenario(scenario):
-    if isinstance(scenario, Scenario):
-        return scenario
-    if isinstance(scenario, str):
-        return load_scenario(scenario)
-    raise TrnStudyError(f"scenario: expected a Scenario or a scenario name, got {scenario!r}")
-
-
-def cell_scenario(cell, sigma=None, scenario=None):
-    """The scenario of one cell with the TRN accuracy ``sigma`` (SI).
-
-    Parameters
-    ----------
-    cell : :class:`Cell` or :class:`CellResult` (then ``sigma`` defaults to its
-        ``required_sigma``)
-    sigma : m (position) or rad (angles); required for a :class:`Cell` or an infeasible result
-    scenario : the base Scenario (default: ``load_scenario(cell.trajectory)``)
-
-    Returns
-    -------
-    Scenario with the cell's TRN sensor enabled, its region and schedule selected, the
-    other TRN sensor off, and the accuracy set for the truth and the filter alike.
-    """
-    if isinstance(cell, CellResult):
-        if sigma is None:
-            if not cell.feasible:
-                raise TrnStudyError(f"{cell.cell}: cannot meet the requirement; pass sigma= "
-                                    "to build its scenario at another accuracy")
-            sigma = cell.required_sigma
-        cell = cell.cell
-    if not isinstance(cell, Cell):
-        raise TrnStudyError(f"cell: expected a Cell or CellResult, got {cell!r}")
-    if sigma is None:
-        raise TrnStudyError("sigma: a Cell has no accuracy of its own; pass sigma= (m or rad)")
-    s = check_sigma(sigma)
-    base = _base_scenario(scenario if scenario is not None else cell.trajectory)
-    return base.with_overrides(_trn_overrides(cell.type, cell.region, cell.schedule, s))
-
-
-def _working_sigma(scenario, type_):
-    """The scenario's own TRN accuracy (SI), the scale of the search."""
-    s = scenario.sensors
-    v = s.trn_position.sigma_pos if type_ == "position" else s.trn_angles.sigma_ang
-    if v > 0.0:
-        return float(v)
-    return 10.0 if type_ == "position" else 100.0 * _ARCSEC
 
 
 # ===================================================================== group masks
@@ -268,13 +104,12 @@ def group_masks(model, groups=None):
 
 @dataclass
 class _CellPlan:
-    """Sigma-independent data of one cell: schedule, grid, start tick, events."""
+    """Sigma-independent data of one cell: schedule, grid, start tick."""
 
     schedule: object
     grid: np.ndarray              # full propagation grid of the cell (engine event_ticks)
     t0: int                       # tick of the shared state the tail starts from
     first_trn_tick: int
-    meas: tuple                   # ((tick, (sensor, ...)), ...) for ticks after t0
 
 
 class TrajectoryStudy:
@@ -294,7 +129,7 @@ class TrajectoryStudy:
     def __init__(self, scenario, regions=REGIONS, budget=True, nominal=None,
                  max_step_coast=2.0, max_step_powered=1.0):
         t_start = time.perf_counter()
-        base = _base_scenario(scenario)
+        base = base_scenario(scenario)
         regions = tuple(regions)
         for r in regions:
             check_choice("region", r, REGIONS)
@@ -316,7 +151,7 @@ class TrajectoryStudy:
         self.model = LinearModel(self.prefix_scenario, nominal, self.schedule)
         self.grid = event_ticks(self.schedule, *self.max_step,
                                 extra=tuple(self.model.resets) + self.model.tier_ticks)
-        self.working_sigma = {t: _working_sigma(base, t) for t in TRN_TYPES}
+        self.working_sigma = {t: working_sigma(base, t) for t in TRN_TYPES}
         self._check_filter_follows()
         # plans of every cell (sigma-independent), then one nominal cache for all of them
         self._plans = {}
@@ -332,11 +167,7 @@ class TrajectoryStudy:
         step = self.schedule.step
         self.model.precompute(np.concatenate([0.5 * (allt[1:] + allt[:-1]) * step, allt * step,
                                               [nominal.t[0]]]))
-        self._steps = {}
-        self._qsrc = {}
-        self._meas = {}
-        self._out_ticks = frozenset(int(k) for k in self.schedule.output_ticks)
-        self._cache_from = min(p.t0 for p in self._plans.values())
+        self._reuse = Reuse()
         self._prefix(budget)
         self.setup_s = time.perf_counter() - t_start
 
@@ -348,13 +179,13 @@ class TrajectoryStudy:
             sig_t, _ = sc.param_sigma_tau("truth")
             sig_f, _ = sc.param_sigma_tau("filter")
             idx = self._param_index(typ)
-            r_t = sc.measurement_noise(_SENSOR[typ], "truth")
-            r_f = sc.measurement_noise(_SENSOR[typ], "filter")
-            scale = math.sqrt(getattr(sc.filter.noise_scale, _SENSOR[typ]))
+            r_t = sc.measurement_noise(SENSOR_NAMES[typ], "truth")
+            r_f = sc.measurement_noise(SENSOR_NAMES[typ], "filter")
+            scale = math.sqrt(getattr(sc.filter.noise_scale, SENSOR_NAMES[typ]))
             if not (np.allclose(sig_t[idx], sig_f[idx], rtol=1e-12, atol=0.0)
                     and np.allclose(r_t * scale, r_f, rtol=1e-12, atol=0.0)):
                 raise TrnStudyError(
-                    f"{self.name}: the filter's {_SENSOR[typ]} accuracy does not follow the "
+                    f"{self.name}: the filter's {SENSOR_NAMES[typ]} accuracy does not follow the "
                     "truth (filter.overrides or source switches fix it); the requirement "
                     "study re-designs the filter for every trial accuracy")
 
@@ -372,7 +203,7 @@ class TrajectoryStudy:
         """The cell's schedule: the shared one plus its TRN events (as build_schedule)."""
         sched = self.schedule
         step = sched.step
-        cfg = getattr(scenario.sensors, _SENSOR[type_])
+        cfg = getattr(scenario.sensors, SENSOR_NAMES[type_])
         rel = scenario.trn.measurement_times(rate=cfg.rate)
         t_pdi = float(self.nominal.events["pdi"])
         t = np.array([int(round(float(t_pdi + x) / step)) for x in rel], dtype=np.int64)
@@ -403,105 +234,28 @@ class TrajectoryStudy:
         k = int(diff[0]) if diff.size else n
         if k == 0:
             raise TrnStudyError(f"{self.name}: region {region} starts at deorbit; nothing to share")
-        t0 = int(gb[k - 1])
-        after = sched.meas_tick > t0
-        meas = {}
-        for tk, sc_code in zip(sched.meas_tick[after], sched.meas_sensor[after]):
-            meas.setdefault(int(tk), []).append(int(sc_code))
-        return _CellPlan(schedule=sched, grid=grid, t0=t0, first_trn_tick=first,
-                         meas=tuple((k_, tuple(v)) for k_, v in sorted(meas.items())))
+        return _CellPlan(schedule=sched, grid=grid, t0=int(gb[k - 1]), first_trn_tick=first)
 
     def _prefix(self, budget):
-        """One shared pass (TRN off) from deorbit, stopped at every cell's start tick."""
-        self.masks = group_masks(self.model) if budget else {}
-        m = self.model
-        c = np.zeros((m.n_aug, m.n_aug))
-        ti = m.truth_in_struct
-        c[np.ix_(ti, ti)] = m.initial_truth_covariance("truth")
-        p0f = m.initial_truth_covariance("filter")
-        p_hat = p0f[np.ix_(m.nav_in_truth, m.nav_in_truth)].copy()
-        c_src = {g: mk["c0"].copy() for g, mk in self.masks.items()}
-        meas = {}
-        for tk, code in zip(self.schedule.meas_tick, self.schedule.meas_sensor):
-            meas.setdefault(int(tk), []).append(int(code))
-        stops = sorted({p.t0 for p in self._plans.values()})
-        self._states = {}
-        self._prefix_hist = _History(self.masks)
-        tick = 0
-        self._prefix_hist.add(self, 0, c, c_src)
-        for t0 in stops:
-            ticks = self.grid[(self.grid >= tick) & (self.grid <= t0)]
-            if ticks[-1] != t0:
-                raise RuntimeError(f"shared pass: tick {t0} is not on the propagation grid")
-            c, p_hat, c_src = self._loop(ticks, meas, c, p_hat, c_src, self.masks,
-                                         history=self._prefix_hist)
-            self._states[t0] = (t0, c.copy(), p_hat.copy(), {g: v.copy() for g, v in c_src.items()})
-            tick = t0
+        """One shared pass (TRN off) from deorbit, stopped at every cell's start tick.
 
-    def _loop(self, ticks, meas, c, p_hat, c_src, masks, trial=None, history=None, on_fix=None):
-        """The covariance loop of :func:`lincov.engine.propagate_covariances` over ``ticks``.
-
-        Same kernels, same order of operations; the discretized intervals and measurement
-        partials come from caches shared by every cell. ``trial``: None (the shared
-        scenario's values) or ``(sensor code, idx, var_t, var_f, r_t, r_f)`` replacing the
-        TRN Markov variances (truth, filter) and the TRN noise covariances. ``on_fix``:
-        optional ``f(tick, measurement, c)`` before each update of the trial's TRN sensor.
-        Updates and returns ``(c, p_hat, c_src)``.
+        Keeps the state at each stop and, with the budget groups, the relative navigation
+        error (total and per group) at the output ticks (:func:`_rel_rows`).
         """
-        m = self.model
-        nd, nd_nav = m.nd, m.nd_nav
-        resets = m.resets
-        out_ticks = self._out_ticks
-        vp_cache = {}
-        for j in range(1, ticks.size):
-            a, b = int(ticks[j - 1]), int(ticks[j])
-            st, q_src = self._step(a, b, masks)
-            phi_dd, phi_dp, phi_p, q_dd, var_p, ph_dd, ph_dp, ph_p, qh_dd, var_h = st
-            if trial is not None:
-                key = (id(var_p), id(var_h))
-                vv = vp_cache.get(key)
-                if vv is None:
-                    vp = var_p.copy()
-                    vp[trial[1]] = trial[2]
-                    vh = var_h.copy()
-                    vh[trial[1]] = trial[3]
-                    vv = vp_cache[key] = (vp, vh)
-                var_p, var_h = vv
-            q_p = markov_q(phi_p, var_p)
-            propagate(c, nd, phi_dd, phi_dp, phi_p, q_dd, q_p)
-            propagate(p_hat, nd_nav, ph_dd, ph_dp, ph_p, qh_dd, markov_q(ph_p, var_h))
-            if masks:
-                for g, mk in masks.items():
-                    propagate(c_src[g], nd, phi_dd, phi_dp, phi_p, q_src[g], q_p * mk["markov"])
-            for rs in resets.get(b, ()):
-                reset_state(c, rs.truth_struct, rs.var_truth)
-                reset_state(c, rs.nav_struct, None)
-                for g, mk in masks.items():
-                    own = rs.owner in mk["resets"]
-                    reset_state(c_src[g], rs.truth_struct, rs.var_truth if own else None)
-                    reset_state(c_src[g], rs.nav_struct, None)
-                reset_state(p_hat, rs.nav_index, rs.var_filter)
-            for sensor in meas.get(b, ()):
-                mm = self._measurement(b, sensor)
-                if trial is not None and sensor == trial[0]:
-                    r_truth, r_filter = trial[4], trial[5]
-                    if on_fix is not None:
-                        on_fix(b, mm, c)
-                else:
-                    r_truth, r_filter = mm.r_truth, mm.r_filter
-                k_hat, _, _ = kalman_gain(p_hat, mm.h_nav, r_filter)
-                p_hat = joseph_update(p_hat, k_hat, mm.h_nav, r_filter)
-                ell = np.zeros((m.n_aug, k_hat.shape[1]))
-                ell[m.nav_in_struct] = k_hat
-                c = joseph_update(c, -ell, mm.h_aug, r_truth)
-                if masks:
-                    zero_r = np.zeros_like(r_truth)
-                    for g, mk in masks.items():
-                        r_s = r_truth if sensor in mk["sensors"] else zero_r
-                        c_src[g] = joseph_update(c_src[g], -ell, mm.h_aug, r_s)
-            if history is not None and b in out_ticks:
-                history.add(self, b, c, c_src)
-        return c, p_hat, c_src
+        self.masks = group_masks(self.model) if budget else {}
+        self._states = {}
+        state = initial_state(self.model, self.masks)
+        ticks, rows = [np.zeros(1, dtype=np.int64)], [_rel_rows_of_state(self, state)]
+        for t0 in sorted({p.t0 for p in self._plans.values()}):
+            if not np.any(self.grid == t0):
+                raise RuntimeError(f"shared pass: tick {t0} is not on the propagation grid")
+            out = propagate_covariances(self.model, self.schedule, self.grid, self.masks,
+                                        start=state, stop_tick=t0)
+            new = out["ticks"] > state[0]          # the start tick is already recorded
+            ticks.append(out["ticks"][new])
+            rows.append(_rel_rows(out)[new])
+            state = self._states[t0] = out["state"]
+        self._prefix_hist = (np.concatenate(ticks), np.concatenate(rows))
 
     # ------------------------------------------------------------ scenarios
     def scenario_for(self, type_, region, schedule, sigma):
@@ -510,7 +264,7 @@ class TrajectoryStudy:
         check_choice("region", region, REGIONS)
         check_choice("schedule", schedule, SCHEDULES)
         s = check_sigma(sigma)
-        return self.base.with_overrides(_trn_overrides(type_, region, schedule, s))
+        return self.base.with_overrides(trn_overrides(type_, region, schedule, s))
 
     def plan(self, type_, region, schedule):
         check_choice("type", type_, TRN_TYPES)
@@ -522,57 +276,18 @@ class TrajectoryStudy:
                                 f"{', '.join(self.regions)})")
         return self._plans[key]
 
-    # ------------------------------------------------------------ cached model pieces
-    def _step(self, a, b, masks=None):
-        """Discretized interval [a, b] (and the budget groups' noise when ``masks``).
-
-        Cached from the earliest cell start on (every cell and trial shares them).
-        """
-        key = (a, b)
-        hit = self._steps.get(key)
-        if hit is not None and (not masks or key in self._qsrc):
-            return hit, (self._qsrc[key] if masks else None)
-        m, sch = self.model, self.schedule
-        dt = (b - a) * sch.step
-        s = m.step(a * sch.step, b * sch.step, bool(sch.accel_on[a]), bool(sch.thrusting[a]))
-        if hit is None:
-            s_dd = (s.b_w * s.s_w) @ s.b_w.T
-            phi_dd, phi_dp, phi_p, q_dd = discretize(s.f_dd, s.f_dp, s.lam, s_dd, dt)
-            ph_dd, ph_dp, ph_p, qh_dd = discretize(s.fh_dd, s.fh_dp, s.lam_h, s.sh_dd, dt)
-            hit = (phi_dd, phi_dp, phi_p, q_dd, s.var_p, ph_dd, ph_dp, ph_p, qh_dd, s.var_h)
-        q_src = None
-        if masks:
-            q_src = {}
-            for g, mk in masks.items():
-                cols = mk["cols"]
-                if cols.size:
-                    bw = s.b_w[:, cols]
-                    q_src[g] = process_noise(s.f_dd, (bw * s.s_w[cols]) @ bw.T, dt)
-                else:
-                    q_src[g] = np.zeros((m.nd, m.nd))
-        if a >= self._cache_from:
-            self._steps[key] = hit
-            if masks:
-                self._qsrc[key] = q_src
-        return hit, q_src
-
-    def _measurement(self, tick, sensor):
-        key = (tick, sensor)
-        hit = self._meas.get(key)
-        if hit is None:
-            hit = self.model.measurement(tick, sensor)
-            self._meas[key] = hit
-        return hit
-
-    def _trial_arrays(self, sc, type_):
-        """Sigma-dependent pieces: TRN Markov variances (truth, filter) and TRN noise R."""
+    # ------------------------------------------------------------ one trial
+    def _trial(self, sc, type_):
+        """The engine :class:`lincov.engine.Trial` of a cell's scenario: TRN Markov
+        variances (truth, filter) and TRN noise covariances."""
         idx = self._param_index(type_)
         sig_t, _ = sc.param_sigma_tau("truth")
         sig_f, _ = sc.param_sigma_tau("filter")
-        name = _SENSOR[type_]
-        r_t = np.diag(sc.measurement_noise(name, "truth") ** 2)
-        r_f = np.diag(sc.measurement_noise(name, "filter") ** 2)
-        return idx, sig_t[idx] ** 2, sig_f[idx] ** 2, r_t, r_f
+        name = SENSOR_NAMES[type_]
+        return Trial(sensor=_CODE[type_], markov=idx, var_truth=sig_t[idx] ** 2,
+                     var_filter=sig_f[idx] ** 2,
+                     r_truth=np.diag(sc.measurement_noise(name, "truth") ** 2),
+                     r_filter=np.diag(sc.measurement_noise(name, "filter") ** 2))
 
     def _start_state(self, plan, type_, var_t, var_f, masks=None):
         """Copy of the shared state at the cell's start with the trial's TRN blocks."""
@@ -599,14 +314,13 @@ class TrajectoryStudy:
                 src[g] = cs
         return (tick, c, p_hat, src)
 
-    # ------------------------------------------------------------ one trial
     def landing_error(self, type_, region, schedule, sigma):
         """LinCov relative navigation position error at landing (m, 3-sigma) at ``sigma``.
 
         ``sigma``: m (position TRN) or rad (angles TRN), > 0. The truth and the filter
         carry the same TRN accuracy (the filter is re-designed for the trial).
         """
-        c, _ = self._continue(type_, region, schedule, sigma)
+        c = self._continue(type_, region, schedule, sigma)["state"][1]
         rel = self.model.sel_err[9:12]
         return float(3.0 * math.sqrt(max(float(np.trace(rel @ c @ rel.T)), 0.0)))
 
@@ -625,28 +339,30 @@ class TrajectoryStudy:
         out = []
 
         def probe(tick, mm, c):
-            h = mm.h_aug
-            out.append((tick * self.schedule.step,
-                        float(np.sqrt(max(np.linalg.eigvalsh(h @ c @ h.T)[-1], 0.0)))))
+            if mm.sensor == TRN_ANGLES:
+                h = mm.h_aug
+                out.append((tick * self.schedule.step,
+                            float(np.sqrt(max(np.linalg.eigvalsh(h @ c @ h.T)[-1], 0.0)))))
 
         self._continue(type_, region, schedule, sigma, on_fix=probe)
         return out
 
-    def _continue(self, type_, region, schedule, sigma, masks=None, history=None, on_fix=None):
-        """From the shared state at the cell's start to landing at accuracy ``sigma``."""
+    def _continue(self, type_, region, schedule, sigma, masks=None, on_fix=None):
+        """From the shared state at the cell's start to landing at accuracy ``sigma``.
+
+        Returns the output of :func:`lincov.engine.propagate_covariances` (recorded at
+        every output tick with ``masks``, at landing only without).
+        """
         plan = self.plan(type_, region, schedule)
-        sc = self.scenario_for(type_, region, schedule, sigma)
-        idx, var_t, var_f, r_t, r_f = self._trial_arrays(sc, type_)
-        _, c, p_hat, c_src = self._start_state(plan, type_, var_t, var_f, masks=masks)
-        ticks = plan.grid[plan.grid >= plan.t0]
-        trial = (_CODE[type_], idx, var_t, var_f, r_t, r_f)
-        if history is not None:
-            history.add(self, plan.t0, c, c_src)
-        c, p_hat, c_src = self._loop(ticks, dict(plan.meas), c, p_hat, c_src, masks or {},
-                                     trial=trial, history=history, on_fix=on_fix)
-        if int(ticks[-1]) != self.schedule.n_ticks:
+        trial = self._trial(self.scenario_for(type_, region, schedule, sigma), type_)
+        start = self._start_state(plan, type_, trial.var_truth, trial.var_filter, masks=masks)
+        out = propagate_covariances(self.model, plan.schedule, plan.grid, masks, start=start,
+                                    reuse=self._reuse, trial=trial, on_update=on_fix,
+                                    outputs=bool(masks))
+        if out["state"][0] != self.schedule.n_ticks:
             raise RuntimeError("the continuation did not reach landing")
-        return c, c_src
+        out["start"] = start
+        return out
 
     # ------------------------------------------------------------ root finding
     def solve(self, type_, region, schedule, requirement_m=REQUIREMENT_M, rtol=RTOL):
@@ -765,12 +481,13 @@ class TrajectoryStudy:
         if not math.isfinite(sigma):
             raise TrnStudyError(f"budget: {cell} has no finite required accuracy")
         plan = self.plan(cell.type, cell.region, cell.schedule)
-        hist = _History(self.masks)
-        self._continue(cell.type, cell.region, cell.schedule, sigma, masks=self.masks,
-                       history=hist)
-        pre = self._prefix_hist.arrays(before=plan.t0)
-        tail = hist.arrays()
-        ticks = np.concatenate([pre["ticks"], tail["ticks"]])
+        tail = self._continue(cell.type, cell.region, cell.schedule, sigma, masks=self.masks)
+        pre_ticks, pre_rows = self._prefix_hist
+        before = pre_ticks < plan.t0
+        after = tail["ticks"] > plan.t0
+        ticks = np.concatenate([pre_ticks[before], [plan.t0], tail["ticks"][after]])
+        rows = np.concatenate([pre_rows[before], _rel_rows_of_state(self, tail["start"]),
+                               _rel_rows(tail)[after]])
         if np.any(np.diff(ticks) <= 0):
             raise RuntimeError("budget history is not in time order")
         step = self.schedule.step
@@ -788,40 +505,27 @@ class TrajectoryStudy:
         t_end = max(trn_t[-1], min(w_end, t[-1]))
         frame = {"t": t[sel], "altitude_m": alt, "range_m": rng,
                  "trn_window": (t[sel] >= trn_t[0] - 1e-9) & (t[sel] <= t_end + 1e-9)}
-        frame["total"] = np.concatenate([pre["total"], tail["total"]])[sel]
-        for g in self.masks:
-            frame[g] = np.concatenate([pre[g], tail[g]])[sel]
+        frame["total"] = rows[sel, 0]
+        for k, g in enumerate(self.masks):
+            frame[g] = rows[sel, 1 + k]
         frame["rss"] = np.sqrt(sum(frame[g] ** 2 for g in self.masks))
         return pd.DataFrame(frame)
 
 
-class _History:
-    """3-sigma relative navigation error (total and per group) at output ticks."""
+def _rel_rows(out):
+    """(n_out, 1 + n_groups) 3-sigma relative navigation position error (m) at the output
+    ticks of an engine run: total, then one column per budget group."""
+    covs = [out["nav_error"]] + list(out["budget"].values())
+    return np.stack([3.0 * np.sqrt(np.maximum(np.trace(c[:, 9:12, 9:12], axis1=1, axis2=2),
+                                              0.0)) for c in covs], axis=1)
 
-    def __init__(self, masks):
-        self.names = tuple(masks)
-        self.ticks = []
-        self.rows = []
 
-    def add(self, study, tick, c, c_src):
-        rel = study.model.sel_err[9:12]
-        vals = [3.0 * math.sqrt(max(float(np.trace(rel @ c @ rel.T)), 0.0))]
-        for g in self.names:
-            vals.append(3.0 * math.sqrt(max(float(np.trace(rel @ c_src[g] @ rel.T)), 0.0)))
-        if self.ticks and self.ticks[-1] == tick:
-            self.rows[-1] = vals
-        else:
-            self.ticks.append(int(tick))
-            self.rows.append(vals)
-
-    def arrays(self, before=None):
-        ticks = np.array(self.ticks, dtype=np.int64)
-        rows = np.array(self.rows, dtype=float).reshape(len(self.rows), 1 + len(self.names))
-        keep = ticks < before if before is not None else np.ones(ticks.size, bool)
-        out = {"ticks": ticks[keep], "total": rows[keep, 0]}
-        for k, g in enumerate(self.names):
-            out[g] = rows[keep, 1 + k]
-        return out
+def _rel_rows_of_state(study, state):
+    """(1, 1 + n_groups) :func:`_rel_rows` of a loop state ``(tick, c, p_hat, c_src)``."""
+    rel = study.model.sel_err[9:12]
+    covs = [state[1]] + [state[3][g] for g in study.masks]
+    return np.array([[3.0 * math.sqrt(max(float(np.trace(rel @ c @ rel.T)), 0.0))
+                      for c in covs]])
 
 
 # ===================================================================== the study
@@ -955,150 +659,8 @@ def run_study(trajectories=TRAJECTORIES, types=TRN_TYPES, regions=REGIONS, sched
                        budget_s=bsec)
 
 
-# ===================================================================== outputs
-
-
-def grid_markdown(study, trajectory, type_):
-    import pandas as pd
-
-    from lunarnav.io import markdown_table
-
-    text = study.grid(trajectory, type_, text=True)
-    text = text.assign(schedule=[SCHEDULE_LABELS[s] for s in text["schedule"]])
-    unit = "sigma_pos (m)" if type_ == "position" else "sigma_ang (rad, arcsec in brackets)"
-    head = (f"## {type_.capitalize()} TRN, {trajectory} trajectory\n\nRequired instrument "
-            f"accuracy {unit} for a landing relative navigation error of "
-            f"{study.requirement_m:g} m 3-sigma. Rows: schedule; columns: region. "
-            "\"cannot meet (X m)\": even a perfect instrument leaves X m 3-sigma.")
-    if type_ == "angles":
-        head += (" These are linear (LinCov) results: where the line of sight to the "
-                 "landmark is uncertain the nonlinear closed loop can miss them (Monte Carlo "
-                 "checks in docs/trn_study.md); confirm a cell with "
-                 "`lunarnav study trn-check`.")
-    return head + "\n\n" + markdown_table(pd.DataFrame(text))
-
-
-def plot_grids(study):
-    """The four grids as one Figure of tables; infeasible cells shaded."""
-    from matplotlib.figure import Figure
-
-    trajs = []
-    for r in study.results:
-        if r.cell.trajectory not in trajs:
-            trajs.append(r.cell.trajectory)
-    types = [t for t in TRN_TYPES if any(r.cell.type == t for r in study.results)]
-    fig = Figure(figsize=(7.5 * len(trajs), 2.4 * len(types)))
-    axes = fig.subplots(len(types), len(trajs), squeeze=False)
-    for i, typ in enumerate(types):
-        for j, tr in enumerate(trajs):
-            ax = axes[i][j]
-            ax.axis("off")
-            text = study.grid(tr, typ, text=True)
-            cols = [c for c in text.columns if c != "schedule"]
-            cells, colours = [], []
-            for _, row in text.iterrows():
-                cells.append([row[c].replace(" (", "\n(") for c in cols])
-                colours.append(["0.78" if row[c].startswith("cannot") else "white" for c in cols])
-            tab = ax.table(cellText=cells, cellColours=colours, colLabels=cols,
-                           rowLabels=[SCHEDULE_LABELS[s] for s in text["schedule"]],
-                           loc="center", cellLoc="center")
-            tab.auto_set_font_size(False)
-            tab.set_fontsize(7.5)
-            tab.scale(1.0, 2.0)
-            unit = "sigma_pos" if typ == "position" else "sigma_ang"
-            ax.set_title(f"{typ} TRN, {tr} trajectory: required {unit} "
-                         f"({study.requirement_m:g} m 3-sigma at landing)", fontsize=9)
-    fig.tight_layout()
-    return fig
-
-
-def plot_budget(frame, result, window=None, ax=None):
-    """Relative navigation error budget against altitude (Figs. A1-A10 design); returns
-    the Figure (``ax``: draw into these axes)."""
-    from matplotlib.figure import Figure
-
-    if ax is None:
-        ax = Figure(figsize=(8, 5)).add_subplot()
-    fig = ax.figure
-    x = np.maximum(frame["altitude_m"].to_numpy(), 10.0) / 1e3     # clip at 10 m (log axis)
-    ax.loglog(x, frame["total"], color="k", lw=2, label="total")
-    labels = {"map": "map error", "map_tie": "map-tie", "inertial_instruments":
-              "baseline inertial instruments", "trn_instrument": "TRN instrument",
-              "other": "other (initial state, gravity, disturbances, actuators)"}
-    for g in BUDGET_GROUPS:
-        y = frame[g].to_numpy()
-        if np.any(y > 0):
-            ax.loglog(x, np.where(y > 0, y, np.nan), label=labels.get(g, g))
-    if window is not None:
-        ax.axvspan(max(min(window), 10.0) / 1e3, max(window) / 1e3, color="0.9", zorder=0,
-                   label="TRN operating region")
-    top = float(np.nanmax(frame["total"].to_numpy()))
-    ax.set_ylim(1.0, 2.0 * top)
-    ax.axhline(result.requirement_m, color="r", ls=":", lw=1)
-    ax.invert_xaxis()
-    ax.set_xlabel("altitude (km)")
-    ax.set_ylabel("3-sigma relative position error (m)")
-    c = result.cell
-    ax.set_title(f"{c.trajectory} trajectory, {c.type} TRN, region {c.region}, every 10 s: "
-                 f"sigma = {result.required_sigma:.3g} {result.unit}", fontsize=10)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
-def write_outputs(study, out_dir, plots=True):
-    """Write the grids (CSV, Markdown, PNG), the cells (CSV, JSON) and the budgets.
-
-    Returns the list of written paths.
-    """
-    import pandas as pd
-
-    from lunarnav.io import atomic_write_json, atomic_write_text, save_figure, write_csv
-
-    os.makedirs(out_dir, exist_ok=True)
-    paths = []
-    trajs = []
-    for r in study.results:
-        if r.cell.trajectory not in trajs:
-            trajs.append(r.cell.trajectory)
-    types = [t for t in TRN_TYPES if any(r.cell.type == t for r in study.results)]
-    md = [f"# TRN instrument requirements\n\nLanding relative navigation error requirement "
-          f"{study.requirement_m:g} m 3-sigma; sigma in SI ({SIGMA_UNITS['position']} for "
-          f"position, {SIGMA_UNITS['angles']} for angles).\n"]
-    for typ in types:
-        for tr in trajs:
-            stem = f"trn_{typ}_{tr}"
-            paths.append(write_csv(study.grid(tr, typ, text=True),
-                                   os.path.join(out_dir, stem + ".csv")))
-            md.append(grid_markdown(study, tr, typ))
-    paths.append(atomic_write_text(os.path.join(out_dir, "trn_requirements.md"), "\n".join(md)))
-    rows = []
-    for r in study.results:
-        rec = r.to_json()
-        rec.update(unit=r.unit, landing_error_m=r.landing_error_m, sigma_perfect=r.sigma_perfect,
-                   evaluations=len(r.evaluations), requirement_m=r.requirement_m)
-        rows.append(rec)
-    paths.append(write_csv(pd.DataFrame(rows), os.path.join(out_dir, "trn_cells.csv")))
-    paths.append(atomic_write_json(os.path.join(out_dir, "trn_cells.json"), study.to_json()))
-    if plots:
-        paths.append(save_figure(plot_grids(study), os.path.join(out_dir, "trn_requirements.png")))
-    for (tr, typ, reg), frame in study.budgets.items():
-        stem = f"budget_{tr}_{typ}_{reg}_10s"
-        paths.append(write_csv(frame, os.path.join(out_dir, stem + ".csv")))
-        if plots:
-            res = study.cell(tr, typ, reg, "10s")
-            alt = frame["altitude_m"].to_numpy()
-            inside = frame["trn_window"].to_numpy(dtype=bool)
-            window = (alt[inside].min(), alt[inside].max()) if inside.any() else None
-            paths.append(save_figure(plot_budget(frame, res, window),
-                                     os.path.join(out_dir, stem + ".png")))
-    return [str(p) for p in paths]
-
-
-
 __all__ = ["REQUIREMENT_M", "TRAJECTORIES", "TRN_TYPES", "REGIONS", "SCHEDULES", "SIGMA_UNITS",
-           "PERFECT_FRACTION", "BUDGET_GROUPS", "TrnStudyError", "Cell", "CellResult",
+           "SCHEDULE_LABELS", "RTOL", "PERFECT_FRACTION", "BUDGET_GROUPS", "TrnStudyError", "Cell", "CellResult",
            "TrajectoryStudy", "StudyResult", "run_study", "cell_scenario", "group_masks",
            "write_outputs", "plot_grids", "plot_budget", "grid_markdown", "check_choice",
            "check_sigma"]

@@ -15,6 +15,10 @@ is ``Phi = [[Phi_dd, Phi_dp], [0, diag(phi_p)]]`` with ``Phi_dd = expm(F_dd dt)`
 ``Phi_dp[:, j] = int_0^dt expm(F_dd (dt - s)) f_dp[:, j] exp(lam_j s) ds``, all exact for
 a model held constant over the step; the dense-block process noise is exact too.
 No full-matrix exponential is ever formed: only ``nd x nd`` series.
+
+The module is longer than 800 lines on purpose: every structure-aware kernel is here,
+sharing the ``[dynamic | Markov]`` convention and the private sparse helpers, and the
+budget stack kernels call the single-covariance ones.
 """
 
 import numpy as np
@@ -190,13 +194,123 @@ def _csr_left(ptr, ind, val, x, out):
 
 
 @njit(cache=True)
+def _halvings(f, lam_max, dt):
+    """``k`` and ``h = dt / 2^k`` with ``(|F|_inf + lam_max) h <= _THETA``."""
+    x = (_inf_norm(f) + lam_max) * dt
+    k = 0
+    while x > _THETA:
+        x *= 0.5
+        k += 1
+    return k, dt * 0.5 ** k
+
+
+@njit(cache=True)
+def _phi_series(ptr, ind, val_h, nd):
+    """``Phi(h) = sum_n a^n / n!`` with ``a = F h`` in compressed rows."""
+    phi = np.eye(nd)
+    term = np.eye(nd)
+    tmp = np.empty((nd, nd))
+    for n in range(1, _N_TAYLOR + 1):
+        inv_n = 1.0 / n
+        _csr_left(ptr, ind, val_h, term, tmp)  # a^n / n! = a (a^(n-1) / (n-1)!) / n
+        for i in range(nd):
+            for j in range(nd):
+                v = tmp[i, j] * inv_n
+                term[i, j] = v
+                phi[i, j] += v
+    return phi
+
+
+@njit(cache=True)
+def _coupling_series(ptr, ind, val_h, t, shift, h):
+    """Coupling columns ``g_j = Gamma(F - lam_j I)(h) f_j``: the vector series of ``t``
+    (nd, nc) = the nonzero columns ``f_j`` with the shifts ``lam_j h`` (1, nc)."""
+    nd, nc = t.shape
+    t = t.copy()
+    g = t * h
+    at = np.empty((nd, nc))
+    for n in range(1, _N_TAYLOR + 1):
+        inv_n = 1.0 / n
+        _csr_left(ptr, ind, val_h, t, at)
+        w = h / (n + 1)
+        for i in range(nd):
+            for jj in range(nc):
+                v = (at[i, jj] - t[i, jj] * shift[0, jj]) * inv_n
+                t[i, jj] = v
+                g[i, jj] += v * w
+    return g
+
+
+@njit(cache=True)
+def _noise_series(ptr, ind, val, s_stack, h):
+    """``Q_s(h) = sum_n h^{n+1} / (n+1)! m_n`` with ``m_0 = S_s``,
+    ``m_n = F m_{n-1} + m_{n-1} F^T`` (symmetric), for every density of ``s_stack``."""
+    ns, nd = s_stack.shape[0], s_stack.shape[1]
+    tmp = np.empty((nd, nd))
+    m = np.empty((ns, nd, nd))
+    for s in range(ns):
+        for i in range(nd):
+            for j in range(nd):
+                m[s, i, j] = 0.5 * (s_stack[s, i, j] + s_stack[s, j, i])
+    q = m * h
+    c = h
+    for n in range(1, _N_TAYLOR + 1):
+        c *= h / (n + 1)
+        for s in range(ns):
+            ms = m[s]
+            qs = q[s]
+            _csr_left(ptr, ind, val, ms, tmp)    # F m; m F^T is its transpose
+            for i in range(nd):
+                for j in range(i, nd):
+                    v = tmp[i, j] + tmp[j, i]
+                    ms[i, j] = v
+                    ms[j, i] = v
+                    qs[i, j] += c * v
+                    if j != i:
+                        qs[j, i] += c * v
+    return q
+
+
+@njit(cache=True)
+def _doublings(phi, g, shift, q, h, k):
+    """``k`` doublings from ``h``: ``Phi(2h) = Phi(h)^2``,
+    ``g_j(2h) = g_j(h) + exp(-lam_j h) Phi(h) g_j(h)``, ``Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T``.
+
+    Returns ``Phi`` (nd, nd), ``g`` (nd, nc) and the stacked ``Q`` (ns * nd, nd).
+    """
+    ns, nd = q.shape[0], q.shape[1]
+    nc = g.shape[1]
+    hl = h
+    phit = np.empty((nd, nd))
+    qv = q.reshape(ns * nd, nd)
+    for _ in range(k):
+        if nc > 0:
+            g = g + (phi @ g) * np.exp(-shift * (hl / h))
+        if ns > 0:
+            phit[:, :] = phi.T
+            y = qv @ phit                    # q_s Phi^T
+            yt = np.empty_like(y)            # Phi q_s
+            for s in range(ns):
+                o = s * nd
+                for i in range(nd):
+                    for j in range(nd):
+                        yt[o + i, j] = y[o + j, i]
+            z = yt @ phit                    # Phi q_s Phi^T
+            qv = qv + _sym_blocks(z, nd, ns)
+        phi = phi @ phi
+        hl *= 2.0
+    return phi, g, qv
+
+
+@njit(cache=True)
 def discretize_multi(f_dd, f_dp, lam, s_stack, dt):
     """:func:`discretize` for several noise densities sharing one model (one Taylor pass).
 
-    The series of ``Phi_dd`` on ``h = dt / 2^k``, the coupling columns and every
-    ``Q_dd[s] = int_0^h e^{Fu} S[s] e^{F^T u} du`` are built in the same loop (products by
-    the sparse ``F h`` only); the ``k`` doublings reuse each ``Phi(h 2^i)`` for all of them.
-    The coupling column of a Markov state of rate ``lam_j`` is
+    The series of ``Phi_dd`` on ``h = dt / 2^k`` (:func:`_phi_series`), the coupling
+    columns (:func:`_coupling_series`) and every
+    ``Q_dd[s] = int_0^h e^{Fu} S[s] e^{F^T u} du`` (:func:`_noise_series`) use products by
+    the sparse ``F h`` only; the ``k`` doublings reuse each ``Phi(h 2^i)`` for all of them
+    (:func:`_doublings`). The coupling column of a Markov state of rate ``lam_j`` is
     ``exp(lam_j dt) Gamma(F - lam_j I) f_dp[:, j]``, evaluated as a vector series (shift
     ``lam_j h`` per column) and doubled with
     ``Gamma_j(2h) = Gamma_j(h) + exp(-lam_j h) Phi(h) Gamma_j(h)``; only the nonzero columns
@@ -226,82 +340,17 @@ def discretize_multi(f_dd, f_dp, lam, s_stack, dt):
     for jj in range(nc):
         if abs(lam[nz[jj]]) > lmax:
             lmax = abs(lam[nz[jj]])
-    norm = _inf_norm(f)
-    x = (norm + lmax) * dt
-    k = 0
-    while x > _THETA:
-        x *= 0.5
-        k += 1
-    h = dt * 0.5 ** k
+    k, h = _halvings(f, lmax, dt)
     ptr, ind, val = _csr(f)
     val_h = val * h                            # a = F h in compressed rows
-    phi = np.eye(nd)
-    term = np.eye(nd)
-    tmp = np.empty((nd, nd))
-    # coupling columns: g = Gamma_j(h) f_j
     shift = np.empty((1, nc))
     t = np.empty((nd, nc))
     for jj in range(nc):
         t[:, jj] = fdp[:, nz[jj]]
         shift[0, jj] = lam[nz[jj]] * h
-    g = t * h
-    at = np.empty((nd, nc))
-    # noise: m_n = F m_{n-1} + m_{n-1} F^T (symmetric), q = sum h^{n+1}/(n+1)! m_n
-    m = np.empty((ns, nd, nd))
-    for s in range(ns):
-        for i in range(nd):
-            for j in range(nd):
-                m[s, i, j] = 0.5 * (s_stack[s, i, j] + s_stack[s, j, i])
-    q = m * h
-    c = h
-    for n in range(1, _N_TAYLOR + 1):
-        inv_n = 1.0 / n
-        _csr_left(ptr, ind, val_h, term, tmp)  # a^n / n! = a (a^(n-1) / (n-1)!) / n
-        for i in range(nd):
-            for j in range(nd):
-                v = tmp[i, j] * inv_n
-                term[i, j] = v
-                phi[i, j] += v
-        if nc > 0:
-            _csr_left(ptr, ind, val_h, t, at)
-            w = h / (n + 1)
-            for i in range(nd):
-                for jj in range(nc):
-                    v = (at[i, jj] - t[i, jj] * shift[0, jj]) * inv_n
-                    t[i, jj] = v
-                    g[i, jj] += v * w
-        c *= h / (n + 1)
-        for s in range(ns):
-            ms = m[s]
-            qs = q[s]
-            _csr_left(ptr, ind, val, ms, tmp)    # F m; m F^T is its transpose
-            for i in range(nd):
-                for j in range(i, nd):
-                    v = tmp[i, j] + tmp[j, i]
-                    ms[i, j] = v
-                    ms[j, i] = v
-                    qs[i, j] += c * v
-                    if j != i:
-                        qs[j, i] += c * v
-    hl = h
-    phit = np.empty((nd, nd))
-    qv = q.reshape(ns * nd, nd)
-    for _ in range(k):
-        if nc > 0:
-            g = g + (phi @ g) * np.exp(-shift * (hl / h))
-        if ns > 0:
-            phit[:, :] = phi.T
-            y = qv @ phit                    # q_s Phi^T
-            yt = np.empty_like(y)            # Phi q_s
-            for s in range(ns):
-                o = s * nd
-                for i in range(nd):
-                    for j in range(nd):
-                        yt[o + i, j] = y[o + j, i]
-            z = yt @ phit                    # Phi q_s Phi^T
-            qv = qv + _sym_blocks(z, nd, ns)
-        phi = phi @ phi
-        hl *= 2.0
+    phi, g, qv = _doublings(_phi_series(ptr, ind, val_h, nd),
+                            _coupling_series(ptr, ind, val_h, t, shift, h), shift,
+                            _noise_series(ptr, ind, val, s_stack, h), h, k)
     phi_dp = np.zeros((nd, npar))
     for jj in range(nc):
         e = np.exp(lam[nz[jj]] * dt)
@@ -415,62 +464,55 @@ def kalman_gain(p, h, r):
 
 
 @njit(cache=True)
-def joseph_update(p, k, h, r):
-    """Joseph-form update ``(I - K H) P (I - K H)^T + K R K^T`` (eq. 61), valid for any gain.
-
-    ``O(m n^2)`` with ``m`` the measurement dimension; returns a new symmetric matrix.
-    """
-    n = p.shape[0]
-    m = h.shape[0]
-    w = h @ p                      # (m, n)
-    hw = w @ h.T + r               # (m, m) = H P H^T + R
-    u = k @ hw                     # (n, m)
-    out = np.empty_like(p)
-    for i in range(n):
-        for j in range(i, n):
-            acc = p[i, j]
-            for a in range(m):
-                acc += -k[i, a] * w[a, j] - w[a, i] * k[j, a] + 0.5 * (u[i, a] * k[j, a] + k[i, a] * u[j, a])
-            out[i, j] = acc
-            out[j, i] = acc
-    return out
-
-
-@njit(cache=True)
-def joseph_update_sparse(p, k, h, r):
-    """In-place :func:`joseph_update` exploiting the zero rows of ``K`` and columns of ``H``.
-
-    ``P <- (I - K H) P (I - K H)^T + K R K^T`` (eq. 61). With ``W = H P`` (only the rows
-    of ``P`` at the nonzero columns of ``H``) and ``U = K (W H^T + R)``, only the rows and
-    columns of ``P`` where ``K`` is nonzero change:
-    ``P_ij += -K_i W_j - W_i K_j + (U_i K_j + K_i U_j) / 2``. Cost ``O(m n (nh + nk))``.
+def innovation_products(p, h, r):
+    """``W = H P`` and ``H P H^T + R`` from the nonzero columns of ``H`` only.
 
     Parameters
     ----------
-    p : (n, n) symmetric covariance, updated in place (any memory layout)
-    k : (n, m) gain; h : (m, n) measurement matrix; r : (m, m) noise covariance
+    p : (n, n) symmetric covariance; h : (m, n) measurement matrix; r : (m, m) noise
+
+    Returns
+    -------
+    w (m, n), hw (m, m); ``W^T`` is the numerator ``P H^T`` of the gain (eq. 62).
     """
     n = p.shape[0]
     m = h.shape[0]
-    rows = nonzero_columns(k.T)
     cols = nonzero_columns(h)
-    nk = rows.size
-    nh = cols.size
     w = np.zeros((m, n))
     for a in range(m):
-        for cc in range(nh):
-            hv = h[a, cols[cc]]
+        for c in cols:
+            hv = h[a, c]
             if hv != 0.0:
-                src = cols[cc]
                 for j in range(n):
-                    w[a, j] += hv * p[src, j]
+                    w[a, j] += hv * p[c, j]
     hw = np.empty((m, m))
     for a in range(m):
         for b in range(m):
             acc = r[a, b]
-            for cc in range(nh):
-                acc += w[a, cols[cc]] * h[b, cols[cc]]
+            for c in cols:
+                acc += w[a, c] * h[b, c]
             hw[a, b] = acc
+    return w, hw
+
+
+@njit(cache=True)
+def joseph_apply(p, k, w, hw):
+    """Joseph-form update (eq. 61) of ``p`` in place, given ``W`` and ``H P H^T + R``.
+
+    ``(I - K H) P (I - K H)^T + K R K^T = P - K W - W^T K^T + K (H P H^T + R) K^T``,
+    valid for any gain. With ``U = K (H P H^T + R)`` only the rows and columns of ``P``
+    where ``K`` is nonzero change: ``P_ij += -K_i W_j - W_i K_j + (U_i K_j + K_i U_j) / 2``.
+    Cost ``O(m n nk)`` with ``nk`` the nonzero rows of ``K``.
+
+    Parameters
+    ----------
+    p : (n, n) symmetric covariance, updated in place (any memory layout)
+    k : (n, m) gain; w : (m, n) ``H P``; hw : (m, m) ``H P H^T + R``
+    (:func:`innovation_products`)
+    """
+    n, m = k.shape
+    rows = nonzero_columns(k.T)
+    nk = rows.size
     kr = np.empty((nk, m))
     for ii in range(nk):
         for a in range(m):
@@ -501,6 +543,30 @@ def joseph_update_sparse(p, k, h, r):
                 v = p[i, j] + d[ii, j]
                 p[i, j] = v
                 p[j, i] = v
+
+
+@njit(cache=True)
+def joseph_update_inplace(p, k, h, r):
+    """``P <- (I - K H) P (I - K H)^T + K R K^T`` (eq. 61) in place, for any gain.
+
+    Exploits the zero columns of ``H`` and the zero rows of ``K``
+    (:func:`innovation_products`, :func:`joseph_apply`).
+
+    Parameters
+    ----------
+    p : (n, n) symmetric covariance, updated in place (any memory layout)
+    k : (n, m) gain; h : (m, n) measurement matrix; r : (m, m) noise covariance
+    """
+    w, hw = innovation_products(p, h, r)
+    joseph_apply(p, k, w, hw)
+
+
+@njit(cache=True)
+def joseph_update(p, k, h, r):
+    """:func:`joseph_update_inplace` on a copy: returns the new (n, n) covariance."""
+    out = p.copy()
+    joseph_update_inplace(out, k, h, r)
+    return out
 
 
 @njit(cache=True)
@@ -651,7 +717,7 @@ def propagate_stack(cs, idx, na, pos, todo, nd, phi_dd, phi_dp, phi_p, q_stack, 
 
 @njit(cache=True)
 def joseph_stack(cs, idx, na, pos, todo, k, h, r, r_on, flags):
-    """:func:`joseph_update_sparse` for every source ``s`` with ``todo[s]``.
+    """:func:`joseph_update_inplace` for every source ``s`` with ``todo[s]``.
 
     The source sees the measurement noise ``r`` when ``r_on[s]``, none otherwise.
     ``flags[s] = 1`` (and no change) when the update would reach states outside its set.
@@ -688,7 +754,7 @@ def joseph_stack(cs, idx, na, pos, todo, k, h, r, r_on, flags):
         rs = np.zeros((m, m))
         if r_on[s]:
             rs[:, :] = r
-        joseph_update_sparse(cs[s, :n_s, :n_s], kl, hl, rs)
+        joseph_update_inplace(cs[s, :n_s, :n_s], kl, hl, rs)
 
 
 @njit(cache=True)
