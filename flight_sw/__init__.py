@@ -13,8 +13,7 @@ from flight_sw.control import (attitude_command, attitude_command_partials,
 from flight_sw.navigation import (check_nav_state, compensate_accel, compensate_accel_partials,
                                   compensate_gyro, compensate_gyro_partials, dense_F,
                                   imu_noise_density, nav_derivative, nav_input_jacobian,
-                                  nav_jacobian, process_noise_density, propagate_nav,
-                                  reciprocal_rates)
+                                  nav_jacobian, process_noise_density, propagate_nav)
 from flight_sw.ekf import (altimeter_update, apply_correction, covariance_ticks, ekf_update,
                            initial_covariance, initial_estimate, nav_covariance_blocks,
                            propagate_covariance, starcam_update, trn_angles_update,
@@ -27,7 +26,6 @@ __all__ = [
     "check_nav_state", "compensate_accel", "compensate_accel_partials", "compensate_gyro",
     "compensate_gyro_partials", "dense_F", "imu_noise_density", "nav_derivative",
     "nav_input_jacobian", "nav_jacobian", "process_noise_density", "propagate_nav",
-    "reciprocal_rates",
     "starcam_derived", "starcam_prediction",
     "altimeter_update", "apply_correction", "covariance_ticks", "ekf_update",
     "initial_covariance", "initial_estimate", "nav_covariance_blocks", "propagate_covariance",

@@ -49,7 +49,7 @@ from numba import njit
 from flight_sw.navigation import imu_noise_density, nav_jacobian
 from flight_sw.starcam import starcam_derived, starcam_prediction
 from lunarnav.covariance import discretize, markov_q, nonzero_columns, propagate
-from lunarnav.frames import lvlh_dcm, site_dcm
+from lunarnav.model_arrays import initial_nav_covariance
 from lunarnav.models.measurements import (altimeter_nav_rows, trn_angles_nav_rows,
                                           trn_position_nav_rows, velocimeter_nav_rows)
 from lunarnav.rotations import dq_small, quat_mul, quat_normalize
@@ -451,38 +451,14 @@ def initial_estimate(nominal, tick=0):
     return x
 
 
-def lvlh_to_inertial_covariance(cov_lvlh, r_i, v_i):
-    """Rotate a 6x6 LVLH position/velocity covariance into inertial axes (m, m/s)."""
-    t = lvlh_dcm(np.asarray(r_i, float), np.asarray(v_i, float))
-    big = np.zeros((6, 6))
-    big[:3, :3] = t.T
-    big[3:, 3:] = t.T
-    return big @ cov_lvlh @ big.T
-
-
 def initial_covariance(scenario, nominal, which="filter"):
     """Initial 81 x 81 error covariance (NAV layout) of ``which`` models at deorbit.
 
-    Landing site: the map-tie covariance (site axes) rotated to inertial; position and
-    velocity: the LVLH covariance rotated to inertial at the nominal; attitude: body
-    axes; parameters: their steady-state variances (the altimeter terrain state with
-    the far-tier sigma); terrain map: far tier; gravity error: its sigma.
+    :func:`lunarnav.model_arrays.initial_nav_covariance`: landing site, position and
+    velocity rotated to inertial, attitude (body axes), parameters and environment at
+    their steady-state variances (far tiers).
     """
-    p = np.zeros((NAV.size, NAV.size))
-    cfg = nominal.config
-    from lunarnav.constants import OMEGA_MOON
-
-    T_i_s = site_dcm(0.0, cfg.site_latitude, cfg.site_longitude, OMEGA_MOON)
-    p[NAV["r_o"], NAV["r_o"]] = T_i_s.T @ scenario.map_tie_covariance_site(which) @ T_i_s
-    rv = slice(NAV["r"].start, NAV["v"].stop)
-    p[rv, rv] = lvlh_to_inertial_covariance(scenario.initial_covariance_lvlh(which),
-                                            nominal.r_i[0], nominal.v_i[0])
-    p[NAV["theta"], NAV["theta"]] = scenario.initial_attitude_covariance(which)
-    sigma_p, _ = scenario.param_sigma_tau(which)
-    sigma_e, _ = scenario.env_sigma_distance(which)
-    idx = np.arange(NAV["params"].start, NAV.size)
-    p[idx, idx] = np.concatenate([sigma_p, sigma_e]) ** 2
-    return p
+    return initial_nav_covariance(scenario, nominal, which)
 
 
 __all__ = ["N_DYN", "N_MARKOV", "nav_covariance_blocks", "propagate_covariance",
@@ -490,4 +466,4 @@ __all__ = ["N_DYN", "N_MARKOV", "nav_covariance_blocks", "propagate_covariance",
            "altimeter_update_inplace", "velocimeter_update_inplace",
            "trn_position_update_inplace", "trn_angles_update_inplace", "band_sigma",
            "starcam_update", "altimeter_update", "velocimeter_update", "trn_position_update", "trn_angles_update", "covariance_ticks",
-           "initial_estimate", "initial_covariance", "lvlh_to_inertial_covariance"]
+           "initial_estimate", "initial_covariance"]

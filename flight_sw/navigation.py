@@ -27,7 +27,7 @@ parameters (B5 prints them with the opposite sign and without ``T_l^i`` on the b
 
 Rates of the Markov states are passed as reciprocals: ``inv_tau = 1/tau`` (1/s) and
 ``inv_d = 1/d`` (1/m), zero for random constants (``tau = inf``); see
-:func:`reciprocal_rates`. Accelerometer data are used only when ``use_accel`` is true
+:func:`lunarnav.models.markov.reciprocal_rates`. Accelerometer data are used only when ``use_accel`` is true
 (deorbit burn, PDI to landing); otherwise the velocity is propagated with the gravity
 model alone (spec.md).
 """
@@ -40,7 +40,6 @@ from numba import njit
 from lunarnav.linalg import mm as _mm, mv as _mv, set_block
 from lunarnav.models.gravity import gravity_accel, gravity_gradient
 from lunarnav.models.integrators import rk4_translational_into
-from lunarnav.models.markov import markov_decay_rate
 from lunarnav.rotations import (cross, quat_from_rotvec_scalars, quat_mul_scalars, quat_rate,
                                 quat_to_dcm, skew)
 from lunarnav.states import NAV, NAV_FULL, N_PARAM, param_offset
@@ -464,17 +463,6 @@ def propagate_nav_into(x_nav_full, dv_l, dtheta_l, dt, inv_tau, inv_d, mu, j2, r
 
 
 # ---------------------------------------------------------------- Python helpers
-def reciprocal_rates(values, name="tau"):
-    """``1/values`` with ``inf -> 0`` (random constants); values must be positive.
-
-    Use for time constants (s -> 1/s) and correlation distances (m -> 1/m).
-    """
-    a = np.asarray(values, dtype=float)
-    if np.any(~(a > 0.0)):
-        raise ValueError(f"{name} must be positive (inf for a random constant); got {a}")
-    return -markov_decay_rate(a.reshape(-1)).reshape(a.shape)
-
-
 def check_nav_state(x_nav_full):
     """Validate a navigation state array: shape (82,), finite, unit quaternion."""
     x = np.asarray(x_nav_full, dtype=float)

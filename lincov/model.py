@@ -35,16 +35,18 @@ from numba import njit
 
 from flight_sw.control import attitude_command_partials, translational_command_partials
 from flight_sw.navigation import (compensate_gyro_partials, imu_noise_density, nav_input_jacobian,
-                                  nav_jacobian, reciprocal_rates)
+                                  nav_jacobian)
 from flight_sw.schedule import (ALTIMETER, STARCAM, TRN_ANGLES, TRN_POSITION, VELOCIMETER,
                                 SENSORS)
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import lvlh_dcm, relative_speed, site_dcm
 from lunarnav.linalg import add_block, set_block
+from lunarnav.model_arrays import initial_truth_covariance, scenario_arrays
 from lunarnav.models import measurements as meas
 from lunarnav.models.gravity import gravity_gradient
 from lunarnav.rotations import quat_to_dcm, skew
-from lunarnav.states import NAV, NAV_FULL, NAV_IN_TRUTH, N_NAV_FULL, N_TRUTH_FULL, TRUTH, TRUTH_FULL
+from lunarnav.states import (NAV, NAV_FULL, NAV_IN_TRUTH, N_NAV_FULL, N_PARAM, N_TRUTH_FULL, TRUTH,
+                             TRUTH_FULL)
 from truth_sim.actuators import thrust_accel_partials, torque_partials
 from truth_sim.dynamics import rotational_accel_partials
 from truth_sim.imu import accel_output_partials, gyro_output_partials
@@ -183,65 +185,39 @@ class LinearModel:
         self.scenario = scenario
         self.nominal = nominal
         self.schedule = schedule
-        sc = scenario
-        self.inertia = np.diag(np.asarray(sc.vehicle.inertia, dtype=float))
+        #: the scenario's model arrays (:mod:`lunarnav.model_arrays`), both sides
+        self.arrays = arr = scenario_arrays(scenario)
+        self.inertia = arr.inertia
         self._torque = None
-        g = sc.control_gains()
-        self.K_r = np.eye(3) * g["K_r"]
-        self.K_v = np.eye(3) * g["K_v"]
-        self.K_theta = np.asarray(g["K_theta"], dtype=float)
-        self.K_omega = np.asarray(g["K_omega"], dtype=float)
-        self.mount = {s: {w: sc.mount_dcm(s, w) for w in ("truth", "filter")}
-                      for s in ("star_camera", "velocimeter", "trn_position", "trn_angles")}
-        self.sig_p = {}
-        self.tau_p = {}
-        self.sig_e = {}
-        self.d_e = {}
-        self.psd = {}
-        for w in ("truth", "filter"):
-            self.sig_p[w], self.tau_p[w] = sc.param_sigma_tau(w)
-            self.sig_e[w], self.d_e[w] = sc.env_sigma_distance(w)
-            self.psd[w] = sc.process_noise_psd(w)
         self.terrain_k = TRUTH["alt_terrain"].start - TRUTH["params"].start
-        self.terrain_d = {w: sc.models(w).sensors.altimeter.terrain_correlation_distance
-                          for w in ("truth", "filter")}
-        self.map_near = {w: sc.map_sigma(0.0, w) for w in ("truth", "filter")}
-        self.terrain_near = {w: sc.terrain_sigma(0.0, w) for w in ("truth", "filter")}
-        self.terrain_far = {w: sc.terrain_sigma(np.inf, w) for w in ("truth", "filter")}
         self._z3 = np.zeros(3)
-        self.s_w = np.concatenate([np.full(3, self.psd["truth"][k]) for k in NOISE_INPUTS])
-        # constant parts of the Markov rates and variances (markov_rates, step)
-        self._rates = {}
-        for w in ("truth", "filter"):
-            tau = np.array(self.tau_p[w], dtype=float)
-            tau[self.terrain_k] = np.inf
-            var = np.concatenate([self.sig_p[w] ** 2, self.sig_e[w] ** 2])
-            base = np.concatenate([-reciprocal_rates(tau), np.zeros(np.size(self.d_e[w]))])
-            self._rates[w] = (base, reciprocal_rates(self.d_e[w], "correlation distance"), var)
+        self.s_w = np.concatenate([np.full(3, arr.truth.psd[k]) for k in NOISE_INPUTS])
+        # constant parts of the Markov rates (markov_rates): the parameters' -1/tau, the
+        # terrain and environment rates follow the speed
+        self._base_rates = {w: np.concatenate([-arr.side(w).rate, np.zeros(NP_T - N_PARAM)])
+                            for w in ("truth", "filter")}
         # steady-state variances per tier: the terrain and map states switch to their
         # near-site tier at the schedule's ticks (the Markov driving noise follows the tier)
         self._tiers = []
         k_map = TRUTH["eps_map"].start - TRUTH["params"].start
         if schedule.terrain_near_tick > 0:
             self._tiers.append((schedule.terrain_near_tick * schedule.step, [self.terrain_k],
-                                self.terrain_near))
+                                "terrain_near"))
         if schedule.map_near_tick > 0:
             self._tiers.append((schedule.map_near_tick * schedule.step,
-                                [k_map, k_map + 1, k_map + 2], self.map_near))
+                                [k_map, k_map + 1, k_map + 2], "map_near"))
         self._var_cache = {}
         #: ticks of the tier switches: propagation steps must not straddle them
         self.tier_ticks = tuple(int(round(ts / schedule.step)) for ts, _, _ in self._tiers)
-        self._imu_psd = (np.full(3, self.psd["filter"]["accel"]),
-                         np.full(3, self.psd["filter"]["gyro"]))
+        self._imu_psd = (np.full(3, arr.filter.psd["accel"]), np.full(3, arr.filter.psd["gyro"]))
         self._omega_skew = skew(np.array([0.0, 0.0, OMEGA_MOON]))
-        self._quat_mount = {w: _dcm_quat(self.mount["star_camera"][w]) for w in ("truth", "filter")}
         self._r_meas = {}
         self.resets = {}
         if schedule.map_near_tick > 0:
             blk = "eps_map"
             self.resets.setdefault(schedule.map_near_tick, []).append(Reset(
                 "map", TRUTH_IN_STRUCT[TRUTH.index(blk)], NAV_IN_STRUCT[NAV.index(blk)],
-                NAV.index(blk), self.map_near["truth"] ** 2, self.map_near["filter"] ** 2))
+                NAV.index(blk), arr.truth.map_near ** 2, arr.filter.map_near ** 2))
         # The near-site terrain tier needs no reset: the terrain error is correlated over
         # 10 m of travel (nearly white), and its Markov driving noise follows the tier from
         # the switch on (tier_variances), as the simulator draws it.
@@ -308,24 +284,26 @@ class LinearModel:
         key = (which, active)
         var = self._var_cache.get(key)
         if var is None:
-            var = self._rates[which][2].copy()
+            side = self.arrays.side(which)
+            var = side.var.copy()
             for k in active:
-                _, idx, near = self._tiers[k]
-                var[idx] = near[which] ** 2
+                _, idx, tier = self._tiers[k]
+                var[idx] = getattr(side, tier) ** 2
             self._var_cache[key] = var
         return var
 
     def markov_rates(self, which, st):
         """(lam (69,), var (69,)) of the parameter + environment states."""
-        base, inv_d, var = self._rates[which]
-        lam = base.copy()
+        side = self.arrays.side(which)
+        inv_d = side.env_rate
+        lam = self._base_rates[which].copy()
         speed = self.surface_speed(st)
-        tau_k = self.terrain_d[which] / speed if speed > 0 else np.inf
+        tau_k = side.terrain_d / speed if speed > 0 else np.inf
         lam[self.terrain_k] = -(1.0 / tau_k) if np.isfinite(tau_k) else -0.0
         v = st.v_i
         vn = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-        lam[base.size - inv_d.size:] = -vn * inv_d
-        return lam, var
+        lam[lam.size - inv_d.size:] = -vn * inv_d
+        return lam, side.var
 
     # ------------------------------------------------------------ dynamics
     def step(self, t0, t1, accel_on, thrusting):
@@ -339,9 +317,10 @@ class LinearModel:
         f, fp, b, d_d, fh_dp, sh = _assemble_step(
             st.q_i_l, st.r_i, st.v_i, st.omega_l, np.asarray(a_i, dtype=float),
             self.mean_torque(t0, t1), xn,
-            bool(thrusting), bool(accel_on), self.K_r, self.K_v, self.K_theta, self.K_omega,
-            self.inertia, self._omega_skew, -lam_h[:63], self._rates["filter"][1],
-            self._imu_psd[0], self._imu_psd[1], float(self.psd["filter"]["nongrav"]), _COLS)
+            bool(thrusting), bool(accel_on), self.arrays.K_r, self.arrays.K_v, self.arrays.K_theta,
+            self.arrays.K_omega,
+            self.inertia, self._omega_skew, -lam_h[:63], self.arrays.filter.env_rate,
+            self._imu_psd[0], self._imu_psd[1], float(self.arrays.filter.psd["nongrav"]), _COLS)
         lam = np.concatenate([lam_t, lam_h])
         var_p = np.concatenate([self.tier_variances("truth", t0), np.zeros(NP_N)])
         var_h = self.tier_variances("filter", t0)
@@ -358,22 +337,22 @@ class LinearModel:
         name = SENSORS[sensor]
         sc = self.scenario
         if sensor == STARCAM:
-            q_t = self._quat_mount["truth"]
-            q_f = self._quat_mount["filter"]
+            q_t = self.arrays.truth.q_l_sc
+            q_f = self.arrays.filter.q_l_sc
             _, ht = meas.starcam_truth_rows(xt, q_t)
             _, hn = meas.starcam_nav_rows(xn, q_f)
         elif sensor == ALTIMETER:
             _, ht = meas.altimeter_truth_rows(xt, 0.0, RHO_MOON)
             _, hn = meas.altimeter_nav_rows(xn, 0.0, RHO_MOON)
         elif sensor == VELOCIMETER:
-            _, ht = meas.velocimeter_truth_rows(xt, self.mount["velocimeter"]["truth"], OMEGA_MOON)
-            _, hn = meas.velocimeter_nav_rows(xn, self.mount["velocimeter"]["filter"], OMEGA_MOON)
+            _, ht = meas.velocimeter_truth_rows(xt, self.arrays.truth.mounts["velocimeter"], OMEGA_MOON)
+            _, hn = meas.velocimeter_nav_rows(xn, self.arrays.filter.mounts["velocimeter"], OMEGA_MOON)
         elif sensor in (TRN_POSITION, TRN_ANGLES):
             t_s_i = site_dcm(t, sc.trajectory.site_latitude, sc.trajectory.site_longitude,
                              OMEGA_MOON).T.copy()
             kind = meas.LANDMARK_BELOW if sensor == TRN_POSITION else meas.LANDMARK_BORESIGHT
-            m_t = self.mount[name]["truth"]
-            m_f = self.mount[name]["filter"]
+            m_t = self.arrays.truth.mounts[name]
+            m_f = self.arrays.filter.mounts[name]
             dr = meas.trn_landmark(st.r_i, st.r_site_i, st.q_i_l, m_t, kind, RHO_MOON)
             if not np.all(np.isfinite(dr)):
                 raise ValueError(f"{name}: the TRN boresight misses the surface at t = {t:.1f} s")
@@ -390,8 +369,8 @@ class LinearModel:
         else:
             hit = self._r_meas.get(sensor)
             if hit is None:
-                hit = self._r_meas[sensor] = (np.diag(sc.measurement_noise(name, "truth") ** 2),
-                                              np.diag(sc.measurement_noise(name, "filter") ** 2))
+                hit = self._r_meas[sensor] = tuple(
+                    np.diag(self.arrays.side(w).meas_sigma[name] ** 2) for w in ("truth", "filter"))
             r_t, r_f = hit
         m = ht.shape[0]
         h_aug = np.zeros((m, N_AUG))
@@ -404,31 +383,10 @@ class LinearModel:
     def initial_truth_covariance(self, which="truth"):
         """84 x 84 covariance of the truth dispersions at deorbit (navigation starts on the nominal).
 
-        LVLH position/velocity errors (with their correlations) rotated to inertial axes,
-        map-tie error of the site, attitude and rate errors, every parameter at its
-        steady-state variance, the map error at its far tier and the gravity error.
+        :func:`lunarnav.model_arrays.initial_truth_covariance` of ``which`` models,
+        symmetrized.
         """
-        sc = self.scenario
-        st = self.nominal_at(self.nominal.t[0])
-        p = np.zeros((TRUTH.size, TRUTH.size))
-        t_lvlh = lvlh_dcm(st.r_i, st.v_i)
-        rot = np.zeros((6, 6))
-        rot[:3, :3] = t_lvlh.T
-        rot[3:, 3:] = t_lvlh.T
-        p_rv = rot @ sc.initial_covariance_lvlh(which) @ rot.T
-        rv = np.concatenate([TRUTH.index("r"), TRUTH.index("v")])
-        p[np.ix_(rv, rv)] = p_rv
-        t_s_i = site_dcm(0.0, sc.trajectory.site_latitude, sc.trajectory.site_longitude,
-                         OMEGA_MOON).T
-        ro = TRUTH.index("r_o")
-        p[np.ix_(ro, ro)] = t_s_i @ sc.map_tie_covariance_site(which) @ t_s_i.T
-        th = TRUTH.index("theta")
-        p[np.ix_(th, th)] = sc.initial_attitude_covariance(which)
-        om = TRUTH.index("omega")
-        p[np.ix_(om, om)] = sc.initial_rate_covariance() if which == "truth" else 0.0
-        pm = np.arange(TRUTH["params"].start, TRUTH.size)
-        var = np.concatenate([self.sig_p[which] ** 2, self.sig_e[which] ** 2])
-        p[pm, pm] = var
+        p = initial_truth_covariance(self.scenario, self.nominal, which)
         return 0.5 * (p + p.T)
 
 
@@ -556,8 +514,3 @@ def _assemble_step(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, K_r, K_v, K_
             sh[_NAV_V0 + i, _NAV_V0 + i] += s_nongrav
     return f, fp, b, np.ascontiguousarray(d_d), fh_dp, sh
 
-
-def _dcm_quat(t):
-    from lunarnav.rotations import dcm_to_quat
-
-    return dcm_to_quat(np.ascontiguousarray(t))

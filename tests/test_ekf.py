@@ -5,10 +5,11 @@ import pytest
 from scipy.linalg import expm
 
 from flight_sw import ekf
-from flight_sw.navigation import dense_F, nav_jacobian, reciprocal_rates
+from flight_sw.navigation import dense_F, nav_jacobian
 from flight_sw.schedule import build_schedule
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import site_dcm
+from lunarnav.models.markov import reciprocal_rates
 from lunarnav.models.measurements import LANDMARK_BELOW, LANDMARK_BORESIGHT, trn_landmark
 from lunarnav.rotations import dcm_to_quat, quat_from_rotvec, quat_mul
 from lunarnav.scenario import load_scenario

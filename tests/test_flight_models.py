@@ -233,10 +233,7 @@ def test_noise_densities():
     assert np.count_nonzero(s_kin) == 3
 
 
-def test_reciprocal_rates():
-    np.testing.assert_array_equal(fsw.reciprocal_rates([100.0, np.inf]), [0.01, 0.0])
-    with pytest.raises(ValueError, match="tau must be positive"):
-        fsw.reciprocal_rates([0.0])
+def test_check_nav_state():
     with pytest.raises(ValueError, match="shape"):
         fsw.check_nav_state(np.zeros(81))
 

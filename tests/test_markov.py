@@ -8,10 +8,10 @@ from scipy import integrate, stats
 
 from lunarnav.models.markov import (
     distance_tau,
-    markov_decay_rate,
     markov_phi_q,
     markov_psd,
     markov_step,
+    reciprocal_rates,
 )
 
 CONF = 0.999  # two-sided confidence of every statistical band below (seeded, no retries)
@@ -88,7 +88,7 @@ def test_tau_infinite_is_random_constant():
     z = np.random.default_rng(3).standard_normal(2)
     np.testing.assert_array_equal(markov_step(p, phi, qd, z), p)
     np.testing.assert_array_equal(markov_psd(np.array([0.7]), np.array([np.inf])), [0.0])
-    np.testing.assert_array_equal(markov_decay_rate(np.array([np.inf])), [0.0])
+    np.testing.assert_array_equal(reciprocal_rates(np.array([np.inf])), [0.0])
 
 
 def test_discretization_is_exact():
@@ -111,7 +111,7 @@ def test_discretization_is_exact():
     # dt/tau = 1e-12: qd = sigma^2 * 2e-12 to full precision (no 1 - phi^2 cancellation)
     _, q_small = markov_phi_q(np.array([1.0]), np.array([1.0]), 1e-12)
     assert q_small[0] == pytest.approx(2e-12, rel=1e-11)
-    np.testing.assert_allclose(markov_decay_rate(tau), -1.0 / tau, rtol=1e-15)
+    np.testing.assert_array_equal(reciprocal_rates(tau), 1.0 / tau)
 
 
 def test_distance_tau():
@@ -136,7 +136,9 @@ def test_invalid_inputs_give_nan_not_exceptions():
     assert phi[0] == 1.0 and qd[0] == 0.0
     assert np.isnan(markov_psd(np.array([1.0]), np.array([-2.0]))[0])
     assert markov_psd(np.array([1.0]), np.array([0.0]))[0] == np.inf
-    assert np.isnan(markov_decay_rate(np.array([-2.0]))[0])
+    for bad in (-2.0, 0.0, np.nan):
+        with pytest.raises(ValueError, match="tau must be positive"):
+            reciprocal_rates([100.0, bad])
 
 
 def test_kernels_equal_py_func():
@@ -152,7 +154,6 @@ def test_kernels_equal_py_func():
     np.testing.assert_allclose(markov_step(p, phi, qd, z), markov_step.py_func(p, phi, qd, z),
                                rtol=0, atol=1e-12)
     np.testing.assert_array_equal(markov_psd(sigma, tau), markov_psd.py_func(sigma, tau))
-    np.testing.assert_array_equal(markov_decay_rate(tau), markov_decay_rate.py_func(tau))
     for speed in (0.0, 3.0):
         np.testing.assert_array_equal(distance_tau(d, speed), distance_tau.py_func(d, speed))
 

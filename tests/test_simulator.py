@@ -405,3 +405,47 @@ def test_warm_up_loads_the_kernel_from_a_cached_nominal(high, tmp_path, monkeypa
     atomic_write_bytes(path, pickle.dumps(design.build_nominal(high)))
     assert design.cached_nominal(high) is not None
     assert _warm_up_in_subprocess(tmp_path) == ["True", "1", "False"]
+
+
+def _fields(arrays):
+    """Every array of a ScenarioArrays, flattened to {name: value}."""
+    out = {}
+    for name, value in vars(arrays).items():
+        if name in ("truth", "filter"):
+            for k, v in vars(value).items():
+                for kk, vv in (v.items() if isinstance(v, dict) else [("", v)]):
+                    out[f"{name}.{k}.{kk}"] = vv
+        else:
+            out[name] = value
+    return out
+
+
+def test_monte_carlo_and_lincov_take_their_models_from_one_place(high):
+    """prepare and LinearModel read the same lunarnav.model_arrays for a scenario, and an
+    override reaches both engines (and the EKF's initial covariance) alike."""
+    from flight_sw.ekf import initial_covariance
+    from flight_sw.schedule import build_schedule
+    from lincov.model import LinearModel
+    from lunarnav.model_arrays import initial_nav_covariance, scenario_arrays
+    from lunarnav.states import param_offset
+    from trajectory.design import build_nominal
+
+    nom = build_nominal(high)
+    k = param_offset("gyro_b")
+    for sc, tau in ((high, np.inf), (high.with_overrides({"sensors.gyro.bias_tau_s": 250.0,
+                                                         "sources.gravity.scale": 2}), 250.0)):
+        setup = sim.prepare(sc, t_end=1.0, nominal=nom)
+        model = LinearModel(sc, nom, build_schedule(sc, nom))
+        want = _fields(scenario_arrays(sc))
+        for got in (_fields(setup.arrays), _fields(model.arrays)):
+            assert got.keys() == want.keys()
+            for name, value in want.items():
+                np.testing.assert_array_equal(got[name], value, err_msg=name)
+        # the kernel's arrays and LinCov's rates are those arrays
+        assert setup.flt.inv_tau is setup.arrays.filter.rate
+        np.testing.assert_array_equal(setup.flt.inv_tau[k:k + 3], 1.0 / tau)
+        np.testing.assert_array_equal(model._base_rates["filter"][k:k + 3], -1.0 / tau)
+        np.testing.assert_array_equal(setup.tru.env_sigma, model.arrays.truth.env_sigma)
+        np.testing.assert_array_equal(setup.init["p0"], initial_nav_covariance(sc, nom))
+        np.testing.assert_array_equal(initial_covariance(sc, nom), setup.init["p0"])
+    assert setup.tru.env_sigma[3] == 2 * sim.prepare(high, t_end=1.0, nominal=nom).tru.env_sigma[3]

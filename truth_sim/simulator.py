@@ -46,24 +46,24 @@ from numba import njit
 
 from flight_sw.control import control_into
 from flight_sw.ekf import (altimeter_update_inplace, band_sigma, covariance_ticks,
-                           initial_covariance, initial_estimate, lvlh_to_inertial_covariance,
-                           propagate_covariance, starcam_update_inplace,
-                           trn_angles_update_inplace, trn_position_update_inplace,
-                           velocimeter_update_inplace)
-from flight_sw.navigation import compensate_into, propagate_nav_into, reciprocal_rates
+                           initial_covariance, initial_estimate, propagate_covariance,
+                           starcam_update_inplace, trn_angles_update_inplace,
+                           trn_position_update_inplace, velocimeter_update_inplace)
+from flight_sw.navigation import compensate_into, propagate_nav_into
 from flight_sw.schedule import (ALTIMETER, STARCAM, TRN_ANGLES, TRN_POSITION, VELOCIMETER,
                                 build_schedule)
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import lvlh_dcm, moon_rotation_dcm, relative_speed, site_dcm
 from lunarnav.models.integrators import rk4_translational_into
+from lunarnav.model_arrays import initial_truth_covariance, scenario_arrays
 from lunarnav.models.markov import markov_distance_step, markov_phi_q, markov_step_into
 from lunarnav.models.measurements import (LANDMARK_BELOW, LANDMARK_BORESIGHT, altimeter,
                                           starcam_quat, trn_angles, trn_landmark, trn_position,
                                           velocimeter)
-from lunarnav.rotations import (attitude_error, dcm_apply_into, dcm_to_quat,
+from lunarnav.rotations import (attitude_error, dcm_apply_into,
                                 quat_from_rotvec, quat_mul, rotvec_from_quat, step_rotvecs)
 from lunarnav.scenario import ScenarioError
-from lunarnav.states import N_PARAM, NAV, NAV_FULL, TRUTH_FULL, param_offset
+from lunarnav.states import N_PARAM, NAV, NAV_FULL, TRUTH, TRUTH_FULL, param_offset
 from truth_sim.actuators import actuator_into
 from truth_sim.dynamics import rotational_rk4_step
 from truth_sim.imu import imu_increments_into
@@ -141,6 +141,8 @@ TruthArrays = namedtuple("TruthArrays",
                          "p_phi p_sq terrain_d terrain_far terrain_near env_sigma env_d "
                          "map_near psd inertia inertia_inv sc_sig vel_sig trnpos_sig trnang_sig "
                          "alt_edges alt_sig q_l_sc T_l_vel T_l_trnpos T_l_trnang")
+#: Order of the truth's white-noise densities in ``TruthArrays.psd``.
+PSD_ORDER = ("nongrav", "angular", "accel", "gyro", "thrust", "torque")
 #: Flight-software models: rates, Markov variances, densities, measurement variances.
 FilterArrays = namedtuple("FilterArrays",
                           "inv_tau inv_d var_m terrain_d terrain_near_var map_near_var s_a "
@@ -309,7 +311,7 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
     rate = np.empty(3)
     ro1 = np.empty(3)
     nz3 = np.empty(3)
-    psd = tru.psd  # nongrav, angular, accel, gyro, thrust, torque
+    psd = tru.psd  # PSD_ORDER
     sq_a = np.sqrt(psd[0] / dt)
     sq_alpha = np.sqrt(psd[1] / h)
     sq_acc = np.sqrt(psd[2] / dt)
@@ -508,7 +510,8 @@ class SimulationSetup:
     """Everything a run needs, packed once per scenario (arrays for the kernel).
 
     Build it with :func:`prepare`. ``n_run`` is the last tick flown (``t_end``);
-    ``output_ticks`` the recorded ticks.
+    ``output_ticks`` the recorded ticks; ``arrays`` the scenario's model arrays
+    (:class:`lunarnav.model_arrays.ScenarioArrays`) the kernel's are packed from.
     """
 
     scenario: object
@@ -516,6 +519,7 @@ class SimulationSetup:
     schedule: object
     n_run: int
     output_ticks: np.ndarray
+    arrays: object
     nom: tuple
     sch: tuple
     tru: tuple
@@ -570,14 +574,13 @@ def prepare(scenario, t_end=None, coast_ticks=20, burn_ticks=10, nominal=None):
     if not 1 <= n_run <= n:
         raise ValueError(f"t_end must lie in (0, {n * dt}] s, got {t_end}")
     n_rows = n + 1
-    veh = scenario.vehicle
-    inertia = np.diag(np.asarray(veh.inertia, dtype=float))
+    arrays = scenario_arrays(scenario)
     nom = NominalArrays(
         r=np.ascontiguousarray(nominal.r_i[:n_rows]), v=np.ascontiguousarray(nominal.v_i[:n_rows]),
         a=np.ascontiguousarray(nominal.a_thrust_i[:n_rows]),
         q=np.ascontiguousarray(nominal.q_i_l[:n_rows]),
         w_prev=np.ascontiguousarray(_mean_rates(nominal)[:n_rows]),
-        tff=np.ascontiguousarray(nominal.torque_feedforward(inertia)[:n_rows]),
+        tff=np.ascontiguousarray(nominal.torque_feedforward(arrays.inertia)[:n_rows]),
         site=np.ascontiguousarray(nominal.r_site_i[:n_rows]))
     cov_epoch = np.zeros(n + 1, dtype=np.bool_)
     cov_epoch[covariance_ticks(schedule, n_run, coast_ticks, burn_ticks)] = True
@@ -594,85 +597,41 @@ def prepare(scenario, t_end=None, coast_ticks=20, burn_ticks=10, nominal=None):
         out_tick=out_ticks, cov_epoch=cov_epoch,
         map_near_tick=int(schedule.map_near_tick), terrain_near_tick=int(schedule.terrain_near_tick))
 
-    # ---------------------------------------------------------------- truth models
-    sig_t, tau_t = scenario.param_sigma_tau("truth")
-    tau_t = np.where(np.isnan(tau_t), np.inf, tau_t)
-    phi, qd = markov_phi_q(sig_t, tau_t, dt)
-    alt_t = scenario.sensors.altimeter
-    env_sig_t, env_d_t = scenario.env_sigma_distance("truth")
-    psd_t = scenario.process_noise_psd("truth")
-    edges_t, asig_t = scenario.altimeter_noise_table("truth")
+    tr, fl = arrays.truth, arrays.filter
+    phi, qd = markov_phi_q(tr.sigma, tr.tau, dt)
     tru = TruthArrays(
-        p_phi=phi, p_sq=np.sqrt(qd), terrain_d=float(alt_t.terrain_correlation_distance),
-        terrain_far=float(scenario.terrain_sigma(np.inf, "truth")),
-        terrain_near=float(scenario.terrain_sigma(0.0, "truth")),
-        env_sigma=env_sig_t, env_d=env_d_t, map_near=float(scenario.map_sigma(0.0, "truth")),
-        psd=np.array([psd_t[k] for k in ("nongrav", "angular", "accel", "gyro", "thrust",
-                                         "torque")]),
-        inertia=inertia, inertia_inv=np.linalg.solve(inertia, np.eye(3)),
-        sc_sig=scenario.measurement_noise("star_camera", "truth"),
-        vel_sig=scenario.measurement_noise("velocimeter", "truth"),
-        trnpos_sig=scenario.measurement_noise("trn_position", "truth"),
-        trnang_sig=scenario.measurement_noise("trn_angles", "truth"),
-        alt_edges=edges_t, alt_sig=asig_t,
-        q_l_sc=dcm_to_quat(scenario.mount_dcm("star_camera", "truth")),
-        T_l_vel=scenario.mount_dcm("velocimeter", "truth"),
-        T_l_trnpos=scenario.mount_dcm("trn_position", "truth"),
-        T_l_trnang=scenario.mount_dcm("trn_angles", "truth"))
-
-    # ---------------------------------------------------------------- filter models
-    sig_f, tau_f = scenario.param_sigma_tau("filter")
-    tau_f = np.where(np.isnan(tau_f), np.inf, tau_f)
-    env_sig_f, env_d_f = scenario.env_sigma_distance("filter")
-    psd_f = scenario.process_noise_psd("filter")
-    edges_f, asig_f = scenario.altimeter_noise_table("filter")
-    alt_f = scenario.models("filter").sensors.altimeter
+        p_phi=phi, p_sq=np.sqrt(qd), terrain_d=tr.terrain_d, terrain_far=tr.terrain_far,
+        terrain_near=tr.terrain_near, env_sigma=tr.env_sigma, env_d=tr.env_d,
+        map_near=tr.map_near, psd=np.array([tr.psd[k] for k in PSD_ORDER]),
+        inertia=arrays.inertia, inertia_inv=arrays.inertia_inv,
+        sc_sig=tr.meas_sigma["star_camera"], vel_sig=tr.meas_sigma["velocimeter"],
+        trnpos_sig=tr.meas_sigma["trn_position"], trnang_sig=tr.meas_sigma["trn_angles"],
+        alt_edges=tr.alt_edges, alt_sig=tr.alt_sigma, q_l_sc=tr.q_l_sc,
+        T_l_vel=tr.mounts["velocimeter"], T_l_trnpos=tr.mounts["trn_position"],
+        T_l_trnang=tr.mounts["trn_angles"])
     flt = FilterArrays(
-        inv_tau=reciprocal_rates(tau_f), inv_d=reciprocal_rates(env_d_f, "correlation distance"),
-        var_m=np.concatenate([sig_f, env_sig_f]) ** 2,
-        terrain_d=float(alt_f.terrain_correlation_distance),
-        terrain_near_var=float(scenario.terrain_sigma(0.0, "filter")) ** 2,
-        map_near_var=float(scenario.map_sigma(0.0, "filter")) ** 2,
-        s_a=np.full(3, psd_f["nongrav"]), s_accel=np.full(3, psd_f["accel"]),
-        s_gyro=np.full(3, psd_f["gyro"]),
-        sc_var=scenario.measurement_noise("star_camera", "filter") ** 2,
-        vel_var=scenario.measurement_noise("velocimeter", "filter") ** 2,
-        trnpos_var=scenario.measurement_noise("trn_position", "filter") ** 2,
-        trnang_var=scenario.measurement_noise("trn_angles", "filter") ** 2,
-        alt_edges=edges_f, alt_sig=asig_f)
-
-    # ---------------------------------------------------------------- geometry, gains
-    gains = scenario.control_gains()
-    traj = scenario.trajectory
+        inv_tau=fl.rate, inv_d=fl.env_rate, var_m=fl.var, terrain_d=fl.terrain_d,
+        terrain_near_var=fl.terrain_near ** 2, map_near_var=fl.map_near ** 2,
+        s_a=np.full(3, fl.psd["nongrav"]), s_accel=np.full(3, fl.psd["accel"]),
+        s_gyro=np.full(3, fl.psd["gyro"]), sc_var=fl.meas_sigma["star_camera"] ** 2,
+        vel_var=fl.meas_sigma["velocimeter"] ** 2, trnpos_var=fl.meas_sigma["trn_position"] ** 2,
+        trnang_var=fl.meas_sigma["trn_angles"] ** 2, alt_edges=fl.alt_edges, alt_sig=fl.alt_sigma)
     geo = GeometryArrays(
-        q_l_sc=dcm_to_quat(scenario.mount_dcm("star_camera", "filter")),
-        T_l_vel=scenario.mount_dcm("velocimeter", "filter"),
-        T_l_trnpos=scenario.mount_dcm("trn_position", "filter"),
-        T_l_trnang=scenario.mount_dcm("trn_angles", "filter"),
-        K_r=np.asarray(gains["K_r"], float) * np.eye(3) if np.ndim(gains["K_r"]) == 0
-        else np.asarray(gains["K_r"], float),
-        K_v=np.asarray(gains["K_v"], float) * np.eye(3) if np.ndim(gains["K_v"]) == 0
-        else np.asarray(gains["K_v"], float),
-        K_th=np.asarray(gains["K_theta"], float), K_w=np.asarray(gains["K_omega"], float),
-        site_lat=float(traj.site_latitude), site_lon=float(traj.site_longitude),
+        q_l_sc=fl.q_l_sc, T_l_vel=fl.mounts["velocimeter"], T_l_trnpos=fl.mounts["trn_position"],
+        T_l_trnang=fl.mounts["trn_angles"], K_r=arrays.K_r, K_v=arrays.K_v, K_th=arrays.K_theta,
+        K_w=arrays.K_omega, site_lat=arrays.site_lat, site_lon=arrays.site_lon,
         moon_step=moon_rotation_dcm(dt, OMEGA_MOON), dt=dt, n_sub=n_sub)
-
-    # ---------------------------------------------------------------- initial covariances
-    T_i_s = site_dcm(0.0, traj.site_latitude, traj.site_longitude, OMEGA_MOON)
-    init = {
-        "xh0": initial_estimate(nominal, 0),
-        "p0": initial_covariance(scenario, nominal, "filter"),
-        "L_rv": _cov_sqrt(lvlh_to_inertial_covariance(scenario.initial_covariance_lvlh("truth"),
-                                                      nominal.r_i[0], nominal.v_i[0])),
-        "L_att": _cov_sqrt(scenario.initial_attitude_covariance("truth")),
-        "L_rate": _cov_sqrt(scenario.initial_rate_covariance()),
-        "L_site": _cov_sqrt(T_i_s.T @ scenario.map_tie_covariance_site("truth") @ T_i_s),
-        "sig_p": np.where(np.arange(N_PARAM) == _P_TERR, tru.terrain_far, sig_t),
-        "sig_e": env_sig_t,
-    }
+    # the initial truth errors are drawn block by block (initial_truth)
+    c0 = initial_truth_covariance(scenario, nominal, "truth")
+    init = {"xh0": initial_estimate(nominal, 0), "p0": initial_covariance(scenario, nominal)}
+    for key, blk in (("L_rv", ("r", "v")), ("L_att", ("theta",)), ("L_rate", ("omega",)),
+                     ("L_site", ("r_o",))):
+        idx = np.concatenate([TRUTH.index(b) for b in blk])
+        init[key] = _cov_sqrt(c0[np.ix_(idx, idx)])
+    init["sig_p"], init["sig_e"] = tr.sigma, tr.env_sigma
     return SimulationSetup(scenario=scenario, nominal=nominal, schedule=schedule, n_run=n_run,
-                           output_ticks=out_ticks, nom=nom, sch=sch, tru=tru, flt=flt, geo=geo,
-                           init=init)
+                           output_ticks=out_ticks, arrays=arrays, nom=nom, sch=sch, tru=tru,
+                           flt=flt, geo=geo, init=init)
 
 
 def run_seed_sequence(root_seed, run_index):

@@ -172,28 +172,29 @@ def markov_psd(sigma, tau):
     return out
 
 
-@njit(cache=True)
-def markov_decay_rate(tau):
-    """Continuous dynamics coefficient ``d p' / d p = -1 / tau`` (1/s) of eq. 12.
+def reciprocal_rates(values, name="tau"):
+    """Markov rates ``1 / values`` with ``inf -> 0`` (random constants), eq. 12.
+
+    The one computation of ``1/tau`` (s -> 1/s; the dynamics coefficient of eq. 12 is its
+    negative) and of ``1/d`` for correlation distances (m -> 1/m; eq. 13 then gives the
+    rate ``|v| / d``).
 
     Parameters
     ----------
-    tau : (n,) time constants (s)
+    values : array_like, time constants (s) or correlation distances (m); positive,
+        ``inf`` for a random constant
+    name : what ``values`` are, for the error message
 
     Returns
     -------
-    (n,) rates (1/s): 0 for ``tau = inf``, ``-inf`` for ``tau = 0``, NaN for ``tau < 0``.
-    The continuous form is meant for finite, non-zero ``tau``; use the exact
-    discretization (:func:`markov_phi_q`) otherwise.
+    ndarray of ``values``' shape, float64.
+
+    Raises
+    ------
+    ValueError if a value is not positive (zero, negative or NaN).
     """
-    n = tau.shape[0]
-    out = np.empty(n)
-    for k in range(n):
-        t = tau[k]
-        if not (t >= 0.0):
-            out[k] = np.nan
-        elif t == 0.0:
-            out[k] = -np.inf
-        else:
-            out[k] = -1.0 / t
-    return out
+    a = np.asarray(values, dtype=float)
+    if np.any(~(a > 0.0)):
+        raise ValueError(f"{name} must be positive (inf for a random constant); got {a}")
+    return 1.0 / a
+
