@@ -44,6 +44,7 @@ from lunarnav.linalg import add_block, set_block
 from lunarnav.model_arrays import initial_truth_covariance, scenario_arrays
 from lunarnav.models import measurements as meas
 from lunarnav.models.gravity import gravity_gradient
+from lunarnav.models.markov import distance_rate
 from lunarnav.rotations import quat_to_dcm, skew
 from lunarnav.states import (NAV, NAV_FULL, NAV_IN_TRUTH, N_NAV_FULL, N_PARAM, N_TRUTH_FULL, TRUTH,
                              TRUTH_FULL)
@@ -297,9 +298,7 @@ class LinearModel:
         side = self.arrays.side(which)
         inv_d = side.env_rate
         lam = self._base_rates[which].copy()
-        speed = self.surface_speed(st)
-        tau_k = side.terrain_d / speed if speed > 0 else np.inf
-        lam[self.terrain_k] = -(1.0 / tau_k) if np.isfinite(tau_k) else -0.0
+        lam[self.terrain_k] = -distance_rate(side.terrain_d, self.surface_speed(st))
         v = st.v_i
         vn = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
         lam[lam.size - inv_d.size:] = -vn * inv_d

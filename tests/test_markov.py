@@ -7,6 +7,7 @@ import pytest
 from scipy import integrate, stats
 
 from lunarnav.models.markov import (
+    distance_rate,
     distance_tau,
     markov_phi_q,
     markov_psd,
@@ -125,6 +126,14 @@ def test_distance_tau():
     phi, qd = markov_phi_q(np.array([33.0]), distance_tau(np.array([10.0]), 50.0), 2.0)
     assert phi[0] == pytest.approx(math.exp(-10.0), rel=1e-14)
     assert qd[0] == pytest.approx(33.0**2 * (1 - math.exp(-20.0)), rel=1e-14)
+
+
+def test_distance_rate_is_speed_over_distance():
+    """Eq. 13 as a rate: ``|v| / d`` = 1 / distance_tau, 0 at rest and for d = inf."""
+    assert distance_rate(10.0, 50.0) == 5.0
+    assert distance_rate(np.inf, 50.0) == 0.0 and distance_rate(10.0, 0.0) == 0.0
+    assert distance_rate(400e3, 1600.0) == pytest.approx(1.0 / distance_tau(np.array([400e3]),
+                                                                            1600.0)[0], rel=1e-15)
 
 
 def test_invalid_inputs_give_nan_not_exceptions():

@@ -56,7 +56,8 @@ from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import lvlh_dcm, moon_rotation_dcm, relative_speed, site_dcm
 from lunarnav.models.integrators import rk4_translational_into
 from lunarnav.model_arrays import initial_truth_covariance, scenario_arrays
-from lunarnav.models.markov import markov_distance_step, markov_phi_q, markov_step_into
+from lunarnav.models.markov import (distance_rate, markov_distance_step, markov_phi_q,
+                                    markov_step_into)
 from lunarnav.models.measurements import (LANDMARK_BELOW, LANDMARK_BORESIGHT, altimeter,
                                           starcam_quat, trn_angles, trn_landmark, trn_position,
                                           velocimeter)
@@ -399,7 +400,7 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
             x[_T_MAP + i] = markov_distance_step(x[_T_MAP + i], sg, tru.env_d[i], dt * speed,
                                                  zb[_Z_ENV + i])
         # ------------------------------------------------ flight software: navigation
-        inv_tau[_P_TERR] = relative_speed(xh[3:6], xh[6:9], om) / flt.terrain_d
+        inv_tau[_P_TERR] = distance_rate(flt.terrain_d, relative_speed(xh[3:6], xh[6:9], om))
         propagate_nav_into(xh, dv_m, dth_m, dt, inv_tau, flt.inv_d, mu, j2, r_ref, om, ua, xh)
         for i in range(3):
             rate[i] = dth_m[i] / dt

@@ -177,7 +177,7 @@ def reciprocal_rates(values, name="tau"):
 
     The one computation of ``1/tau`` (s -> 1/s; the dynamics coefficient of eq. 12 is its
     negative) and of ``1/d`` for correlation distances (m -> 1/m; eq. 13 then gives the
-    rate ``|v| / d``).
+    rate ``|v| / d``, :func:`distance_rate`).
 
     Parameters
     ----------
@@ -198,3 +198,15 @@ def reciprocal_rates(values, name="tau"):
         raise ValueError(f"{name} must be positive (inf for a random constant); got {a}")
     return 1.0 / a
 
+
+@njit(cache=True)
+def distance_rate(d, speed):
+    """Rate ``1/tau = |v| / d`` (1/s) of a distance-correlated state (eq. 13).
+
+    Parameters
+    ----------
+    d : float, correlation distance (m), positive; ``inf`` gives 0
+    speed : float, speed ``|v| >= 0`` (m/s) along the path the correlation refers to
+        (the altimeter terrain: the surface-relative speed)
+    """
+    return speed / d
