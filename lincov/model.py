@@ -28,6 +28,7 @@ propagated with the filter's own copy of the models (``which="filter"``).
 """
 
 import math
+from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
@@ -188,7 +189,6 @@ class LinearModel:
         self.schedule = schedule
         #: the scenario's model arrays (:mod:`lunarnav.model_arrays`), both sides
         self.arrays = arr = scenario_arrays(scenario)
-        self.inertia = arr.inertia
         self._torque = None
         self.terrain_k = TRUTH["alt_terrain"].start - TRUTH["params"].start
         self._z3 = np.zeros(3)
@@ -210,8 +210,13 @@ class LinearModel:
         self._var_cache = {}
         #: ticks of the tier switches: propagation steps must not straddle them
         self.tier_ticks = tuple(int(round(ts / schedule.step)) for ts, _, _ in self._tiers)
-        self._imu_psd = (np.full(3, arr.filter.psd["accel"]), np.full(3, arr.filter.psd["gyro"]))
-        self._omega_skew = skew(np.array([0.0, 0.0, OMEGA_MOON]))
+        #: the constant inputs of every step (:data:`StepModel`)
+        self.step_model = StepModel(
+            K_r=arr.K_r, K_v=arr.K_v, K_theta=arr.K_theta, K_omega=arr.K_omega,
+            inertia=arr.inertia, omega_skew=skew(np.array([0.0, 0.0, OMEGA_MOON])),
+            inv_d_h=arr.filter.env_rate, s_accel=np.full(3, arr.filter.psd["accel"]),
+            s_gyro=np.full(3, arr.filter.psd["gyro"]), s_nongrav=float(arr.filter.psd["nongrav"]),
+            cols=_COLS)
         self._r_meas = {}
         self.resets = {}
         if schedule.map_near_tick > 0:
@@ -246,7 +251,7 @@ class LinearModel:
     def mean_torque(self, t0, t1):
         """Mean nominal torque feed-forward (N m, body) over [t0, t1) from the record."""
         if self._torque is None:
-            self._torque = self.nominal.torque_feedforward(self.inertia)
+            self._torque = self.nominal.torque_feedforward(self.arrays.inertia)
         nom = self.nominal
         k0 = nom.index(t0 + 1e-9)
         k1 = max(k0 + 1, nom.index(t1 - 1e-9) + 1)
@@ -315,11 +320,8 @@ class LinearModel:
         lam_t, _ = self.markov_rates("truth", st)
         f, fp, b, d_d, fh_dp, sh = _assemble_step(
             st.q_i_l, st.r_i, st.v_i, st.omega_l, np.asarray(a_i, dtype=float),
-            self.mean_torque(t0, t1), xn,
-            bool(thrusting), bool(accel_on), self.arrays.K_r, self.arrays.K_v, self.arrays.K_theta,
-            self.arrays.K_omega,
-            self.inertia, self._omega_skew, -lam_h[:63], self.arrays.filter.env_rate,
-            self._imu_psd[0], self._imu_psd[1], float(self.arrays.filter.psd["nongrav"]), _COLS)
+            self.mean_torque(t0, t1), xn, bool(thrusting), bool(accel_on), -lam_h[:N_PARAM],
+            self.step_model)
         lam = np.concatenate([lam_t, lam_h])
         var_p = np.concatenate([self.tier_variances("truth", t0), np.zeros(NP_N)])
         var_h = self.tier_variances("filter", t0)
@@ -397,6 +399,13 @@ _COL_BLOCKS = (("t", "eps_grav"), ("t", "thrust_f"), ("t", "thrust_eps"), ("t", 
 _COLS = np.array([(_tp(b) if w == "t" else _np(b)).start for w, b in _COL_BLOCKS], dtype=np.int64)
 _NI = np.array([NOISE_INPUTS[k].start for k in
                 ("nongrav", "angular", "thrust", "torque", "accel", "gyro")], dtype=np.int64)
+#: Constant inputs of :func:`_assemble_step`, one per model: gains ``K_r``, ``K_v``,
+#: ``K_theta``, ``K_omega`` (3, 3), inertia (3, 3) kg m^2, ``omega_skew`` the Moon's
+#: rotation ``[omega x]`` (3, 3, 1/s), the filter's environment rates ``inv_d_h`` (6,
+#: 1/m), IMU noise densities ``s_accel``, ``s_gyro`` (3,) and ``s_nongrav`` (float),
+#: the F_dp column offsets ``cols`` (:data:`_COLS`).
+StepModel = namedtuple("StepModel", "K_r K_v K_theta K_omega inertia omega_skew inv_d_h "
+                                    "s_accel s_gyro s_nongrav cols")
 
 
 @njit(cache=True)
@@ -407,13 +416,26 @@ def _add3(dst, r0, c0, m):
 
 
 @njit(cache=True)
-def _assemble_step(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, K_r, K_v, K_theta, K_omega,
-                   inertia, omega_skew, inv_tau_h, inv_d_h, s_accel, s_gyro, s_nongrav, cols):
+def _assemble_step(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, inv_tau_h, model):
     """Closed-loop partials of one interval (see :meth:`LinearModel.step`), structured order.
+
+    Parameters
+    ----------
+    q (4,), r (3,), v (3,), w (3,) : nominal attitude ``q_i_l``, inertial position (m) and
+        velocity (m/s), body rate (rad/s) at the interval's midpoint
+    a_i : (3,) mean nominal thrust acceleration (m/s^2, inertial; 0 in coast)
+    t_nom : (3,) mean nominal torque feed-forward (N m, body)
+    xn : (82,) the navigation state on the nominal
+    thrusting, accel_on : engine on, accelerometer used
+    inv_tau_h : (63,) the filter's parameter rates (1/s), the terrain's at this speed
+    model : :data:`StepModel`, the constant inputs
 
     Returns f_dd (27, 27), f_dp (27, 138), b_w (27, 18), the onboard F_dd (12, 12),
     F_dp (12, 69) and kinematic noise density (12, 12).
     """
+    K_r, K_v, K_theta, K_omega = model.K_r, model.K_v, model.K_theta, model.K_omega
+    inertia, omega_skew, inv_d_h = model.inertia, model.omega_skew, model.inv_d_h
+    s_accel, s_gyro, s_nongrav, cols = model.s_accel, model.s_gyro, model.s_nongrav, model.cols
     z3 = np.zeros(3)
     eye = np.eye(3)
     t_i_l = quat_to_dcm(q)
