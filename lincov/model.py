@@ -210,13 +210,14 @@ class LinearModel:
         self._var_cache = {}
         #: ticks of the tier switches: propagation steps must not straddle them
         self.tier_ticks = tuple(int(round(ts / schedule.step)) for ts, _, _ in self._tiers)
-        #: the constant inputs of every step (:data:`StepModel`)
-        self.step_model = StepModel(
+        #: the constant inputs of every step, a plain tuple in :data:`StepModel` order
+        #: (numba's fast argument path; a namedtuple argument costs a few us per call)
+        self.step_model = tuple(StepModel(
             K_r=arr.K_r, K_v=arr.K_v, K_theta=arr.K_theta, K_omega=arr.K_omega,
             inertia=arr.inertia, omega_skew=skew(np.array([0.0, 0.0, OMEGA_MOON])),
             inv_d_h=arr.filter.env_rate, s_accel=np.full(3, arr.filter.psd["accel"]),
             s_gyro=np.full(3, arr.filter.psd["gyro"]), s_nongrav=float(arr.filter.psd["nongrav"]),
-            cols=_COLS)
+            cols=_COLS))
         self._r_meas = {}
         self.resets = {}
         if schedule.map_near_tick > 0:
@@ -428,14 +429,13 @@ def _assemble_step(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, inv_tau_h, m
     xn : (82,) the navigation state on the nominal
     thrusting, accel_on : engine on, accelerometer used
     inv_tau_h : (63,) the filter's parameter rates (1/s), the terrain's at this speed
-    model : :data:`StepModel`, the constant inputs
+    model : tuple, the constant inputs in :data:`StepModel` order
 
     Returns f_dd (27, 27), f_dp (27, 138), b_w (27, 18), the onboard F_dd (12, 12),
     F_dp (12, 69) and kinematic noise density (12, 12).
     """
-    K_r, K_v, K_theta, K_omega = model.K_r, model.K_v, model.K_theta, model.K_omega
-    inertia, omega_skew, inv_d_h = model.inertia, model.omega_skew, model.inv_d_h
-    s_accel, s_gyro, s_nongrav, cols = model.s_accel, model.s_gyro, model.s_nongrav, model.cols
+    K_r, K_v, K_theta, K_omega, inertia, omega_skew, inv_d_h, s_accel, s_gyro, s_nongrav, cols = \
+        model
     z3 = np.zeros(3)
     eye = np.eye(3)
     t_i_l = quat_to_dcm(q)
