@@ -1,5 +1,7 @@
 """The closed-loop Monte Carlo run: truth integration, zero-error run, consistency."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -117,9 +119,7 @@ def test_failed_run_is_recorded_and_reproducible(high):
     p0 = init["p0"].copy()
     p0[3, 3] = np.nan
     init["p0"] = p0
-    bad = sim.SimulationSetup(**{**{f: getattr(setup, f) for f in
-                                    ("scenario", "nominal", "schedule", "n_run", "output_ticks",
-                                     "nom", "sch", "tru", "flt", "geo")}, "init": init})
+    bad = dataclasses.replace(setup, init=init)
     r1 = sim.simulate_run(bad, 2, 3)
     r2 = sim.simulate_run(bad, 2, 3)
     assert not r1.ok and r1.status == sim.STATUS_NONFINITE
