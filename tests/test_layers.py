@@ -221,7 +221,7 @@ def test_readme_layout_table_matches_the_tree():
 
 def test_architecture_equation_table_names_functions_that_exist():
     """Each function docs/architecture.md names for a paper equation exists: a dotted name
-    resolves, and a bare name is an attribute of a module named in the same row."""
+    resolves, and a bare name is an attribute of a module (or class) named in the same row."""
     import importlib
     import re
 
@@ -243,6 +243,8 @@ def test_architecture_equation_table_names_functions_that_exist():
                 mod = importlib.import_module(path)
                 assert hasattr(mod, attr), f"{tok} (row {row[:40]!r})"
             modules.append(mod)
+            if attr is not None:
+                modules.append(getattr(mod, attr))  # a class: its methods may be named bare
             checked += 1
         for tok in tokens:
             if "." in tok or not tok.isidentifier():
