@@ -2,7 +2,7 @@
 
 ``lunarnav mc --scenario high --runs 1000 --seed 7 --out DIR`` flies the runs on all
 cores (one BLAS/numba thread per worker), shows a progress bar on stderr and writes
-``DIR/results.parquet`` (one row per run and output time), ``DIR/manifest.json`` and
+``DIR/results/`` (a Parquet file per run, one row per output time), ``DIR/manifest.json`` and
 ``DIR/summary.json`` (see :mod:`validation.campaign`). The same command after an
 interruption completes the campaign without redoing finished runs. ``--only K[,K...]``
 rebuilds single runs (bit-identical to the same runs of the full campaign);

@@ -35,7 +35,7 @@ def serial_ref(high, tmp_path_factory):
 
 
 def _frame(out):
-    return pd.read_parquet(os.path.join(out, cp.RESULTS))
+    return cp.load_results(out)
 
 
 def test_serial_campaign_layout(serial_ref):
@@ -50,37 +50,64 @@ def test_serial_campaign_layout(serial_ref):
     assert len(df) == 6 * man["rows_per_run"]
 
 
-def test_results_gather_whole_runs_into_row_groups(serial_ref, tmp_path):
-    """results.parquet holds whole runs per row group (a footer that does not grow with
-    one group per run) and the same rows whatever the group size."""
-    import shutil
-
+def test_each_row_is_stored_once_and_reads_as_one_dataset(serial_ref):
+    """The results folder holds each successful run's rows once (no consolidated copy);
+    pandas reads the folder as one dataset, equal to load_results."""
     import pyarrow.parquet as pq
 
-    ref, _ = serial_ref
-    out = str(tmp_path / "c")
-    shutil.copytree(ref, out)
+    out, summary = serial_ref
+    assert summary["results"] == os.path.join(out, cp.RESULTS)
     rows = cp.read_manifest(out)["rows_per_run"]
-    records = {k: cp.verify_run(out, k, rows) for k in range(6)}
-    records[3] = dict(records[3], status=2)  # a failed run is left out
-    cp.consolidate(out, range(6), records, rows_per_row_group=2 * rows)
-    meta = pq.ParquetFile(os.path.join(out, cp.RESULTS)).metadata
-    assert [meta.row_group(g).num_rows for g in range(meta.num_row_groups)] == [2 * rows,
-                                                                               2 * rows, rows]
-    want = _frame(ref)
-    want = want[want["run"] != 3].reset_index(drop=True)
-    pd.testing.assert_frame_equal(_frame(out), want, check_exact=True)
+    parquet = sorted(os.path.relpath(os.path.join(d, f), out) for d, _, fs in os.walk(out)
+                     for f in fs if f.endswith(".parquet"))
+    assert parquet == [os.path.join(cp.RESULTS, f"run_{k:06d}.parquet") for k in range(6)]
+    assert sum(pq.read_metadata(os.path.join(out, f)).num_rows for f in parquet) == 6 * rows
+    df = _frame(out)
+    assert not df.duplicated(["run", "t"]).any() and len(df) == 6 * rows
+    pd.testing.assert_frame_equal(pd.read_parquet(os.path.join(out, cp.RESULTS)), df,
+                                  check_exact=True)
+    meta = pq.ParquetFile(os.path.join(out, parquet[0])).metadata
+    assert meta.num_row_groups == 1
+    assert meta.row_group(0).column(1).compression == "ZSTD"
+
+
+def test_units_and_identity_readable_from_a_run_file_alone(serial_ref, tmp_path):
+    """A run file copied out of its campaign still says what it holds: each column's unit
+    and the campaign's root seed, scenario hash, code identity, the run and its seed."""
+    import shutil
+
+    from truth_sim.simulator import OUTPUT_COLUMNS
+
+    out, _ = serial_ref
+    lone = tmp_path / "lone.parquet"
+    shutil.copy(cp.run_paths(out, 4)[0], lone)
+    units, campaign = cp.parquet_metadata(lone)
+    assert set(units) == {"run", *OUTPUT_COLUMNS}
+    assert (units["t"], units["err_dr"], units["err_vdr"], units["err_att_x"],
+            units["cov_rv_03"]) == ("s", "m", "m/s", "rad", "m^2/s")
+    man = cp.read_manifest(out)
+    for key in cp.IDENTITY_KEYS:
+        assert campaign[key] == man[key], key
+    assert campaign["run"] == 4 and campaign["seed"] == {"root": 7, "spawn_key": [4]}
 
 
 def test_ensemble_statistics_equal_direct_computation(serial_ref):
-    """Checkpoint statistics = pandas on the results; checkpoints after the campaign's end
-    are left out; the summary carries them and the text table names every checkpoint."""
+    """Checkpoint statistics from the runs' records = pandas on the stored rows;
+    checkpoints after the campaign's end are left out; the summary carries them and the
+    text table names every checkpoint."""
     out, summary = serial_ref
     assert list(summary["ensemble"]) == ["end"]  # a 60 s campaign holds no nominal event
-    events = {"pdi": 30.0, "braking_end": 45.1, "landing": 1.0e9}
-    ens = cp.ensemble_statistics(out, events)
-    assert list(ens) == ["pdi", "braking_end"]
     df = _frame(out)
+    events = {"pdi": 30.0, "braking_end": 45.1, "landing": 1.0e9}
+    from truth_sim.simulator import OUTPUT_COLUMNS
+
+    records = []
+    for k in range(6):
+        rows = df[df["run"] == k][list(OUTPUT_COLUMNS)].to_numpy()
+        records.append({"status": 0, "checkpoints": cp.checkpoint_values(rows, events)})
+    records.insert(2, {"status": 2})  # a failed run is left out
+    ens = cp.ensemble_statistics(records)
+    assert list(ens) == ["pdi", "braking_end"]
     for name, t in (("pdi", 30.0), ("braking_end", 46.0)):
         assert ens[name]["t"] == t and ens[name]["runs"] == 6
         rows = df[df["t"] == t]
@@ -92,6 +119,9 @@ def test_ensemble_statistics_equal_direct_computation(serial_ref):
         assert ens[name]["columns"]["err_alt"]["filter_sigma_rms"] == pytest.approx(
             np.sqrt(np.mean(sg ** 2)), rel=1e-12)
         assert "filter_sigma_rms" not in ens[name]["columns"]["disp_alt"]
+    end = df[df["t"] == df["t"].max()]
+    assert summary["ensemble"]["end"]["columns"]["err_dr"]["three_sigma"] == pytest.approx(
+        3 * end["err_dr"].std(ddof=1), rel=1e-12)
     text = cp.format_ensemble(ens)
     assert "pdi (t = 30.0 s, 6 runs)" in text and "braking_end (t = 46.0 s" in text
     with open(os.path.join(out, cp.SUMMARY)) as fh:
@@ -195,7 +225,7 @@ def test_kill_and_resume_bit_identical(high, tmp_path):
     assert proc.poll() is None, "campaign finished before it could be killed"
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    assert not os.path.exists(os.path.join(out, cp.RESULTS))
+    assert not os.path.exists(os.path.join(out, cp.SUMMARY))
     finished = sorted(f for f in os.listdir(runs_dir) if f.endswith(".json"))
     assert 3 <= len(finished) < n_runs
     stamps = {f: os.stat(os.path.join(runs_dir, f)).st_mtime_ns for f in finished}

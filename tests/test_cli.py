@@ -241,7 +241,7 @@ def test_validate_exit_codes(tmp_path, wrong_lincov, capsys):
     assert cmd[:2] == ["lunarnav", "mc"] and first["command"] in (tmp_path / "report.md").read_text()
     assert main(cmd[1:] + ["--workers", "1", "--no-progress"]) == 0
     out_dir = cmd[cmd.index("--out") + 1]
-    again = pd.read_parquet(f"{out_dir}/results.parquet")
-    ref = pd.read_parquet(tmp_path / "mc" / "results.parquet")
+    again = pd.read_parquet(f"{out_dir}/results")
+    ref = pd.read_parquet(tmp_path / "mc" / "results")
     ref = ref[ref["run"] == first["run"]].reset_index(drop=True)
     pd.testing.assert_frame_equal(again, ref, check_exact=True)

@@ -64,7 +64,7 @@ def cluster(dask_ex):
 
 
 def _frame(out):
-    return pd.read_parquet(os.path.join(out, cp.RESULTS))
+    return cp.load_results(out)
 
 
 def _stage_dirs(client):
@@ -259,8 +259,8 @@ def test_mc_cli_dask_local_matches_local_pool(tmp_path, capsys):
     assert main(common + ["--out", str(tmp_path / "dask"), "--dask-local", "2"]) == 0
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["runs_completed"] == 3
     assert main(common + ["--out", str(tmp_path / "pool"), "--workers", "2"]) == 0
-    a = pd.read_parquet(tmp_path / "dask" / "results.parquet").sort_values(["run", "t"])
-    b = pd.read_parquet(tmp_path / "pool" / "results.parquet").sort_values(["run", "t"])
+    a = cp.load_results(tmp_path / "dask").sort_values(["run", "t"])
+    b = cp.load_results(tmp_path / "pool").sort_values(["run", "t"])
     pd.testing.assert_frame_equal(a.reset_index(drop=True), b.reset_index(drop=True),
                                   check_exact=True)
     assert main(common + ["--out", str(tmp_path / "x"), "--dask-local", "2",

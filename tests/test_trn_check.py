@@ -23,7 +23,7 @@ def test_check_cell_compares_the_landing_relative_error(tmp_path, capsys):
     res = json.loads(out)
     assert res["sigma"] == 20.0 and res["runs"] == 30 and res["runs_failed"] == 0
     assert res["lincov_3sigma_harness_m"] == pytest.approx(res["lincov_3sigma_m"], rel=1e-6)
-    df = pd.read_parquet(tmp_path / "mc" / "results.parquet")
+    df = pd.read_parquet(tmp_path / "mc" / "results")
     land = df[df["t"] == df["t"].max()]
     cols = ["err_rel_dr", "err_rel_cr", "err_rel_alt"]
     mc3 = 3.0 * np.sqrt(sum(np.mean(land[c] ** 2) for c in cols))

@@ -128,6 +128,14 @@ OUTPUT_COLUMNS = tuple(
     + [f"cov_rv_{i}{j}" for i in range(6) for j in range(i, 6)])
 N_OUTPUT_COLUMNS = len(OUTPUT_COLUMNS)
 assert N_OUTPUT_COLUMNS == 81
+_M, _MPS, _RAD = ("m",) * 3, ("m/s",) * 3, ("rad",) * 3
+#: SI unit of each output column ("1": a quaternion component).
+OUTPUT_UNITS = dict(zip(OUTPUT_COLUMNS, (
+    ("s",) + _M + _MPS + ("1",) * 4 + _M + _MPS + ("1",) * 4 + _M + _MPS
+    + _M + _MPS + _RAD + _M + _M + _MPS + _RAD + _M + _MPS + _RAD + _M
+    + tuple({0: "m^2", 1: "m^2/s", 2: "m^2/s^2"}[(i >= 3) + (j >= 3)]
+            for i in range(6) for j in range(i, 6)))))
+assert len(OUTPUT_UNITS) == N_OUTPUT_COLUMNS
 
 # ---------------------------------------------------------------- kernel inputs
 #: Nominal arrays on the tick grid (n+1 rows): state, ZOH thrust, attitude, feed-forward.

@@ -2,14 +2,21 @@
 
 Layout of a campaign directory ``DIR``::
 
-    manifest.json        root seed, scenario content hash, t_end, versions (written first)
+    manifest.json        root seed, scenario content hash, t_end, code identity, versions
+                         (written first)
     scenario.toml        the effective scenario (sources applied), loaded by the workers
     nominal.pkl          the nominal trajectory (pickle), shared by the workers
-    runs/run_000007.parquet   one file per successful run (tidy rows, float64)
-    runs/run_000007.json      its record: status, error, seed, rows, sha256 of the Parquet
-    results.parquet      all successful runs in index order (written at the end)
+    results/run_000007.parquet   the rows of each successful run (tidy, float64; zstd):
+                         the folder is the campaign's results, one dataset
+                         (``pandas.read_parquet("DIR/results")``, :func:`load_results`)
+    runs/run_000007.json its record: status, error, seed, rows, sha256 of the Parquet
+                         file, and the run's values at the summary's checkpoints
     summary.json         counts, the failed runs (index, seed, error) and the ensemble
                          statistics at PDI, end of braking and landing
+
+Each row is stored once. Every Parquet file says what it holds without the rest of the
+folder: its key-value metadata carry each column's unit (``lunarnav.units``) and the
+campaign's identity with the run's seed (``lunarnav.campaign``), :func:`parquet_metadata`.
 
 Every file is written to a temporary name in the same directory and renamed into
 place, so a file that exists is complete; a run counts as done only when its JSON
@@ -36,8 +43,14 @@ MANIFEST = "manifest.json"
 SCENARIO_FILE = "scenario.toml"
 NOMINAL_FILE = "nominal.pkl"
 RUNS_DIR = "runs"
-RESULTS = "results.parquet"
+RESULTS = "results"
 SUMMARY = "summary.json"
+#: Parquet writer options of the run files, chosen by measurement on full high runs (1881
+#: rows x 82 columns, 1.23 MB of float64): snappy 1.45 MB per run (32 ms to write), zstd
+#: level 3 with byte-stream-split floats 0.96 MB (5.5 ms); higher zstd levels gain < 1 %
+#: for 3-4x the write time. One row group per run file.
+PARQUET_OPTIONS = dict(compression="zstd", compression_level=3, use_dictionary=False,
+                       use_byte_stream_split=True)
 #: Keys of the manifest that identify a campaign (a resumed campaign must match them):
 #: runs of other code (``code_hash``, :func:`lunarnav.provenance.code_hash`) are never mixed in.
 IDENTITY_KEYS = ("scenario_hash", "root_seed", "t_end", "code_hash")
@@ -62,11 +75,12 @@ def _sha256(path):
 
 
 def _write_parquet_atomic(table, path):
-    """Write a pyarrow table atomically; return the sha256 of the file written."""
+    """Write a pyarrow table atomically (:data:`PARQUET_OPTIONS`); return the sha256 of
+    the file written."""
     import pyarrow.parquet as pq
 
     with _io.atomic_file(path) as tmp:
-        pq.write_table(table, tmp)
+        pq.write_table(table, tmp, **PARQUET_OPTIONS)
         digest = _sha256(tmp)
     return digest
 
@@ -97,8 +111,9 @@ def read_manifest(out_dir):
 
 def run_paths(out_dir, index):
     """(Parquet path, JSON record path) of run ``index``."""
-    base = os.path.join(out_dir, RUNS_DIR, f"run_{int(index):06d}")
-    return base + ".parquet", base + ".json"
+    name = f"run_{int(index):06d}"
+    return (os.path.join(out_dir, RESULTS, name + ".parquet"),
+            os.path.join(out_dir, RUNS_DIR, name + ".json"))
 
 
 # ---------------------------------------------------------------- one run (worker side)
@@ -130,18 +145,64 @@ def _setup_for(out_dir, scenario_hash, t_end):
     return setup
 
 
-def result_table(result):
-    """pyarrow Table of a run's output rows: ``run`` (int64) then OUTPUT_COLUMNS (float64)."""
+def result_table(result, campaign=None):
+    """pyarrow Table of a run's output rows: ``run`` (int64) then OUTPUT_COLUMNS (float64).
+
+    The schema's key-value metadata hold the unit of every column (``lunarnav.units``,
+    JSON) and, when ``campaign`` (a dict: the manifest's identity) is given, that dict with
+    the run's index and seed (``lunarnav.campaign``, JSON).
+    """
     import numpy as np
     import pyarrow as pa
 
-    from truth_sim.simulator import OUTPUT_COLUMNS
+    from truth_sim.simulator import OUTPUT_COLUMNS, OUTPUT_UNITS
 
     n = result.table.shape[0]
     cols = {"run": pa.array(np.full(n, result.index, dtype=np.int64))}
     for j, name in enumerate(OUTPUT_COLUMNS):
         cols[name] = pa.array(np.ascontiguousarray(result.table[:, j]))
-    return pa.table(cols)
+    meta = {"lunarnav.units": json.dumps(dict(run="", **OUTPUT_UNITS))}
+    if campaign is not None:
+        meta["lunarnav.campaign"] = json.dumps(dict(campaign, run=int(result.index)),
+                                               sort_keys=True)
+    return pa.table(cols).replace_schema_metadata(meta)
+
+
+def parquet_metadata(path):
+    """``(units, campaign)`` of a run file, from its Parquet metadata alone: ``{column:
+    unit}`` and the campaign's identity (root seed, scenario hash, code identity, t_end),
+    the run index and its seed."""
+    import pyarrow.parquet as pq
+
+    meta = pq.read_schema(path).metadata or {}
+    units = json.loads(meta.get(b"lunarnav.units", b"{}"))
+    campaign = json.loads(meta.get(b"lunarnav.campaign", b"{}"))
+    return units, campaign
+
+
+def checkpoint_values(table, events):
+    """A run's values at the summary's checkpoints: ``{checkpoint: {"t": s, "values":
+    {column: value}}}`` for :data:`ENSEMBLE_COLUMNS` and the filter sigmas, at the output
+    time nearest each of :data:`CHECKPOINTS` inside the run (else at its last time).
+
+    ``table``: the run's (rows, OUTPUT_COLUMNS) array; ``events``: nominal event times, s.
+    """
+    import numpy as np
+
+    from truth_sim.simulator import OUTPUT_COLUMNS
+
+    col = {c: j for j, c in enumerate(OUTPUT_COLUMNS)}
+    t_all = table[:, col["t"]]
+    points = {}
+    for name in CHECKPOINTS:
+        t_ev = float(events[name])
+        if t_ev <= t_all[-1] + 1e-9:
+            points[name] = int(np.argmin(np.abs(t_all - t_ev)))
+    if not points:
+        points["end"] = t_all.size - 1
+    names = list(ENSEMBLE_COLUMNS) + sorted(set(_SIGMA_OF.values()))
+    return {name: {"t": float(t_all[i]), "values": {c: float(table[i, col[c]]) for c in names}}
+            for name, i in points.items()}
 
 
 class RunTask:
@@ -157,6 +218,14 @@ class RunTask:
         self.root_seed = int(root_seed)
         self.t_end = t_end
 
+    def identity(self):
+        """The campaign identity each run file carries (its manifest's identity keys)."""
+        from lunarnav.provenance import code_hash
+
+        return {"scenario_hash": self.scenario_hash, "root_seed": self.root_seed,
+                "t_end": None if self.t_end is None else float(self.t_end),
+                "code_hash": code_hash()}
+
     def __call__(self, index):
         from truth_sim.simulator import simulate_run
 
@@ -170,7 +239,9 @@ class RunTask:
                   "counts": res.counts.tolist(), "wall_s": round(wall, 4)}
         if res.ok:
             record["rows"] = int(res.table.shape[0])
-            record["sha256"] = _write_parquet_atomic(result_table(res), pq_path)
+            campaign = dict(self.identity(), seed=record["seed"])
+            record["sha256"] = _write_parquet_atomic(result_table(res, campaign), pq_path)
+            record["checkpoints"] = checkpoint_values(res.table, setup.nominal.events)
         elif os.path.exists(pq_path):
             os.unlink(pq_path)
         atomic_write_json(js_path, record)
@@ -205,6 +276,8 @@ def verify_run(out_dir, index, expected_rows, rejected=None):
         return rec
     if rec.get("rows") != expected_rows:
         return reject(f"record says {rec.get('rows')} rows, the campaign {expected_rows}")
+    if not isinstance(rec.get("checkpoints"), dict):
+        return reject(f"record {os.path.basename(js_path)} holds no checkpoint values")
     if not os.path.exists(pq_path):
         return reject(f"{name} missing")
     try:
@@ -256,55 +329,12 @@ def _prepare_dir(out_dir, identity, force):
 
 
 def _wipe(out_dir):
-    shutil.rmtree(os.path.join(out_dir, RUNS_DIR), ignore_errors=True)
-    for name in (RESULTS, SUMMARY, MANIFEST, SCENARIO_FILE, NOMINAL_FILE):
+    for name in (RUNS_DIR, RESULTS):
+        shutil.rmtree(os.path.join(out_dir, name), ignore_errors=True)
+    for name in (SUMMARY, MANIFEST, SCENARIO_FILE, NOMINAL_FILE):
         p = os.path.join(out_dir, name)
         if os.path.exists(p):
             os.unlink(p)
-
-
-#: Rows per row group of ``results.parquet`` (whole runs are gathered up to at least this
-#: many): one row group per run would make the file's footer, which the writer keeps in
-#: memory, grow with the campaign; larger groups cost memory while they are encoded.
-ROWS_PER_ROW_GROUP = 16384
-
-
-def consolidate(out_dir, indices, records, rows_per_row_group=ROWS_PER_ROW_GROUP):
-    """Write ``results.parquet`` (successful runs in index order), streaming run files.
-
-    Runs are gathered into row groups of about ``rows_per_row_group`` rows; only one
-    group is held in memory at a time.
-    """
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    ok = [k for k in sorted(indices) if records[k]["status"] == 0]
-    path = os.path.join(out_dir, RESULTS)
-    with _io.atomic_file(path) as tmp:
-        writer = None
-        group, rows = [], 0
-        for j, k in enumerate(ok):
-            with pq.ParquetFile(run_paths(out_dir, k)[0]) as pf:
-                t = pf.read()
-            group.append(t)
-            rows += t.num_rows
-            if rows >= rows_per_row_group or j == len(ok) - 1:
-                batch = pa.concat_tables(group)
-                if writer is None:
-                    writer = pq.ParquetWriter(tmp, batch.schema)
-                writer.write_table(batch, row_group_size=batch.num_rows)
-                group, rows, batch = [], 0, None
-        if writer is None:
-            from truth_sim.simulator import N_OUTPUT_COLUMNS, RunResult
-
-            import numpy as np
-
-            empty = RunResult(0, 0, 0, 0, "", np.zeros((0, N_OUTPUT_COLUMNS)),
-                              np.zeros((5, 2), dtype=np.int64))
-            pq.write_table(result_table(empty), tmp)
-        else:
-            writer.close()
-    return path
 
 
 #: Nominal events at which the campaign summary gives ensemble statistics.
@@ -318,49 +348,37 @@ _SIGMA_OF = {f"err_{a}": f"sig_{a}" for a in ("dr", "cr", "alt", "vdr", "vcr", "
 _SIGMA_OF.update({f"err_rel_{a}": f"sig_rel_{a}" for a in ("dr", "cr", "alt")})
 
 
-def ensemble_statistics(out_dir, events):
-    """Ensemble statistics of a finished campaign at its checkpoints.
+def ensemble_statistics(records):
+    """Ensemble statistics at the checkpoints, from the runs' records (no pass over the
+    rows: each run's record carries its values there, :func:`checkpoint_values`).
 
-    For each of :data:`CHECKPOINTS` inside the campaign (else the last output time) and
-    each of :data:`ENSEMBLE_COLUMNS`: mean, sample standard deviation, 3-sigma and, for
-    navigation errors, the RMS of the filter's own sigma over the runs. Reads only those
-    columns at those times from ``results.parquet`` (row group by row group).
+    ``records``: the JSON records of the campaign's runs in index order; failed runs are
+    left out. For each checkpoint and each of :data:`ENSEMBLE_COLUMNS`: mean, sample
+    standard deviation, 3-sigma and, for navigation errors, the RMS of the filter's own
+    sigma over the runs.
 
     Returns ``{checkpoint: {"t": s, "runs": n, "columns": {col: {...}}}}`` ({} without runs).
     """
     import numpy as np
-    import pyarrow.parquet as pq
 
-    path = os.path.join(out_dir, RESULTS)
-    pf = pq.ParquetFile(path)
-    if pf.metadata.num_rows == 0:
+    ok = [r["checkpoints"] for r in records if r["status"] == 0]
+    if not ok:
         return {}
-    t_all = np.unique(pf.read_row_group(0, columns=["t"]).column("t").to_numpy())
-    points = {}
-    for name in CHECKPOINTS:
-        t_ev = float(events[name])
-        if t_ev <= t_all[-1] + 1e-9:
-            points[name] = float(t_all[np.argmin(np.abs(t_all - t_ev))])
-    if not points:
-        points["end"] = float(t_all[-1])
-    cols = list(ENSEMBLE_COLUMNS) + sorted(set(_SIGMA_OF.values()))
-    table = pq.read_table(path, columns=["t"] + cols,
-                          filters=[("t", "in", sorted(set(points.values())))])
-    t = table.column("t").to_numpy()
     out = {}
-    for name, tc in points.items():
-        sel = t == tc
+    for name, point in ok[0].items():
+        def column(c):
+            return np.array([r[name]["values"][c] for r in ok])
+
         stats = {}
         for col in ENSEMBLE_COLUMNS:
-            x = table.column(col).to_numpy()[sel]
+            x = column(col)
             sd = float(np.std(x, ddof=1)) if x.size > 1 else None
             entry = {"mean": float(np.mean(x)), "sigma": sd,
                      "three_sigma": None if sd is None else 3.0 * sd}
             if col in _SIGMA_OF:
-                sg = table.column(_SIGMA_OF[col]).to_numpy()[sel]
-                entry["filter_sigma_rms"] = float(np.sqrt(np.mean(sg ** 2)))
+                entry["filter_sigma_rms"] = float(np.sqrt(np.mean(column(_SIGMA_OF[col]) ** 2)))
             stats[col] = entry
-        out[name] = {"t": tc, "runs": int(np.count_nonzero(sel)), "columns": stats}
+        out[name] = {"t": point["t"], "runs": len(ok), "columns": stats}
     return out
 
 
@@ -412,7 +430,7 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
     -------
     dict with ``runs_completed``, ``runs_failed``, ``runs_reused`` (found done on disk),
     ``runs_rejected`` (stored runs found damaged and run again: index and reason, also
-    on stderr), ``wall_s``, ``results`` (path of results.parquet) and ``ensemble``.
+    on stderr), ``wall_s``, ``results`` (the results folder) and ``ensemble``.
     """
     from validation.executors import SerialExecutor
 
@@ -428,14 +446,15 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
     if start is not None:  # workers come up while the nominal is built
         start()
     expected_rows = _write_setup(out_dir, scenario, identity, t_end)
-    os.makedirs(os.path.join(out_dir, RUNS_DIR), exist_ok=True)
+    for name in (RUNS_DIR, RESULTS):
+        os.makedirs(os.path.join(out_dir, name), exist_ok=True)
 
     records, todo, rejected = _stored_runs(out_dir, indices, expected_rows)
     reused = len(records)
     task = RunTask(out_dir, identity["scenario_hash"], root_seed, t_end)
     _fly(executor, task, todo, records, len(indices), progress)
-    results = consolidate(out_dir, indices, records)
-    ensemble = ensemble_statistics(out_dir, _events(out_dir))
+    results = os.path.join(out_dir, RESULTS)
+    ensemble = ensemble_statistics([records[k] for k in indices])
     failures = [{"index": k, "seed": records[k]["seed"], "error": records[k]["error"],
                  "status": records[k]["status"]} for k in indices if records[k]["status"] != 0]
     summary = {"runs_completed": len(indices) - len(failures), "runs_failed": len(failures),
@@ -531,18 +550,37 @@ def _fly(executor, task, todo, records, total, progress):
             bar.close()
 
 
-def _events(out_dir):
-    """The nominal's event times (s), from the campaign's nominal file."""
-    import pickle
-
-    with open(os.path.join(out_dir, NOMINAL_FILE), "rb") as fh:
-        return dict(pickle.load(fh).events)
+def result_files(out_dir):
+    """The Parquet files of the campaign's successful runs, in index order (a run counts
+    when its record says it succeeded; a file without one, left by a kill, does not)."""
+    files = []
+    folder = os.path.join(out_dir, RESULTS)
+    names = sorted(f for f in os.listdir(folder) if f.startswith("run_")
+                   and f.endswith(".parquet")) if os.path.isdir(folder) else []
+    for name in names:
+        js_path = os.path.join(out_dir, RUNS_DIR, name[:-len(".parquet")] + ".json")
+        try:
+            with open(js_path) as fh:
+                if json.load(fh).get("status") == 0:
+                    files.append(os.path.join(folder, name))
+        except (OSError, ValueError):
+            continue
+    return files
 
 
 def load_results(out_dir, columns=None):
-    """The consolidated results of a campaign as a pandas DataFrame (only ``columns`` if
-    given: a 1000-run campaign holds about 0.9 GB of float64 in all its columns)."""
-    import pandas as pd
+    """The results of a campaign (its successful runs, index order) as a pandas DataFrame;
+    only ``columns`` if given (a 1000-run campaign holds about 1.2 GB of float64 in all its
+    columns)."""
+    import pyarrow.dataset as ds
 
-    return pd.read_parquet(os.path.join(out_dir, RESULTS),
-                           columns=None if columns is None else list(columns))
+    from truth_sim.simulator import OUTPUT_COLUMNS
+
+    files = result_files(out_dir)
+    cols = ["run", *OUTPUT_COLUMNS] if columns is None else list(columns)
+    if not files:
+        import pandas as pd
+
+        return pd.DataFrame({c: pd.Series(dtype="int64" if c == "run" else "float64")
+                             for c in cols})
+    return ds.dataset(files, format="parquet").to_table(columns=cols).to_pandas()
