@@ -31,6 +31,7 @@ import numpy as np
 import pandas as pd
 
 from validation import statistics as st
+from validation.samples import ArraySamples, blocks
 
 __all__ = ["HEADLINE", "CHECKPOINTS", "PHASES", "CheckpointSummary", "Comparison",
            "build_comparison", "per_run_nees", "worst_runs"]
@@ -138,6 +139,7 @@ class Comparison:
     times: np.ndarray = field(repr=False)
     headline: dict = field(repr=False)
     settings: dict = field(repr=False)
+    run_nees: object = field(default=None, repr=False)
 
     @property
     def headline_outputs(self):
@@ -251,16 +253,20 @@ def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
 
     Parameters
     ----------
-    mc : dict of str -> array_like, shape (N, T)
-        Monte Carlo samples of each output over N runs at T output times (SI).
+    mc : dict of str -> array_like, shape (N, T), or samples
+        Monte Carlo samples of each output over N runs at T output times (SI); or a
+        samples object of :mod:`validation.samples` holding at least the outputs of
+        ``lc`` (a campaign read column by column: the comparison then holds one block of
+        output times of one output at a time, whatever N).
     lc : dict of str -> array_like, shape (T,)
         LinCov standard deviations of the same outputs (same names, same units).
     times : array_like, shape (T,)
         Output times, s, strictly increasing.
     checkpoints : dict
         ``{"pdi": t, "braking_end": t, "landing": t}`` in s; the nearest output time is used.
-    pv_errors : array_like, shape (N, T, n), optional
-        Position-velocity navigation errors for the NEES (e.g. n = 6, m and m/s).
+    pv_errors : array_like, shape (N, T, n), or sequence of n column names, optional
+        Position-velocity navigation errors for the NEES (e.g. n = 6, m and m/s); names
+        when ``mc`` is a samples object holding them.
     pv_cov : array_like, shape (T, n, n), optional
         LinCov covariances of the same errors.
     headline : dict, optional
@@ -278,25 +284,27 @@ def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
     Returns
     -------
     Comparison
+        ``run_nees``: each run's NEES averaged over the output times (with ``pv_errors``).
     """
     headline = dict(HEADLINE if headline is None else headline)
     if multiplicity not in _MULTIPLICITY:
         raise ValueError(f"multiplicity must be one of {_MULTIPLICITY}, got {multiplicity!r}")
     times = _check_times(times)
-    head_names, names, samples, sigmas = _check_outputs(mc, lc, headline, times.size)
-    N, T = samples.shape[0], times.size
+    T = times.size
+    samples = mc if hasattr(mc, "block") else _as_samples(mc, lc)
+    head_names, names, sigmas = _check_outputs(samples, lc, headline, T,
+                                               list(mc) if isinstance(mc, dict) else list(lc))
+    N = samples.shape[0]
     if (pv_errors is None) != (pv_cov is None):
         raise ValueError("pv_errors and pv_cov go together: give both or neither")
+    pv_names = None
     if pv_errors is not None:
-        pv_errors = np.asarray(pv_errors, dtype=float)
-        if pv_errors.ndim != 3 or pv_errors.shape[:2] != (N, T):
-            raise ValueError(f"pv_errors must have shape (N, T, n) = ({N}, {T}, n), "
-                             f"got {pv_errors.shape}")
+        samples, pv_names = _pv_samples(samples, pv_errors, N, T)
     cp = _checkpoint_indices(checkpoints, times)
 
-    table = st.sigma_ratio_table(samples, sigmas, names, times, about_zero=about_zero,
-                                 alpha=alpha, tol=tol, kurtosis_threshold=kurtosis_threshold,
-                                 bootstrap=bootstrap, rng=rng)
+    table = _sigma_table(samples, names, sigmas, times, dict(
+        about_zero=about_zero, alpha=alpha, tol=tol, kurtosis_threshold=kurtosis_threshold,
+        bootstrap=bootstrap, rng=rng))
     _label_rows(table, headline, names, times, cp)
     head = table["headline"].to_numpy()
     M = int(np.count_nonzero(head))
@@ -315,9 +323,9 @@ def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
     fail_rows += _equality_failures(table[failed], tol)
     failing = pd.DataFrame(fail_rows, columns=_FAILING_COLUMNS)
 
-    nees_df, nees_out, nees_allow = None, -1, -1
-    if pv_errors is not None:
-        nees_df = st.nees_series(pv_errors, pv_cov, times, alpha)
+    nees_df, nees_out, nees_allow, run_nees = None, -1, -1, None
+    if pv_names is not None:
+        nees_df, run_nees = _nees(samples, pv_names, pv_cov, times, alpha)
         nees_out = int(np.count_nonzero(~nees_df["inside"].to_numpy()))
         nees_allow = st.allowed_failures(T, alpha, failure_quantile)
 
@@ -335,7 +343,8 @@ def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
         nees_outside=nees_out, nees_allowed=nees_allow, times=times, headline=headline,
         settings=dict(alpha=float(alpha), tol=float(tol), about_zero=bool(about_zero),
                       multiplicity=multiplicity, failure_quantile=float(failure_quantile),
-                      kurtosis_threshold=float(kurtosis_threshold), bootstrap=int(bootstrap)))
+                      kurtosis_threshold=float(kurtosis_threshold), bootstrap=int(bootstrap)),
+        run_nees=run_nees)
 
 
 # The phases of build_comparison, in order: check the inputs, label the table rows, summarize
@@ -345,37 +354,93 @@ _FAILING_COLUMNS = ["kind", "output", "group", "where", "time", "status", "count
                     "runs_needed", "evidence"]
 
 
-def _check_outputs(mc, lc, headline, T):
-    """Headline names, all names (headline first), samples (N, T, K) and sigmas (T, K)."""
+def _as_samples(mc, lc):
     if not isinstance(mc, dict) or not isinstance(lc, dict) or not mc:
         raise ValueError("mc and lc must be non-empty dicts output name -> array")
     if set(mc) != set(lc):
         raise ValueError(f"mc and lc must name the same outputs; only in mc: "
                          f"{sorted(set(mc) - set(lc))}, only in lc: {sorted(set(lc) - set(mc))}")
+    return ArraySamples(mc)
+
+
+def _check_outputs(samples, lc, headline, T, order):
+    """Headline names, all names (headline first, then in ``order``) and the LinCov
+    sigmas (T, K); every output's samples checked against (N, T)."""
+    if not isinstance(lc, dict) or not lc:
+        raise ValueError("lc must be a non-empty dict output name -> array")
     head_names = [n for names in headline.values() for n in names]
     if not head_names or len(set(head_names)) != len(head_names):
         raise ValueError("headline must name at least one output, each once")
-    missing = [n for n in head_names if n not in mc]
+    missing = [n for n in head_names if n not in samples]
     if missing:
         raise ValueError(f"headline outputs missing from the Monte Carlo data: {missing}")
-    names = head_names + [n for n in mc if n not in head_names]
-    arrays = []
+    absent = [n for n in lc if n not in samples]
+    if absent:
+        raise ValueError(f"outputs of lc missing from the Monte Carlo data: {absent}")
+    names = head_names + [n for n in order if n not in head_names]
     for n in names:
-        a = np.asarray(mc[n], dtype=float)
-        if a.ndim != 2 or a.shape[1] != T:
-            raise ValueError(f"mc[{n!r}] must have shape (N, T) with T = {T}, got {a.shape}")
-        arrays.append(a)
-    N = arrays[0].shape[0]
-    for n, a in zip(names, arrays):
-        if a.shape[0] != N:
-            raise ValueError(f"mc[{n!r}] has {a.shape[0]} runs, {names[0]!r} has {N}")
+        samples.check(n, T)
     sig = []
     for n in names:
         s = np.asarray(lc[n], dtype=float)
         if s.shape != (T,):
             raise ValueError(f"lc[{n!r}] must have shape (T,) = {(T,)}, got {s.shape}")
         sig.append(s)
-    return head_names, names, np.stack(arrays, axis=2), np.stack(sig, axis=1)
+    return head_names, names, np.stack(sig, axis=1)
+
+
+def _pv_samples(samples, pv_errors, N, T):
+    """``(samples, names)`` of the NEES error components: the named columns of
+    ``samples``, or an (N, T, n) array added as columns of a copy of in-memory samples."""
+    if isinstance(pv_errors, (list, tuple)) and all(isinstance(c, str) for c in pv_errors):
+        missing = [c for c in pv_errors if c not in samples]
+        if missing:
+            raise ValueError(f"pv_errors names columns missing from the samples: {missing}")
+        return samples, list(pv_errors)
+    pv = np.asarray(pv_errors, dtype=float)
+    if pv.ndim != 3 or pv.shape[:2] != (N, T):
+        raise ValueError(f"pv_errors must have shape (N, T, n) = ({N}, {T}, n), got {pv.shape}")
+    if type(samples) is not ArraySamples:
+        raise ValueError("pv_errors as an array goes with mc as arrays; with a samples "
+                         "object give the names of its error columns")
+    names = [f"_pv_{i}" for i in range(pv.shape[2])]
+    cols = {n: samples.block(n, 0, T) for n in samples.names}
+    cols.update({n: pv[:, :, i] for i, n in enumerate(names)})
+    return ArraySamples(cols), names
+
+
+def _sigma_table(samples, names, sigmas, times, opts):
+    """The sigma-ratio table, output-major, computed one block of output times of one
+    output at a time (the bootstrap draws in the same order as over all at once)."""
+    parts = []
+    for k, n in enumerate(names):
+        for j0, j1 in blocks(times.size):
+            parts.append(st.sigma_ratio_table(samples.block(n, j0, j1)[:, :, None],
+                                              sigmas[j0:j1, k:k + 1], [n], times[j0:j1],
+                                              **opts))
+    return pd.concat(parts, ignore_index=True)
+
+
+def _nees(samples, pv_names, pv_cov, times, alpha):
+    """The NEES series (one row per output time) and each run's NEES averaged over the
+    times, one block of output times at a time."""
+    T = times.size
+    P = np.asarray(pv_cov, dtype=float)
+    n = len(pv_names)
+    if P.shape != (T, n, n):
+        raise ValueError(f"pv_cov must have shape (T, n, n) = {(T, n, n)}, got {P.shape}")
+    rows, total = [], None
+    for j0, j1 in blocks(T):
+        E = np.stack([samples.block(c, j0, j1) for c in pv_names], axis=2)
+        for j in range(j0, j1):
+            try:
+                r = st.nees(E[:, j - j0, :], P[j], alpha)
+            except ValueError as exc:
+                raise ValueError(f"at time {times[j]} s (index {j}): {exc}") from None
+            rows.append((times[j], r.mean, r.lo, r.hi, r.inside))
+            total = r.values.copy() if total is None else total + r.values
+    frame = pd.DataFrame(rows, columns=["time", "nees", "lo", "hi", "inside"])
+    return frame, total / T
 
 
 def _label_rows(table, headline, names, times, cp):
@@ -514,16 +579,19 @@ def per_run_nees(pv_errors, pv_cov):
     return np.mean([st.nees(pv[:, j, :], P[j]).values for j in range(pv.shape[1])], axis=0)
 
 
-def worst_runs(runs, pv_errors, pv_cov, landing_errors, k=5):
-    """The ``k`` runs with the largest NEES (:func:`per_run_nees`) and the ``k`` with the
-    largest landing navigation position error (Euclidean norm of ``landing_errors``,
-    (N, 3), m).
+def worst_runs(runs, pv_errors, pv_cov, landing_errors, k=5, run_nees=None):
+    """The ``k`` runs with the largest NEES (:func:`per_run_nees`, or ``run_nees`` (N,)
+    when already computed, e.g. :attr:`Comparison.run_nees`; then ``pv_errors`` and
+    ``pv_cov`` may be None) and the ``k`` with the largest landing navigation position
+    error (Euclidean norm of ``landing_errors``, (N, 3), m).
 
     Returns a DataFrame ``criterion`` ("nees" / "landing_error_m"), ``rank`` (1 = worst),
     ``run`` (index from ``runs``) and ``value``; ties keep the lower run first.
     """
     runs = np.asarray(runs)
-    values = {"nees": per_run_nees(pv_errors, pv_cov),
+    nees_of_run = (per_run_nees(pv_errors, pv_cov) if run_nees is None
+                   else np.asarray(run_nees, dtype=float))
+    values = {"nees": nees_of_run,
               "landing_error_m": np.linalg.norm(np.asarray(landing_errors, dtype=float), axis=1)}
     rows = []
     for name, v in values.items():

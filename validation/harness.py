@@ -38,8 +38,6 @@ for _k, (_a, _mc) in enumerate(zip(_AX, ("dr", "cr", "alt"))):
     OUTPUTS[f"disp_vel_{_a}"] = (f"disp_v{_mc}", ("dispersion", 3 + _k))
 #: inertial position and velocity navigation errors (NEES against the onboard covariance)
 PV_COLUMNS = ("err_r_x", "err_r_y", "err_r_z", "err_v_x", "err_v_y", "err_v_z")
-#: the campaign columns the comparison reads
-MC_COLUMNS = ("run", "t") + tuple(col for col, _ in OUTPUTS.values()) + PV_COLUMNS
 
 
 def lincov_to(scenario, t_end=None, nominal=None):
@@ -68,28 +66,15 @@ def rebuild_command(mc_dir, run, root_seed, t_end=None):
     return " ".join(shlex.quote(p) for p in parts)
 
 
-def mc_arrays(results, times):
-    """Per-output (N, T) arrays of the successful runs on the common ``times``.
+def _plotted_runs(n, most):
+    """Positions of the runs drawn in the error plots: at most ``most``, evenly spaced."""
+    return np.unique(np.linspace(0, n - 1, min(n, most)).round().astype(int))
 
-    ``results``: the campaign's tidy DataFrame (``run``, ``t`` and the simulator's output
-    columns). Runs that did not reach every time are left out (failed runs).
-    """
-    df = results.sort_values(["run", "t"])
-    runs = np.unique(df["run"].to_numpy())
-    t_all = df["t"].to_numpy()
-    keep = np.isin(np.round(t_all, 6), np.round(times, 6))
-    df = df[keep]
-    counts = df.groupby("run").size()
-    good = counts.index[counts.to_numpy() == times.size].to_numpy()
-    df = df[df["run"].isin(good)]
-    n = good.size
-    out = {}
-    for name, (col, _) in OUTPUTS.items():
-        out[name] = df[col].to_numpy().reshape(n, times.size)
-    pv = np.stack([df[c].to_numpy().reshape(n, times.size)
-                   for c in PV_COLUMNS],
-                  axis=2)
-    return out, pv, good, np.setdiff1d(runs, good)
+
+def _times_of(path):
+    import pyarrow.parquet as pq
+
+    return pq.read_table(path, columns=["t"]).column("t").to_numpy()
 
 
 def lincov_sigmas(res):
@@ -112,20 +97,22 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
     Carlo, to show that the harness sees a modelling mismatch.
     """
     from lunarnav.provenance import code_hash
-    from validation.campaign import load_results, package_versions, run_campaign
+    from validation.campaign import package_versions, result_files, run_campaign
     from validation.compare import build_comparison, worst_runs
-    from validation.report import summary_json, write_report
+    from validation.report import MAX_PLOTTED_RUNS, summary_json, write_report
+    from validation.samples import CampaignSamples
 
     t0 = time.perf_counter()
     mc_dir = os.path.join(out_dir, "mc")
     camp = run_campaign(scenario, mc_dir, root_seed, runs=runs, executor=executor, t_end=t_end,
                         force=force, progress=progress)
-    results = load_results(mc_dir, columns=MC_COLUMNS)
     res = lincov_to(_lincov_scenario or scenario, t_end)
-    mc_t = np.unique(results["t"].to_numpy())
-    common = res.t[np.isin(np.round(res.t, 6), np.round(mc_t, 6))]
+    files = result_files(mc_dir)
+    if not files:
+        raise ValueError(f"{mc_dir}: no successful run to compare")
+    mc_t = np.unique(np.round(_times_of(files[0]), 6))
+    common = res.t[np.isin(np.round(res.t, 6), mc_t)]
     idx = np.nonzero(np.isin(np.round(res.t, 6), np.round(common, 6)))[0]
-    mc, pv, good, failed = mc_arrays(results, common)
     lc_all, pv_cov = lincov_sigmas(res)
     lc = {k: v[idx] for k, v in lc_all.items()}
     ev = res.nominal.events
@@ -135,8 +122,18 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
         # shortened segment: the three checkpoints sit at a third, two thirds and the end
         checkpoints = {k: t_last * f for k, f in
                        (("pdi", 1 / 3), ("braking_end", 2 / 3), ("landing", 1.0))}
-    comp = build_comparison(mc, lc, common, checkpoints, pv_errors=pv, pv_cov=pv_cov[idx],
-                            about_zero=True, alpha=alpha, tol=tol, multiplicity=multiplicity)
+    columns = {name: col for name, (col, _) in OUTPUTS.items()}
+    columns.update({c: c for c in PV_COLUMNS})
+    with CampaignSamples(mc_dir, columns, common) as mc:
+        good, failed = mc.runs, mc.dropped
+        comp = build_comparison(mc, lc, common, checkpoints, pv_errors=PV_COLUMNS,
+                                pv_cov=pv_cov[idx], about_zero=True, alpha=alpha, tol=tol,
+                                multiplicity=multiplicity)
+        plotted = [k for k in OUTPUTS if k.startswith(("nav_pos_", "nav_vel_", "disp_pos_"))]
+        drawn = _plotted_runs(good.size, MAX_PLOTTED_RUNS)
+        plots = {k: mc.rows(k, drawn) for k in plotted}
+        at_cp = {k: {c: mc.block(k, s.index, s.index + 1)[:, 0]
+                     for c, s in comp.checkpoints.items()} for k in plotted}
     wall = time.perf_counter() - t0
     prov = {"scenario": scenario.name, "scenario_hash": scenario.content_hash,
             "root_seed": int(root_seed), "runs": int(good.size), "runs_failed": int(failed.size),
@@ -144,15 +141,13 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
             "t_end_s": float(t_end) if t_end is not None else None,
             "mc_wall_s": camp.get("wall_s"), "lincov_runtime_s": res.runtime_s,
             "validation_wall_s": wall}
-    plots = {k: mc[k] for k in OUTPUTS if k.startswith(("nav_pos_", "nav_vel_", "disp_pos_"))}
     pos_cov = {"nav_pos": res.in_lvlh(res.nav_error)[idx, :3, :3],
                "disp_pos": res.in_lvlh(res.dispersion)[idx, :3, :3]}
-    j_land = comp.checkpoints["landing"].index
-    landing = np.stack([mc[f"nav_pos_{a}"][:, j_land] for a in _AX], axis=1)
-    worst = worst_runs(good, pv, pv_cov[idx], landing)
+    landing = np.stack([at_cp[f"nav_pos_{a}"]["landing"] for a in _AX], axis=1)
+    worst = worst_runs(good, None, None, landing, run_nees=comp.run_nees)
     worst["command"] = [rebuild_command(mc_dir, k, root_seed, t_end) for k in worst["run"]]
     paths = write_report(comp, out_dir, prov, mc_runs_for_plots=plots, position_cov=pos_cov,
-                         worst=worst)
+                         worst=worst, checkpoint_samples=at_cp)
     summary = summary_json(comp)
     summary["runs_failed"] = int(failed.size)
     summary["wall_s"] = wall

@@ -232,7 +232,8 @@ def _error_plot(comparison, output, runs):
         ax.set_ylabel(f"error ({_unit(output)})")
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7, loc="lower left")
-    title = f"{output}" + (f" ({n_drawn} of {runs.shape[0]} runs drawn)" if runs is not None else "")
+    title = f"{output}" + (f" ({n_drawn} of {comparison.runs} runs drawn)" if runs is not None
+                           else "")
     axes[0, 0].set_title(title, fontsize=10)
     axes[0, 1].set_title("powered descent", fontsize=10)
     return fig
@@ -354,7 +355,8 @@ def scatter_figure(samples, lincov_cov, title, about_zero=True, axes=None):
 
 def distribution_figure(comparison, checkpoint, runs):
     """Histogram with the LinCov Gaussian and a normal QQ plot (in LinCov sigmas) of each
-    headline output with samples in ``runs`` ({output: (N, T)}) at one checkpoint."""
+    headline output with samples in ``runs`` ({output: (N,)}, the values at the
+    checkpoint)."""
     from scipy import stats
 
     names = [n for n in comparison.headline_outputs if n in runs]
@@ -365,7 +367,7 @@ def distribution_figure(comparison, checkpoint, runs):
     axes = fig.subplots(nrow, ncol, squeeze=False)
     for k, name in enumerate(names):
         r, col = 2 * (k // ncol), k % ncol
-        x = np.asarray(runs[name], dtype=float)[:, c.index]
+        x = np.asarray(runs[name], dtype=float)
         sig = float(comparison.series(name)["sigma_lc"].to_numpy()[c.index])
         unit = _unit(name)
         ax = axes[r, col]
@@ -550,7 +552,7 @@ def _render_html(sections, images, verdict):
 
 # ------------------------------------------------------------------------------ entry
 def write_report(comparison, out_dir, provenance, mc_runs_for_plots=None, position_cov=None,
-                 worst=None):
+                 worst=None, checkpoint_samples=None):
     """Write the Markdown, HTML, CSV, JSON and PNG report of a comparison.
 
     Parameters
@@ -563,10 +565,14 @@ def write_report(comparison, out_dir, provenance, mc_runs_for_plots=None, positi
         Root seed, scenario content hash, code version and anything else worth recording;
         ``runs`` (checked against the comparison), ``date`` (UTC now) and package
         ``versions`` are filled in when absent. Missing standard keys read "(not given)".
-    mc_runs_for_plots : dict of str -> array_like, shape (N, T), optional
+    mc_runs_for_plots : dict of str -> array_like, shape (n, T), optional
         Per-run errors of compared outputs to draw (at most ``MAX_PLOTTED_RUNS`` runs,
         evenly spaced over the run index, in the error plots; all of them in the
-        histograms, QQ plots and scatter plots).
+        histograms, QQ plots and scatter plots unless ``checkpoint_samples`` is given).
+    checkpoint_samples : dict of str -> dict of str -> array_like, shape (N,), optional
+        ``{output: {checkpoint: samples}}``: every run's value at each checkpoint, for the
+        histograms, QQ plots and scatter plots (so that the traces need only a sample of
+        the runs). Default: ``mc_runs_for_plots`` at the checkpoints.
     position_cov : dict, optional
         ``{"nav_pos": (T, 3, 3), "disp_pos": (T, 3, 3)}``: LinCov covariances of the
         navigation error and the dispersion in position, LVLH (downrange, crosstrack,
@@ -593,6 +599,15 @@ def write_report(comparison, out_dir, provenance, mc_runs_for_plots=None, positi
         if a.ndim != 2 or a.shape[1] != T:
             raise ValueError(f"mc_runs_for_plots[{name!r}] must have shape (N, {T}), got {a.shape}")
         runs_for[name] = a
+    at_cp = {n: {cp: a[:, comparison.checkpoints[cp].index] for cp in CHECKPOINTS}
+             for n, a in runs_for.items()}
+    for name, by_cp in (checkpoint_samples or {}).items():
+        if name not in comparison.outputs:
+            raise ValueError(f"checkpoint_samples names an unknown output {name!r}")
+        missing = [cp for cp in CHECKPOINTS if cp not in by_cp]
+        if missing:
+            raise ValueError(f"checkpoint_samples[{name!r}] lacks checkpoints {missing}")
+        at_cp[name] = {cp: np.asarray(by_cp[cp], dtype=float) for cp in CHECKPOINTS}
     covs = {}
     for name, c in (position_cov or {}).items():
         if name not in SCATTER_GROUPS:
@@ -611,17 +626,18 @@ def write_report(comparison, out_dir, provenance, mc_runs_for_plots=None, positi
     for cp in SCATTER_CHECKPOINTS:
         j = comparison.checkpoints[cp].index
         for group, (title, names) in SCATTER_GROUPS.items():
-            if group in covs and all(n in runs_for for n in names):
-                x = np.stack([runs_for[n][:, j] for n in names], axis=1)
+            if group in covs and all(n in at_cp for n in names):
+                x = np.stack([at_cp[n][cp] for n in names], axis=1)
                 fig = scatter_figure(x, covs[group][j], f"{title} at {cp}",
                                      comparison.settings["about_zero"])
                 images.append((f"scatter_{group}_{cp}.png", f"{title} at {cp}: Monte Carlo "
                                "scatter, LinCov and sample 3-sigma ellipses", _png(fig)))
-    if any(n in runs_for for n in comparison.headline_outputs):
+    if any(n in at_cp for n in comparison.headline_outputs):
         for cp in CHECKPOINTS:
             images.append((f"distribution_{cp}.png", f"distribution at {cp}: histogram with the "
                            "LinCov Gaussian, normal QQ plot in LinCov sigmas",
-                           _png(distribution_figure(comparison, cp, runs_for))))
+                           _png(distribution_figure(comparison, cp, {
+                               n: v[cp] for n, v in at_cp.items()}))))
     for name in comparison.headline_outputs:
         images.append((f"errors_{_safe_name(name)}.png", f"{name}: errors against time",
                        _png(_error_plot(comparison, name, runs_for.get(name)))))

@@ -1,0 +1,153 @@
+"""Monte Carlo samples for the comparison, in bounded memory.
+
+The comparison needs, per compared output, the N runs' values at T output times. Held at
+once that is N x T x outputs float64 (about 0.4 GB at 1000 full runs, 4 GB at 10,000).
+:class:`ArraySamples` wraps arrays already in memory (tests, small campaigns);
+:class:`CampaignSamples` reads a campaign's run files once, a group of runs at a time,
+and writes each column to a scratch file of its own (N x T, run-major). The comparison
+then reads one column's block of output times at a time (:meth:`block`), so its memory is
+set by one block, whatever N.
+
+Both give the same values in the same order, so the comparison's numbers do not depend on
+which one it reads (tested).
+"""
+
+import os
+import shutil
+import tempfile
+
+import numpy as np
+
+#: output times per block handed to the statistics (N x BLOCK float64 per column)
+BLOCK = 256
+
+
+class ArraySamples:
+    """Samples held in memory: ``columns`` ``{name: (N, T)}`` (one array per column)."""
+
+    def __init__(self, columns):
+        if not isinstance(columns, dict) or not columns:
+            raise ValueError("samples need a non-empty dict column name -> (N, T) array")
+        self._cols = {n: np.asarray(a, dtype=float) for n, a in columns.items()}
+        first = next(iter(self._cols.values()))
+        self.shape = first.shape
+
+    @property
+    def names(self):
+        return list(self._cols)
+
+    def __contains__(self, name):
+        return name in self._cols
+
+    def check(self, name, T):
+        """Raise ValueError unless column ``name`` is (N, T) with the first column's N."""
+        a = self._cols[name]
+        if a.ndim != 2 or a.shape[1] != T:
+            raise ValueError(f"mc[{name!r}] must have shape (N, T) with T = {T}, got {a.shape}")
+        if a.shape[0] != self.shape[0]:
+            raise ValueError(f"mc[{name!r}] has {a.shape[0]} runs, {self.names[0]!r} has "
+                             f"{self.shape[0]}")
+
+    def block(self, name, j0, j1):
+        """Column ``name`` at output times ``j0:j1``: (N, j1 - j0), C-contiguous."""
+        return np.ascontiguousarray(self._cols[name][:, j0:j1])
+
+    def rows(self, name, runs):
+        """Column ``name`` of the runs at positions ``runs``: (len(runs), T)."""
+        return self._cols[name][np.asarray(runs, dtype=int)]
+
+    def close(self):
+        pass
+
+
+class CampaignSamples(ArraySamples):
+    """The successful runs of a campaign on the output times ``times``, column by column
+    in scratch files under ``scratch_dir`` (default: a temporary folder inside the
+    campaign folder), removed by :meth:`close` (or ``with``). ``columns``: the campaign's
+    column names, or ``{name: column}`` to see them under other names.
+
+    Attributes
+    ----------
+    runs : ndarray of int
+        Run indices kept (every output time present), in index order.
+    dropped : ndarray of int
+        Runs with result files that miss some of ``times`` (left out).
+    shape : tuple
+        ``(N, T)``.
+    """
+
+    def __init__(self, mc_dir, columns, times, scratch_dir=None):
+        import pyarrow.parquet as pq
+
+        from validation.campaign import result_files
+
+        times = np.asarray(times, dtype=float)
+        key = np.round(times, 6)
+        source = dict(columns) if isinstance(columns, dict) else {c: c for c in columns}
+        self._names = list(source)
+        self._dir = tempfile.mkdtemp(prefix=".samples-", dir=scratch_dir or mc_dir)
+        files = {n: open(self._path(n), "wb") for n in self._names}
+        read = sorted(set(source.values()) | {"run", "t"})
+        runs, dropped = [], []
+        try:
+            for path in result_files(mc_dir):  # one run file (about 0.4 MB read) at a time
+                table = pq.read_table(path, columns=read)
+                keep = np.isin(np.round(table.column("t").to_numpy(), 6), key)
+                run = int(table.column("run")[0].as_py())
+                if np.count_nonzero(keep) != times.size:
+                    dropped.append(run)
+                    continue
+                for n, c in source.items():
+                    np.ascontiguousarray(table.column(c).to_numpy()[keep]).tofile(files[n])
+                runs.append(run)
+        finally:
+            for fh in files.values():
+                fh.close()
+        self.runs = np.asarray(runs, dtype=int)
+        self.dropped = np.asarray(dropped, dtype=int)
+        self.shape = (self.runs.size, times.size)
+
+    def _path(self, name):
+        return os.path.join(self._dir, f"{name}.f8")
+
+    @property
+    def names(self):
+        return list(self._names)
+
+    def __contains__(self, name):
+        return name in self._names
+
+    def check(self, name, T):
+        if T != self.shape[1]:
+            raise ValueError(f"mc[{name!r}] holds {self.shape[1]} output times, not {T}")
+
+    def _map(self, name):
+        return np.memmap(self._path(name), dtype=np.float64, mode="r", shape=self.shape)
+
+    def block(self, name, j0, j1):
+        m = self._map(name)
+        out = np.array(m[:, j0:j1], order="C")
+        del m  # unmapped: the pages read do not stay resident
+        return out
+
+    def rows(self, name, runs):
+        m = self._map(name)
+        out = np.array(m[np.asarray(runs, dtype=int)])
+        del m
+        return out
+
+    def close(self):
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def blocks(T, size=None):
+    """``(j0, j1)`` blocks of ``size`` (default :data:`BLOCK`) output times covering
+    ``0 .. T``."""
+    size = int(size or BLOCK)
+    return [(j, min(j + size, T)) for j in range(0, T, size)]
