@@ -68,7 +68,8 @@ def run(args):
         with executor_from_options(args, opts["workers"]) as ex:
             comp, summary, paths = validate(scenario, args.out, opts["runs"], opts["seed"],
                                             executor=ex, t_end=opts["t_end"], force=args.force,
-                                            progress=not args.no_progress)
+                                            progress=not args.no_progress,
+                                            release_executor=True)
     except WorkersLostError as exc:
         print(f"lunarnav validate: error: {exc}; run the same command again to resume",
               file=sys.stderr)

@@ -86,13 +86,15 @@ def lincov_sigmas(res):
 
 def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, force=False,
              progress=True, alpha=0.05, tol=0.10, multiplicity="bonferroni",
-             _lincov_scenario=None):
+             release_executor=False, _lincov_scenario=None):
     """Run the comparison and write the report into ``out_dir``.
 
     Returns ``(comparison, summary_dict, paths)``; the summary is the ``--json`` output.
     ``multiplicity``: Bonferroni by default, because the comparisons at neighbouring output
     times are strongly correlated (one sampling fluctuation of the initial draws persists
     along the whole trajectory), which the binomial allowance assumes away.
+    ``release_executor``: close ``executor`` once the campaign is flown, so that its
+    workers' memory is free while the comparison runs (the command line does).
     ``_lincov_scenario`` (tests only) gives LinCov a different scenario than the Monte
     Carlo, to show that the harness sees a modelling mismatch.
     """
@@ -106,6 +108,8 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
     mc_dir = os.path.join(out_dir, "mc")
     camp = run_campaign(scenario, mc_dir, root_seed, runs=runs, executor=executor, t_end=t_end,
                         force=force, progress=progress)
+    if release_executor and executor is not None:
+        executor.close()
     res = lincov_to(_lincov_scenario or scenario, t_end)
     files = result_files(mc_dir)
     if not files:
