@@ -281,6 +281,12 @@ def _check(xh, x, p):
 
 
 # ---------------------------------------------------------------- the run kernel
+# One function of about 230 lines, on purpose: its sections (truth tick, navigation
+# propagation, covariance segment, tier switch, one block per measurement update) were
+# split twice into numba functions of their own, bit-identical both times but 6-14 % slower
+# per run (0.270-0.300 s against 0.255-0.264 s), with and without ``inline="always"``. The
+# equations it evaluates are each one shared function (docs/architecture.md); what stays
+# inline is the loop that calls them, in the order of the paper's Fig. 1.
 @njit(cache=True)
 def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
     """Fly one closed-loop run over ticks ``0 .. n_run``; returns ``(status, tick)``.
