@@ -26,36 +26,6 @@ from numba import njit
 
 
 @njit(cache=True)
-def expm(a):
-    """Matrix exponential by scaling and squaring with a degree-12 Taylor series.
-
-    Accurate to ~1e-15 relative for the small dense blocks used here (n <= 60).
-    """
-    n = a.shape[0]
-    norm = 0.0
-    for i in range(n):
-        s = 0.0
-        for j in range(n):
-            s += abs(a[i, j])
-        if s > norm:
-            norm = s
-    k = 0
-    while norm > 0.25:
-        norm *= 0.5
-        k += 1
-    scale = 0.5 ** k
-    x = a * scale
-    result = np.eye(n)
-    term = np.eye(n)
-    for m in range(1, 13):
-        term = (term @ x) / m
-        result += term
-    for _ in range(k):
-        result = result @ result
-    return result
-
-
-@njit(cache=True)
 def _inf_norm(f):
     norm = 0.0
     for i in range(f.shape[0]):
@@ -65,65 +35,6 @@ def _inf_norm(f):
         if s > norm:
             norm = s
     return norm
-
-
-@njit(cache=True)
-def phi_gamma(f, dt):
-    """``Phi = expm(F dt)`` and ``Gamma = int_0^dt expm(F u) du`` (Taylor + doubling)."""
-    nd = f.shape[0]
-    norm = _inf_norm(f) * dt
-    k = 0
-    while norm > 0.25:
-        norm *= 0.5
-        k += 1
-    h = dt * 0.5 ** k
-    a = f * h
-    phi = np.eye(nd)
-    gam = np.eye(nd) * h
-    term = np.eye(nd)
-    for n in range(1, 13):
-        term = (term @ a) / n
-        phi += term
-        gam += term * (h / (n + 1))
-    for _ in range(k):
-        gam = gam + phi @ gam
-        phi = phi @ phi
-    return phi, gam
-
-
-@njit(cache=True)
-def process_noise(f_dd, s_dd, dt):
-    """``Q = int_0^dt expm(F u) S expm(F u)^T du`` for constant ``F`` (Van Loan's integral).
-
-    Series on ``dt / 2^k`` then ``k`` doublings ``Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T``.
-    Linear in ``S``: the noise of independent sources can be discretized one by one.
-    """
-    nd = f_dd.shape[0]
-    f = np.ascontiguousarray(f_dd)
-    ft = np.ascontiguousarray(f_dd.T)
-    norm = _inf_norm(f) * dt
-    k = 0
-    while norm > 0.25:
-        norm *= 0.5
-        k += 1
-    h = dt * 0.5 ** k
-    m = np.ascontiguousarray(s_dd).copy()
-    q = m * h
-    c = h
-    for n in range(1, 13):
-        m = f @ m + m @ ft
-        c *= h / (n + 1)
-        q += c * m
-    ph = np.eye(nd)
-    term = np.eye(nd)
-    a = f * h
-    for n in range(1, 13):
-        term = (term @ a) / n
-        ph += term
-    for _ in range(k):
-        q = q + ph @ q @ ph.T
-        ph = ph @ ph
-    return 0.5 * (q + q.T)
 
 
 @njit(cache=True)
@@ -621,21 +532,6 @@ def psi_update(psi, k, h):
                     psi[i, j] -= kv * hp[a, j]
 
 
-@njit(cache=True)
-def select_quadratic(c, cols, sel):
-    """``S C S^T`` for a selector ``S`` whose nonzero columns are ``cols``.
-
-    ``c`` (n, n); ``cols`` (nc,) int; ``sel`` (no, nc) the columns ``cols`` of ``S``.
-    """
-    nc = cols.size
-    sub = np.empty((nc, nc))
-    for a in range(nc):
-        for b in range(nc):
-            sub[a, b] = c[cols[a], cols[b]]
-    out = sel @ sub @ sel.T
-    return 0.5 * (out + out.T)
-
-
 # ---------------------------------------------------------------- stacks of contributions
 # An error budget carries one covariance per source. Each is kept on its own active set:
 # ``idx[s, :na[s]]`` (sorted, [dynamic | Markov]) are the states where source ``s`` may be
@@ -759,7 +655,8 @@ def joseph_stack(cs, idx, na, pos, todo, k, h, r, r_on, flags):
 
 @njit(cache=True)
 def select_stack(cs, pos, cols, sel):
-    """``S C_s S^T`` (n_src, no, no) of every source (see :func:`select_quadratic`)."""
+    """``S C_s S^T`` (n_src, no, no) of every source, for a selector ``S`` whose nonzero
+    columns are ``cols`` (int, (nc,)) and ``sel`` (no, nc) its columns there."""
     n_src = cs.shape[0]
     nc = cols.size
     no = sel.shape[0]
@@ -787,7 +684,7 @@ def select_blocks(psi, cols, sel, c0, ranges):
 
     ``psi`` (n, k); group ``g`` owns the columns ``ranges[g, 0]:ranges[g, 1]`` and ``c0``
     (k, k) is block diagonal with its blocks on those ranges; ``cols``/``sel`` as in
-    :func:`select_quadratic`.
+    :func:`select_stack`.
     """
     nc = cols.size
     no = sel.shape[0]

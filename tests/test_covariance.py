@@ -1,7 +1,6 @@
 """Structure-aware covariance kernels against dense references (scipy)."""
 
 import numpy as np
-import pytest
 import scipy.linalg as sl
 
 from lunarnav import covariance as cv
@@ -15,15 +14,6 @@ def _model(rng, nd=8, npar=12, scale=0.3):
     g = rng.normal(size=(nd, nd))
     sdd = g @ g.T * 0.01
     return fdd, fdp, lam, sdd
-
-
-@pytest.mark.parametrize("n", [3, 12, 40])
-def test_expm_matches_scipy(n):
-    rng = np.random.default_rng(n)
-    a = rng.normal(size=(n, n))
-    ref = sl.expm(a)
-    assert np.max(np.abs(cv.expm(a) - ref)) <= 1e-12 * np.max(np.abs(ref))
-    np.testing.assert_allclose(cv.expm(a), cv.expm.py_func(a), rtol=1e-12, atol=1e-12)
 
 
 def test_discretize_against_dense_van_loan():

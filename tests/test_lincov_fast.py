@@ -18,11 +18,56 @@ from trajectory.design import build_nominal
 
 
 # ---------------------------------------------------------------- reference implementations
+def _scaling(f, dt):
+    """``(k, h)``: halvings that bring ``|F|_inf h`` to 1/4 or less, and ``h = dt / 2^k``."""
+    norm, k = np.max(np.sum(np.abs(f), axis=1)) * dt, 0
+    while norm > 0.25:
+        norm, k = norm * 0.5, k + 1
+    return k, dt * 0.5 ** k
+
+
+def _phi_gamma(f, dt):
+    """``Phi = expm(F dt)`` and ``Gamma = int_0^dt expm(F u) du`` (Taylor + doubling)."""
+    nd = f.shape[0]
+    k, h = _scaling(f, dt)
+    a = f * h
+    phi, gam, term = np.eye(nd), np.eye(nd) * h, np.eye(nd)
+    for n in range(1, 13):
+        term = (term @ a) / n
+        phi += term
+        gam += term * (h / (n + 1))
+    for _ in range(k):
+        gam = gam + phi @ gam
+        phi = phi @ phi
+    return phi, gam
+
+
+def _process_noise(f_dd, s_dd, dt):
+    """``Q = int_0^dt expm(F u) S expm(F u)^T du`` (Van Loan's integral): series on
+    ``dt / 2^k``, then ``k`` doublings ``Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T``."""
+    nd = f_dd.shape[0]
+    k, h = _scaling(f_dd, dt)
+    m = np.array(s_dd, dtype=float)
+    q, c = m * h, h
+    for n in range(1, 13):
+        m = f_dd @ m + m @ f_dd.T
+        c *= h / (n + 1)
+        q += c * m
+    ph, term = np.eye(nd), np.eye(nd)
+    for n in range(1, 13):
+        term = (term @ (f_dd * h)) / n
+        ph += term
+    for _ in range(k):
+        q = q + ph @ q @ ph.T
+        ph = ph @ ph
+    return 0.5 * (q + q.T)
+
+
 def _discretize_ref(f_dd, f_dp, lam, s_dd, dt):
     """Phi/Gamma series, a separate Van Loan series for Q and one series per decay rate."""
     nd = f_dd.shape[0]
-    phi, gam = cv.phi_gamma(f_dd, dt)
-    q_dd = cv.process_noise(f_dd, s_dd, dt)
+    phi, gam = _phi_gamma(f_dd, dt)
+    q_dd = _process_noise(f_dd, s_dd, dt)
     phi_dp = np.zeros_like(f_dp)
     for j in range(f_dp.shape[1]):
         if not np.any(f_dp[:, j]):
@@ -30,7 +75,7 @@ def _discretize_ref(f_dd, f_dp, lam, s_dd, dt):
         if lam[j] == 0.0:
             g = gam
         else:
-            g = cv.phi_gamma(f_dd - lam[j] * np.eye(nd), dt)[1] * np.exp(lam[j] * dt)
+            g = _phi_gamma(f_dd - lam[j] * np.eye(nd), dt)[1] * np.exp(lam[j] * dt)
         phi_dp[:, j] = g @ f_dp[:, j]
     return phi, phi_dp, np.exp(lam * dt), q_dd
 
@@ -284,10 +329,6 @@ def test_psi_kernels_and_selections():
     sel[:, [1, 4, 12]] = rng.normal(size=(4, 3))
     cols = np.array([1, 4, 12], dtype=np.int64)
     ss = np.ascontiguousarray(sel[:, cols])
-    np.testing.assert_allclose(cv.select_quadratic(cov, cols, ss), sel @ cov @ sel.T, rtol=1e-12,
-                               atol=1e-12 * np.abs(cov).max())
-    np.testing.assert_allclose(cv.select_quadratic.py_func(cov, cols, ss),
-                               cv.select_quadratic(cov, cols, ss), rtol=1e-14, atol=1e-14)
     ptr, ind, val = cv.csr_rows(sel)
     np.testing.assert_allclose(cv.select_sparse(cov, ptr, ind, val), sel @ cov @ sel.T,
                                rtol=1e-12, atol=1e-12 * np.abs(cov).max())

@@ -8,7 +8,6 @@ from scipy import integrate, stats
 
 from lunarnav.models.markov import (
     distance_rate,
-    distance_tau,
     markov_phi_q,
     markov_psd,
     markov_step,
@@ -16,6 +15,15 @@ from lunarnav.models.markov import (
 )
 
 CONF = 0.999  # two-sided confidence of every statistical band below (seeded, no retries)
+
+
+def distance_tau(d, speed):
+    """Reference: the time constant ``tau = d / |v|`` of a distance-correlated process
+    (eq. 13), ``inf`` at rest or for ``d = inf``."""
+    d = np.asarray(d, dtype=float)
+    v = abs(speed)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where((v == 0.0) | np.isinf(d), np.inf, d / v)
 
 
 def _simulate(sigma, tau, dt, n, rng):
@@ -115,14 +123,8 @@ def test_discretization_is_exact():
     np.testing.assert_array_equal(reciprocal_rates(tau), 1.0 / tau)
 
 
-def test_distance_tau():
-    d = np.array([400e3, 10.0, np.inf, 0.0])
-    np.testing.assert_allclose(distance_tau(d, 1600.0)[:2], [250.0, 10.0 / 1600.0], rtol=1e-15)
-    tau = distance_tau(d, -1600.0)  # sign of the speed is ignored
-    assert tau[2] == np.inf and tau[3] == 0.0
-    assert np.all(distance_tau(d, 0.0) == np.inf)
-    assert np.isnan(distance_tau(np.array([-1.0]), 1.0)[0])
-    # the terrain state at 0.5 Hz: tau = 10 m / 50 m/s = 0.2 s, phi = exp(-10)
+def test_terrain_state_at_half_hertz():
+    # tau = 10 m / 50 m/s = 0.2 s over 2 s: phi = exp(-10)
     phi, qd = markov_phi_q(np.array([33.0]), distance_tau(np.array([10.0]), 50.0), 2.0)
     assert phi[0] == pytest.approx(math.exp(-10.0), rel=1e-14)
     assert qd[0] == pytest.approx(33.0**2 * (1 - math.exp(-20.0)), rel=1e-14)
@@ -154,7 +156,6 @@ def test_kernels_equal_py_func():
     rng = np.random.default_rng(5)
     sigma = rng.uniform(0.1, 3.0, 6)
     tau = np.array([0.0, 1e-3, 1.0, 50.0, 1e8, np.inf])
-    d = np.array([0.0, 10.0, 400e3, np.inf])
     p, z = rng.normal(size=6), rng.normal(size=6)
     for args in ((sigma, tau, 0.5), (sigma, tau, 0.0)):
         for a, b in zip(markov_phi_q(*args), markov_phi_q.py_func(*args)):
@@ -163,12 +164,10 @@ def test_kernels_equal_py_func():
     np.testing.assert_allclose(markov_step(p, phi, qd, z), markov_step.py_func(p, phi, qd, z),
                                rtol=0, atol=1e-12)
     np.testing.assert_array_equal(markov_psd(sigma, tau), markov_psd.py_func(sigma, tau))
-    for speed in (0.0, 3.0):
-        np.testing.assert_array_equal(distance_tau(d, speed), distance_tau.py_func(d, speed))
 
 
 def test_distance_step_is_the_markov_step_of_tau_d_over_speed():
-    from lunarnav.models.markov import distance_tau, markov_distance_step, markov_step_into
+    from lunarnav.models.markov import markov_distance_step, markov_step_into
 
     rng = np.random.default_rng(5)
     for _ in range(50):

@@ -68,36 +68,6 @@ def markov_phi_q(sigma, tau, dt):
 
 
 @njit(cache=True)
-def distance_tau(d, speed):
-    """Time constant of a distance-correlated process, ``tau = d / |v|`` (eq. 13).
-
-    Parameters
-    ----------
-    d : (n,) correlation distances (m); ``inf`` gives ``tau = inf``
-    speed : float, speed ``|v|`` (m/s) along the path the correlation refers to
-        (the paper uses ``|v^i|``); its sign is ignored
-
-    Returns
-    -------
-    tau : (n,) time constants (s). A vehicle at rest (``speed == 0``) does not move
-        through the field, so ``tau = inf`` whatever ``d`` (also for ``d = 0``).
-        ``d < 0`` or NaN gives NaN.
-    """
-    n = d.shape[0]
-    tau = np.empty(n)
-    v = abs(speed)
-    for k in range(n):
-        dk = d[k]
-        if not (dk >= 0.0) or v != v:
-            tau[k] = np.nan
-        elif v == 0.0 or dk == np.inf:
-            tau[k] = np.inf
-        else:
-            tau[k] = dk / v
-    return tau
-
-
-@njit(cache=True)
 def markov_step_into(p, phi, sqrt_qd, z, out):
     """One exact step of first-order Markov processes, ``out = phi p + sqrt(qd) z``.
 
