@@ -16,9 +16,8 @@ is ``Phi = [[Phi_dd, Phi_dp], [0, diag(phi_p)]]`` with ``Phi_dd = expm(F_dd dt)`
 a model held constant over the step; the dense-block process noise is exact too.
 No full-matrix exponential is ever formed: only ``nd x nd`` series.
 
-The module is longer than 800 lines on purpose: every structure-aware kernel is here,
-sharing the ``[dynamic | Markov]`` convention and the private sparse helpers, and the
-budget stack kernels call the single-covariance ones.
+Every structure-aware kernel is here, sharing the ``[dynamic | Markov]`` convention and
+the private sparse helpers; the budget stack kernels call the single-covariance ones.
 """
 
 import numpy as np
