@@ -29,15 +29,15 @@ class ArraySamples:
         if not isinstance(columns, dict) or not columns:
             raise ValueError("samples need a non-empty dict column name -> (N, T) array")
         self._cols = {n: np.asarray(a, dtype=float) for n, a in columns.items()}
-        first = next(iter(self._cols.values()))
-        self.shape = first.shape
+        self._names = list(self._cols)
+        self.shape = next(iter(self._cols.values())).shape
 
     @property
     def names(self):
-        return list(self._cols)
+        return list(self._names)
 
     def __contains__(self, name):
-        return name in self._cols
+        return name in self._names
 
     def check(self, name, T):
         """Raise ValueError unless column ``name`` is (N, T) with the first column's N."""
@@ -58,6 +58,12 @@ class ArraySamples:
 
     def close(self):
         pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 class CampaignSamples(ArraySamples):
@@ -110,13 +116,6 @@ class CampaignSamples(ArraySamples):
     def _path(self, name):
         return os.path.join(self._dir, f"{name}.f8")
 
-    @property
-    def names(self):
-        return list(self._names)
-
-    def __contains__(self, name):
-        return name in self._names
-
     def check(self, name, T):
         if T != self.shape[1]:
             raise ValueError(f"mc[{name!r}] holds {self.shape[1]} output times, not {T}")
@@ -138,12 +137,6 @@ class CampaignSamples(ArraySamples):
 
     def close(self):
         shutil.rmtree(self._dir, ignore_errors=True)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def blocks(T, size=None):
