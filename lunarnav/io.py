@@ -79,6 +79,26 @@ def write_csv(frame, path, **kw):
     return atomic_write_text(path, buf.getvalue())
 
 
+def read_toml(path, error):
+    """The TOML file ``path`` as a dict; a syntax error raises ``error`` (an exception class)
+    naming the file and the place."""
+    import tomllib
+
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: TOML syntax error: {exc}") from None
+
+
+def float_csv_text(frame):
+    """CSV text of a DataFrame of numbers with every float written exactly (the shortest
+    repr that reads back to the same double), many times faster than ``float_format``."""
+    lines = [",".join(map(str, frame.columns))]
+    lines.extend(",".join(map(repr, row)) for row in frame.to_numpy(dtype=float).tolist())
+    return "\n".join(lines) + "\n"
+
+
 def figure_png(fig, dpi=120):
     """A matplotlib Figure as PNG bytes, through the Agg canvas (no pyplot, no backend
     switch)."""

@@ -14,7 +14,6 @@ inertial, ``l`` lander body; quaternions scalar last (:mod:`lunarnav.rotations`)
 import dataclasses
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -252,25 +251,15 @@ class NominalTrajectory:
         """Write the record to ``path`` (CSV; metadata as JSON in leading ``#`` lines).
 
         Atomic: written to a temporary file in the same directory, then renamed.
-        Floats are written with 17 significant digits (exact round trip).
+        Floats are written exactly (:func:`lunarnav.io.float_csv_text`).
         """
+        from lunarnav.io import atomic_write_text, float_csv_text
+
         path = os.fspath(path)
-        folder = os.path.dirname(os.path.abspath(path))
-        os.makedirs(folder, exist_ok=True)
-        meta = self._metadata()
-        fd, tmp = tempfile.mkstemp(prefix=".nominal-", suffix=".csv.tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "w", newline="") as fh:
-                fh.write(_CSV_MAGIC + "\n")
-                for key, val in meta.items():
-                    fh.write(f"# {key}: {json.dumps(val, sort_keys=True)}\n")
-                self.to_frame().to_csv(fh, index=False, float_format="%.17g")
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        head = [_CSV_MAGIC] + [f"# {key}: {json.dumps(val, sort_keys=True)}"
+                               for key, val in self._metadata().items()]
+        atomic_write_text(path, "\n".join(head) + "\n" + float_csv_text(self.to_frame()))
 
     @classmethod
     def from_csv(cls, path):
