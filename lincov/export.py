@@ -24,7 +24,7 @@ needed and float64 values round-trip exactly. :func:`read_covariance` reads one 
 import numpy as np
 
 from lunarnav.io import atomic_file
-from lunarnav.provenance import code_hash
+from lunarnav.provenance import code_hash, nominal_provenance
 
 STATE_NAMES = tuple(f"{blk}_{a}" for blk in ("pos", "vel", "att", "rel_pos") for a in "xyz")
 STATE_UNITS = ("m",) * 3 + ("m/s",) * 3 + ("rad",) * 3 + ("m",) * 3
@@ -64,6 +64,7 @@ def to_dataset(res, dispersion_budget=False):
     attrs = {
         "title": f"LinCov covariance histories: {sc.name}",
         "scenario": sc.name, "scenario_hash": sc.content_hash,
+        "nominal": nominal_provenance(sc),
         "code_hash": code_hash(),
         "lunarnav_version": __version__,
         "units": "SI: position m, velocity m/s, attitude rad, time s; covariances in the "

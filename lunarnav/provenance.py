@@ -207,3 +207,11 @@ def configure_numba_cache():
     prune_cache(os.path.dirname(path), os.path.basename(path))
     _CONFIGURED = path
     return path
+
+
+def nominal_provenance(scenario):
+    """What flies the scenario's nominal: ``"built from [trajectory]"``, or the imported
+    file and its sha256 (``"sha256:<hex> <path>"``), for reports and manifests."""
+    if getattr(scenario, "nominal_file", None) is None:
+        return "built from [trajectory]"
+    return f"sha256:{scenario.nominal_sha256} {scenario.nominal_file}"

@@ -38,7 +38,12 @@ def add_command(subparsers, name, help, description, examples):
 
 
 def add_set_arg(p):
-    """``--set KEY=VALUE`` (repeatable) on a parser whose command takes a scenario."""
+    """``--set KEY=VALUE`` (repeatable) and ``--nominal DIR`` on a parser whose command
+    takes a scenario."""
+    p.add_argument("--nominal", default=None, metavar="DIR",
+                   help="fly this nominal trajectory instead of the scenario's own: a folder "
+                        "written by lunarnav trajectory import (or lunarnav trajectory), or its "
+                        "nominal.csv; the landing site is the nominal's (docs/own_lander.md)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a dotted scenario key in the file's units (repeatable); the "
                         "value is TOML, a bare word is a string: --set trn.region=III, "
@@ -154,10 +159,16 @@ def apply_sets(scenario, items):
 
 
 def load_from_args(args, name=None):
-    """The scenario named by ``--scenario`` (or ``name``) with the ``--set`` overrides."""
+    """The scenario named by ``--scenario`` (or ``name``), flying ``--nominal`` when given,
+    with the ``--set`` overrides."""
     from lunarnav.scenario import load_scenario
 
-    return apply_sets(load_scenario(args.scenario if name is None else name), args.set)
+    scenario = load_scenario(args.scenario if name is None else name)
+    if getattr(args, "nominal", None):
+        from trajectory.importer import with_nominal
+
+        scenario = with_nominal(scenario, args.nominal)
+    return apply_sets(scenario, args.set)
 
 
 def out_dir(args, default):

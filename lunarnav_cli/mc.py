@@ -20,7 +20,7 @@ import sys
 
 from lunarnav_cli._common import (EXIT_WORKERS_LOST, add_command,
                                        add_max_failed_arg, add_scenario_arg, add_set_arg,
-                                       apply_sets, max_failed_of, nonneg_int, parse_sets,
+                                       load_from_args, max_failed_of, nonneg_int, parse_sets,
                                        runs_failed_code)
 from lunarnav.errors import InputError
 
@@ -112,10 +112,8 @@ def parse_options(args):
 
 
 def effective_scenario(args, opts):
-    """The scenario of ``--scenario`` with ``--set`` and ``--sources`` applied."""
-    from lunarnav.scenario import load_scenario
-
-    scenario = apply_sets(load_scenario(args.scenario), args.set)
+    """The scenario of ``--scenario`` with ``--nominal``, ``--set`` and ``--sources`` applied."""
+    scenario = load_from_args(args)
     if opts["sources"] is not None:
         scenario = scenario.with_sources(only=opts["sources"])
     return scenario

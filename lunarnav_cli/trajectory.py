@@ -1,15 +1,26 @@
-"""``lunarnav trajectory``: fly a scenario's nominal trajectory, write it and plot it.
+"""``lunarnav trajectory``: fly a scenario's nominal trajectory, write it and plot it; import
+a reference trajectory from another tool, or export one in the import format.
 
-Writes ``nominal.csv`` (:meth:`trajectory.nominal.NominalTrajectory.to_csv`) and
-``altitude_range.png`` (altitude vs range to the site, the paper's Fig. 2 style) to
-``--out`` (default ``out/trajectory-<name>``); ``--json`` prints the summary of
+``lunarnav trajectory --scenario S`` writes ``nominal.csv``
+(:meth:`trajectory.nominal.NominalTrajectory.to_csv`) and ``altitude_range.png``
+(altitude vs range to the site, the paper's Fig. 2 style) to ``--out`` (default
+``out/trajectory-<name>``); ``--export FILE`` also writes the nominal in the import format
+(:func:`trajectory.importer.export_trajectory`); ``--json`` prints the summary of
 :func:`summary` as JSON, otherwise a short human-readable summary.
+
+``lunarnav trajectory import FILE --scenario BASE --out DIR`` checks and imports a trajectory
+file (:func:`trajectory.importer.import_trajectory`) and writes ``DIR/nominal.csv``,
+``DIR/scenario.toml`` (BASE flying it), ``DIR/import.json`` (what was checked and derived)
+and ``DIR/altitude_range.png``; every analysis then runs on it with ``--nominal DIR`` or
+``--scenario DIR/scenario.toml`` (docs/own_lander.md).
 """
 
 import json
+import math
 import os
 
-from lunarnav_cli._common import add_command, add_scenario_args, load_from_args
+from lunarnav.errors import InputError
+from lunarnav_cli._common import add_command, add_scenario_args, load_from_args, parse_sets
 
 #: Events reported by ``--json`` (s from deorbit start).
 JSON_EVENTS = ("deorbit", "pdi", "braking_end", "vertical_descent", "landing")
@@ -17,12 +28,42 @@ JSON_EVENTS = ("deorbit", "pdi", "braking_end", "vertical_descent", "landing")
 
 def add_parser(subparsers):
     p = add_command(
-        subparsers, "trajectory", "fly the nominal (reference) trajectory of a scenario",
+        subparsers, "trajectory", "fly, import or export the nominal (reference) trajectory",
         "Fly the scenario's nominal deorbit, coast and powered descent with point-mass + J2 "
-        "gravity and Moon rotation; write nominal.csv and altitude_range.png.",
+        "gravity and Moon rotation; write nominal.csv and altitude_range.png. With the action "
+        "'import FILE', check and import a trajectory from another tool instead "
+        "(docs/own_lander.md).",
         ["lunarnav trajectory --scenario high --json",
-         "lunarnav trajectory --scenario low --set trajectory.pdi_range_km=300"])
+         "lunarnav trajectory --scenario low --set trajectory.pdi_range_km=300",
+         "lunarnav trajectory --scenario high --export out/high-export.csv",
+         "lunarnav trajectory import lander.csv --scenario high --out out/my-lander "
+         "--events braking_end=3608.3"])
+    p.add_argument("action", nargs="?", choices=["import"],
+                   help="'import': import the trajectory FILE (default: fly the scenario's)")
+    p.add_argument("file", nargs="?", metavar="FILE",
+                   help="trajectory to import: CSV or Parquet in the import format")
     add_scenario_args(p, "out/trajectory-<name>")
+    p.add_argument("--export", default=None, metavar="FILE",
+                   help="also write the nominal in the import format (CSV, or Parquet for "
+                        ".parquet) with its events and site in FILE.events.toml")
+    imp = p.add_argument_group("import options")
+    imp.add_argument("--events", default=None, metavar="NAME=T,...",
+                     help="event times (s, the file's time): deorbit, deorbit_end, pdi, "
+                          "braking_end, vertical_descent, landing; missing ones come from "
+                          "FILE.events.toml or are derived where a rule exists")
+    imp.add_argument("--site-lat", dest="site_lat", default=None, metavar="DEG",
+                     help="landing-site latitude, Moon-fixed (default: below the last sample)")
+    imp.add_argument("--site-lon", dest="site_lon", default=None, metavar="DEG",
+                     help="landing-site longitude, Moon-fixed, at t = 0 of the file")
+    imp.add_argument("--thrust", default="hold", choices=["hold", "linear"],
+                     help="thrust between rows: held at the row's value (default) or linear "
+                          "to the next row's")
+    imp.add_argument("--tolerance", default=None, metavar="MPS2",
+                     help="dynamical-consistency tolerance: the unmodelled acceleration "
+                          "(m/s^2) the residual between rows may imply (default 1e-3)")
+    imp.add_argument("--refly", action="store_true",
+                     help="when the file fails the consistency check, fly its thrust profile "
+                          "through the project's dynamics and control law and use that flight")
     p.set_defaults(func=run)
     return p
 
@@ -110,10 +151,93 @@ def _name_of(scenario, arg):
     return base[:-5] if base.endswith(".toml") else base
 
 
+def _float_opt(text, option):
+    try:
+        v = float(text)
+    except ValueError:
+        raise InputError(f"{option}: expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise InputError(f"{option}: expected a finite number, got {text!r}")
+    return v
+
+
+def _check_options(args):
+    importing = args.action == "import"
+    if importing and not args.file:
+        raise InputError("import: give the trajectory FILE (lunarnav trajectory import FILE "
+                         "--scenario BASE --out DIR)")
+    if not importing:
+        if args.file:
+            raise InputError(f"{args.file!r}: unknown action; did you mean "
+                             f"'lunarnav trajectory import {args.file}'?")
+        used = [opt for opt, val in (("--events", args.events), ("--site-lat", args.site_lat),
+                                     ("--site-lon", args.site_lon),
+                                     ("--tolerance", args.tolerance),
+                                     ("--refly", args.refly or None)) if val is not None]
+        if used:
+            raise InputError(f"{', '.join(used)}: import options; use them with "
+                             "'lunarnav trajectory import FILE'")
+    elif args.nominal:
+        raise InputError("--nominal: an import makes a nominal; use --scenario BASE for its "
+                         "vehicle and models")
+    if (args.site_lat is None) != (args.site_lon is None):
+        raise InputError("--site-lat and --site-lon go together")
+
+
+def run_import(args):
+    from lunarnav.io import save_figure
+    from trajectory.importer import (CONSISTENCY_TOLERANCE, import_trajectory,
+                                     parse_events_arg, write_import)
+
+    base = load_from_args(args)
+    site = None
+    if args.site_lat is not None:
+        site = (_float_opt(args.site_lat, "--site-lat"), _float_opt(args.site_lon, "--site-lon"))
+    tol = (CONSISTENCY_TOLERANCE if args.tolerance is None
+           else _float_opt(args.tolerance, "--tolerance"))
+    imported = import_trajectory(args.file, base, events=parse_events_arg(args.events),
+                                 site=site, refly=args.refly, thrust=args.thrust, tolerance=tol)
+    nominal = imported.nominal
+    name = nominal.config.name
+    out = args.out or os.path.join("out", f"trajectory-{name}")
+    paths = write_import(imported, out, args.scenario, parse_sets(args.set))
+    save_figure(plot_altitude_range(nominal, title=f"{name}: altitude vs range to the site"),
+                os.path.join(out, "altitude_range.png"))
+    rep = dict(imported.report, written=paths)
+    if args.json:
+        print(json.dumps(rep, indent=2))
+        return 0
+    c = rep["consistency"]
+    print(f"imported {rep['source']} ({rep['rows']} rows) as {name!r}: {out}/ "
+          "(nominal.csv, scenario.toml, import.json, altitude_range.png)")
+    for note in rep["derived_events"]:
+        print(f"  derived  {note}")
+    print(f"  consistency  worst {c['residual_mps2']:.3g} m/s^2 after t = {c['worst_t_s']:.6g} s "
+          f"({c['position_residual_m']:.3g} m, {c['velocity_residual_mps']:.3g} m/s; tolerance "
+          f"{c['tolerance_mps2']:g} m/s^2)")
+    if "refly" in rep:
+        f = rep["refly"]
+        print(f"  re-flown     up to {f['max_position_difference_m']:.3g} m and "
+              f"{f['max_velocity_difference_mps']:.3g} m/s from the file (worst at t = "
+              f"{f['worst_t_s']:.6g} s), {f['landing_position_difference_m']:.3g} m at landing; "
+              f"thrust corrected by up to {f['max_thrust_correction_mps2']:.3g} m/s^2")
+    if rep["resampled_to_step_s"]:
+        print(f"  resampled    onto the {rep['resampled_to_step_s']:g} s grid "
+              f"({rep['samples']} samples)")
+    st = rep["site"]
+    print(f"  site         {st['latitude_deg']:.6f} deg, {st['longitude_deg']:.6f} deg "
+          f"({st['from']}); max throttle {rep['max_throttle']:.3f}; attitude {rep['attitude']}")
+    print(f"  next         lunarnav lincov --scenario {args.scenario} --nominal {out}")
+    return 0
+
+
 def run(args):
     from lunarnav.io import save_figure
     from trajectory.design import build_nominal
 
+    _check_options(args)
+    if args.action == "import":
+        return run_import(args)
     scenario = load_from_args(args)
     name = _name_of(scenario, args.scenario)
     nominal = build_nominal(scenario)
@@ -122,9 +246,16 @@ def run(args):
     nominal.to_csv(os.path.join(out, "nominal.csv"))
     save_figure(plot_altitude_range(nominal, title=f"{name}: altitude vs range to the site"),
                 os.path.join(out, "altitude_range.png"))
+    if args.export:
+        from trajectory.importer import export_trajectory
+
+        export_trajectory(nominal, args.export)
     s = summary(nominal, name)
     if args.json:
         print(json.dumps(s, indent=2))
+        return 0
+    if nominal.info.get("imported"):
+        print(f"nominal {name} (imported from {nominal.info['source']}) written to {out}/")
         return 0
     ev = s["events"]
     info = nominal.info

@@ -517,12 +517,13 @@ def test_thrust_and_torque_tables_keep_their_own_units(high):
 
 def test_every_file_field_is_declared_with_its_key():
     """Each dataclass field read from a file carries its key metadata; only derived fields
-    (the Scenario's provenance, the filter's resolved models) do not."""
+    (the Scenario's provenance and ``[nominal]`` file, the filter's resolved models) do not."""
     import dataclasses
 
     from lunarnav.scenario import schema
 
-    derived = {"source_path", "content_hash", "_raw", "_entries", "models"}
+    derived = {"source_path", "content_hash", "nominal_file", "nominal_sha256", "_raw",
+               "_entries", "models"}
     seen = set()
 
     def walk(cls):

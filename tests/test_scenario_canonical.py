@@ -65,6 +65,9 @@ def dump(scenario):
     """The canonical form of one loaded scenario."""
     d = dataclasses.asdict(scenario)
     d["source_path"] = os.path.basename(d["source_path"])
+    for key in ("nominal_file", "nominal_sha256"):  # no case flies a [nominal] file
+        if d[key] is None:
+            del d[key]
     return canonical(d)
 
 

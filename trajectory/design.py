@@ -37,7 +37,7 @@ rounded to the step grid.
 
 The module is one recipe (about 800 lines): the guidance kernels, the attitude rule, the
 two-unknown solve and the on-disk cache of its result read top to bottom in the order the
-nominal is built; importing a trajectory from another tool belongs in a module of its own.
+nominal is built; importing a trajectory from another tool is :mod:`trajectory.importer`.
 """
 
 import functools
@@ -722,22 +722,11 @@ def _fly(traj, veh):
     thr = np.concatenate([thr_c[:-1], thr_p])
     n = r_i.shape[0]
     t = np.arange(n) / STEPS_PER_S
-    # attitude reference normal: orbit normal r x v in the deorbit burn and the coast,
-    # the guidance-plane normal (fixed to the Moon) in powered flight
-    normal = np.cross(r_i, v_i)
-    normal /= np.linalg.norm(normal, axis=1)[:, None]
     k_pdi = des.k_pdi
-    n_f = -des.t_f_g[2]
-    for k in range(k_pdi, n):
-        normal[k] = moon_rotation_dcm(t[k], OMEGA_MOON).T @ n_f
     k_vd = k_pdi + des.n_brake + des.n_app
-    switches = np.array([k_pdi + des.n_brake, k_vd], dtype=np.int64)
-    q, jumps, jump_angles = nominal_attitude(
-        t, r_i, v_i, a_i, normal, des.n_burn, k_pdi, int(round(PDI_SLEW_DURATION / DT)),
-        int(round(DEORBIT_SLEW_DURATION / DT)), switches,
-        int(round(JUMP_SLEW_DURATION / DT)))
-    omega = body_rate_from_quat(t, q)
-    r_site = np.array([moon_rotation_dcm(tk, OMEGA_MOON).T @ des.rs_f for tk in t])
+    q, omega, jumps, jump_angles = attitude_history(
+        t, r_i, v_i, a_i, des.n_burn, k_pdi, (k_pdi + des.n_brake, k_vd), -des.t_f_g[2])
+    r_site = site_track(t, des.rs_f)
     events = {
         "deorbit": 0.0,
         "deorbit_end": des.n_burn / STEPS_PER_S,
@@ -778,12 +767,42 @@ def _fly(traj, veh):
     return nom
 
 
+def attitude_history(t, r_i, v_i, a_i, k_burn_end, k_pdi, switches, normal_f):
+    """The project's attitude rule on a flight: ``(q_i_l, omega_l, jumps, jump_angles)``.
+
+    The attitude reference normal is the orbit normal ``r x v`` in the deorbit burn and
+    the coast and ``normal_f`` (a unit vector fixed to the Moon: the guidance-plane normal)
+    in powered flight, from sample ``k_pdi`` on; ``k_burn_end`` is the first sample after
+    the deorbit burn and ``switches`` the samples of the guidance phase switches
+    (:func:`nominal_attitude`). The body rate is :func:`body_rate_from_quat`.
+    """
+    normal = np.cross(r_i, v_i)
+    normal /= np.linalg.norm(normal, axis=1)[:, None]
+    for k in range(k_pdi, t.shape[0]):
+        normal[k] = moon_rotation_dcm(t[k], OMEGA_MOON).T @ normal_f
+    q, jumps, jump_angles = nominal_attitude(
+        t, r_i, v_i, a_i, normal, int(k_burn_end), int(k_pdi),
+        int(round(PDI_SLEW_DURATION / DT)), int(round(DEORBIT_SLEW_DURATION / DT)),
+        np.asarray(switches, dtype=np.int64), int(round(JUMP_SLEW_DURATION / DT)))
+    return q, body_rate_from_quat(t, q), jumps, jump_angles
+
+
+def site_track(t, site_f):
+    """Inertial positions (n, 3) (m) at the times ``t`` (s) of a point fixed to the Moon at
+    ``site_f`` (3,) (Moon-fixed axes, m): the landing site of a nominal."""
+    return np.array([moon_rotation_dcm(tk, OMEGA_MOON).T @ site_f for tk in t])
+
+
 def _quat_x_axis(q):
     return quat_to_dcm(q)[0]
 
 
 def cached_nominal(scenario_or_configs):
     """The nominal of a scenario if it is in the on-disk cache, else None (nothing flown)."""
+    if getattr(scenario_or_configs, "nominal_file", None):
+        from trajectory.importer import load_nominal_of
+
+        return load_nominal_of(scenario_or_configs)
     traj, veh = _configs_of(scenario_or_configs)
     return _load_disk(traj, veh)[0]
 
@@ -799,10 +818,20 @@ def build_nominal(scenario_or_configs):
 
     Returns
     -------
-    NominalTrajectory (read-only arrays; the same object for equal configurations).
+    NominalTrajectory (read-only arrays; the same object for equal configurations). A
+    scenario with a ``[nominal]`` file flies that file instead
+    (:func:`trajectory.importer.load_nominal_of`).
     Flown nominals are also kept on disk (:func:`_cache_dir`), keyed by the configs and a
     hash of the code that flies them, so a second invocation loads instead of flying.
     """
+    if isinstance(scenario_or_configs, str):
+        from lunarnav.scenario import load_scenario
+
+        scenario_or_configs = load_scenario(scenario_or_configs)
+    if getattr(scenario_or_configs, "nominal_file", None):
+        from trajectory.importer import load_nominal_of
+
+        return load_nominal_of(scenario_or_configs)
     traj, veh = _configs_of(scenario_or_configs)
     if not isinstance(traj, TrajectoryConfig) or not isinstance(veh, VehicleConfig):
         raise TypeError("build_nominal needs a TrajectoryConfig and a VehicleConfig")

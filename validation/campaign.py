@@ -490,6 +490,7 @@ def _write_setup(out_dir, scenario, identity, t_end):
         return int(man["rows_per_run"])
     import pickle
 
+    from lunarnav.provenance import nominal_provenance
     from trajectory.design import build_nominal
     from truth_sim.simulator import prepare
 
@@ -502,7 +503,8 @@ def _write_setup(out_dir, scenario, identity, t_end):
     atomic_write_bytes(os.path.join(out_dir, SCENARIO_FILE), scenario.to_toml().encode())
     atomic_write_bytes(nom_path, pickle.dumps(nominal, protocol=pickle.HIGHEST_PROTOCOL))
     man = dict(identity)
-    man.update({"scenario_name": scenario.name, "rows_per_run": expected_rows,
+    man.update({"scenario_name": scenario.name, "nominal": nominal_provenance(scenario),
+                "rows_per_run": expected_rows,
                 "versions": package_versions(),
                 "seeding": "run k: numpy.random.SeedSequence(root_seed, spawn_key=(k,)), "
                            "PCG64", "layout": "one row per run and output time"})

@@ -98,7 +98,7 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
     ``_lincov_scenario`` (tests only) gives LinCov a different scenario than the Monte
     Carlo, to show that the harness sees a modelling mismatch.
     """
-    from lunarnav.provenance import code_hash
+    from lunarnav.provenance import code_hash, nominal_provenance
     from validation.campaign import package_versions, result_files, run_campaign
     from validation.compare import build_comparison, worst_runs
     from validation.report import MAX_PLOTTED_RUNS, summary_json, write_report
@@ -140,7 +140,7 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
                      for c, s in comp.checkpoints.items()} for k in plotted}
     wall = time.perf_counter() - t0
     prov = {"scenario": scenario.name, "scenario_hash": scenario.content_hash,
-            "root_seed": int(root_seed), "runs": int(good.size), "runs_failed": int(failed.size),
+            "nominal": nominal_provenance(scenario), "root_seed": int(root_seed), "runs": int(good.size), "runs_failed": int(failed.size),
             "code_hash": code_hash(), "versions": package_versions(),
             "t_end_s": float(t_end) if t_end is not None else None,
             "mc_wall_s": camp.get("wall_s"), "lincov_runtime_s": res.runtime_s,

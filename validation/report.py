@@ -50,8 +50,8 @@ __all__ = ["write_report", "summary_json", "ellipse_axes", "draw_ellipse", "scat
 MAX_PLOTTED_RUNS = 50
 
 #: provenance keys shown first, in this order
-PROVENANCE_KEYS = ("root_seed", "scenario", "scenario_hash", "code_hash", "runs", "date",
-                   "versions")
+PROVENANCE_KEYS = ("root_seed", "scenario", "scenario_hash", "nominal", "code_hash", "runs",
+                   "date", "versions")
 
 _PACKAGES = ("lunarnav", "numpy", "scipy", "numba", "pandas", "matplotlib")
 _UNITS = {"nav_pos": "m", "nav_vel": "m/s", "disp_pos": "m"}

@@ -225,7 +225,15 @@ def scenario_json_schema():
     top = defs.pop("Scenario")
     base = {"type": "string", "description": "scenario this file is merged over, key by key: a "
                                              "shipped name or a path relative to the file"}
-    top["properties"] = {"base": base, **top["properties"]}
+    nominal = {"type": "object", "additionalProperties": False, "required": ["file"],
+               "description": "fly an imported or exported nominal trajectory instead of "
+                              "building one from [trajectory] (docs/own_lander.md)",
+               "properties": {
+                   "file": {"type": "string", "description": "nominal file (lunarnav trajectory "
+                                                             "import), relative to this file"},
+                   "sha256": {"type": "string", "pattern": "^[0-9a-f]{64}$",
+                              "description": "sha256 of the file, checked when it is read"}}}
+    top["properties"] = {"base": base, "nominal": nominal, **top["properties"]}
     return {"$schema": "https://json-schema.org/draft/2020-12/schema",
             "title": "lunarnav scenario file",
             **top,

@@ -11,13 +11,13 @@ import hashlib
 import json
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from lunarnav.io import read_toml
 from lunarnav.states import N_PARAM, PARAM_BLOCKS, param_offset
 
 from .parse import (_check_models, _check_top, _Collector, _deep_merge, _fmt, _parse_values,
@@ -67,12 +67,9 @@ def _read_raw(path, chain=()):
     path = Path(path).resolve()
     if path in chain:
         raise ScenarioError(f"base: circular base chain: {' -> '.join(str(p) for p in chain + (path,))}")
-    try:
-        with open(path, "rb") as fh:
-            raw = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: TOML syntax error: {exc}") from None
+    raw = read_toml(path, ScenarioError)
     base = raw.pop("base", None)
+    _resolve_nominal_file(raw, path.parent)
     if base is None:
         return raw
     if not isinstance(base, str):
@@ -91,6 +88,68 @@ def load_scenario(name_or_path):
         return name_or_path
     path = _locate(name_or_path)
     return _build(_read_raw(path), str(path))
+
+
+#: Keys of the optional ``[nominal]`` table: the file of an imported or exported nominal
+#: trajectory (``lunarnav trajectory import``) that the scenario flies instead of building
+#: one from ``[trajectory]``, and its sha256 (recorded when the scenario is written).
+NOMINAL_KEYS = ("file", "sha256")
+
+_SHA_CACHE = {}
+
+
+def file_sha256(path):
+    """sha256 (hex) of a file's bytes, cached per (path, size, modification time)."""
+    st = os.stat(path)
+    key = (os.path.abspath(path), st.st_size, st.st_mtime_ns)
+    hit = _SHA_CACHE.get(key)
+    if hit is None:
+        h = hashlib.sha256()
+        with open(path, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+        hit = _SHA_CACHE[key] = h.hexdigest()
+    return hit
+
+
+def _resolve_nominal_file(raw, folder):
+    """Make a relative ``[nominal] file`` absolute, relative to ``folder``."""
+    nom = raw.get("nominal")
+    if isinstance(nom, dict) and isinstance(nom.get("file"), str) and nom["file"]:
+        if not os.path.isabs(nom["file"]):
+            nom["file"] = os.path.normpath(os.path.join(os.fspath(folder), nom["file"]))
+
+
+def _nominal_entry(raw, err):
+    """The validated ``[nominal]`` table of ``raw`` as ``(file, sha256)``, or None.
+
+    The file must exist unless its sha256 is recorded (a stored campaign's scenario is
+    read where only its own copy of the nominal is at hand); the trajectory modules check
+    the recorded sha256 against the file when they load it.
+    """
+    nom = raw.get("nominal")
+    if nom is None:
+        return None
+    if not isinstance(nom, dict):
+        err.add("nominal", f"expected a table with file = \"PATH\", got {_fmt(nom)}")
+        return None
+    for key in nom:
+        if key not in NOMINAL_KEYS:
+            err.add(f"nominal.{key}", f"unknown key; [nominal] holds {', '.join(NOMINAL_KEYS)}")
+    path, sha = nom.get("file"), nom.get("sha256")
+    if not isinstance(path, str) or not path:
+        err.add("nominal.file", f"expected the path of a nominal trajectory file, got {_fmt(path)}")
+        return None
+    if sha is not None and (not isinstance(sha, str) or len(sha) != 64
+                            or any(c not in "0123456789abcdef" for c in sha)):
+        err.add("nominal.sha256", f"expected 64 lower-case hex digits, got {_fmt(sha)}")
+        return None
+    if sha is None:
+        if not os.path.isfile(path):
+            err.add("nominal.file", f"{path}: no such file")
+            return None
+        sha = file_sha256(path)
+    return path, sha
 
 
 def _canonical(obj):
@@ -151,8 +210,10 @@ def _build(raw, source_path=None):
     raw = copy.deepcopy(raw)
     raw.pop("base", None)
     err = _Collector()
+    nominal = _nominal_entry(raw, err)
     entries = []
-    values = _parse_values(raw, Scenario, "", err, entries)
+    values = _parse_values({k: v for k, v in raw.items() if k != "nominal"}, Scenario, "",
+                           err, entries)
     err.raise_if_any()
     _check_top(values, err)
     err.raise_if_any()
@@ -162,9 +223,15 @@ def _build(raw, source_path=None):
         entries.append(("filter.overrides." + si_path, si, si_unit, "filter.overrides." + kpath,
                         written, w_unit, s3))
     content = _canonical(_nest(entries))
+    if nominal is not None:
+        # the nominal's content, not where it lies, identifies the scenario
+        content["nominal"] = {"sha256": nominal[1]}
+        raw["nominal"] = {"file": nominal[0], "sha256": nominal[1]}
     digest = hashlib.sha256(json.dumps(content, sort_keys=True, separators=(",", ":"))
                             .encode()).hexdigest()
-    return Scenario(**values, source_path=source_path, content_hash=digest, _raw=raw,
+    return Scenario(**values, source_path=source_path, content_hash=digest,
+                    nominal_file=None if nominal is None else nominal[0],
+                    nominal_sha256=None if nominal is None else nominal[1], _raw=raw,
                     _entries=tuple(entries))
 
 
@@ -249,6 +316,10 @@ class Scenario:
     simulation: SimulationConfig = subtable()
     source_path: str = field(default=None, compare=False)
     content_hash: str = ""
+    #: the ``[nominal]`` file this scenario flies (absolute path) and its sha256, or None:
+    #: the nominal is then built from ``[trajectory]`` (:func:`trajectory.design.build_nominal`)
+    nominal_file: str = None
+    nominal_sha256: str = None
     _raw: dict = field(default=None, compare=False, repr=False, hash=False)
     _entries: tuple = field(default=(), compare=False, repr=False, hash=False)
 
@@ -262,7 +333,21 @@ class Scenario:
         for key, value in dict(overrides).items():
             if not isinstance(key, str):
                 raise ScenarioError(f"{key!r}: override keys are dotted strings")
+            if key == "nominal.file" and isinstance(value, str) and value:
+                # an override names a file from where the caller stands; a new file has
+                # its own sha256
+                value = os.path.abspath(value)
+                if isinstance(raw.get("nominal"), dict):
+                    raw["nominal"].pop("sha256", None)
             _set_dotted(raw, key, value)
+        return _build(raw, self.source_path)
+
+    def without_nominal(self):
+        """This scenario with its nominal built from ``[trajectory]`` (no ``[nominal]`` file)."""
+        if self.nominal_file is None:
+            return self
+        raw = copy.deepcopy(self._raw)
+        raw.pop("nominal", None)
         return _build(raw, self.source_path)
 
     def with_sources(self, only=None, without=None):

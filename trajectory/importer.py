@@ -1,0 +1,794 @@
+"""Reference trajectories from other tools: import, checks, export (docs/own_lander.md).
+
+The import format is a table (CSV or Parquet), one row per sample, SI units and the
+project's frames (docs/conventions.md):
+
+========================================  ===============================================
+column                                    meaning
+========================================  ===============================================
+``t_s``                                   time (s), strictly increasing, any spacing;
+                                          t = 0 when Moon-fixed and inertial axes coincide
+``r_i_x_m``, ``r_i_y_m``, ``r_i_z_m``     position, Moon-centred inertial
+``v_i_x_mps`` ...                         velocity, inertial
+``a_thrust_i_x_mps2`` ...                 commanded thrust (non-gravitational)
+                                          acceleration, inertial
+``mass_kg``                               vehicle mass
+``q_i_l_x`` ... ``q_i_l_w`` (optional)    body attitude, scalar last; when absent, the
+                                          project's attitude rule derives it
+========================================  ===============================================
+
+The thrust acceleration of a row is held until the next row (``--thrust hold``, the
+project's own convention) or varies linearly to the next row's (``--thrust linear``).
+Events (:data:`trajectory.nominal.EVENT_NAMES`, s in the file's time) come from the
+caller or from a sidecar ``FILE.events.toml``; the missing ones are derived where a rule
+exists (:func:`derive_events`). Every check runs before anything is written and refuses
+with the column, the time and the value (:class:`TrajectoryImportError`).
+
+The imported nominal is resampled onto the Monte Carlo's step grid (0.1 s) when the file
+is on another grid, its time shifted to start at 0 (the Moon's rotation at the file's
+first sample then goes into the site longitude: every Moon-fixed quantity the models use
+is the site, the gravity field being symmetric about the spin axis), and written in the
+project's own format (:meth:`NominalTrajectory.to_csv`) with a scenario that flies it.
+"""
+
+import dataclasses
+import json
+import math
+import os
+
+import numpy as np
+from numba import njit
+
+from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
+from lunarnav.errors import InputError
+from lunarnav.frames import moon_rotation_dcm, site_fixed_dcm
+from lunarnav.io import read_toml
+from lunarnav.models.integrators import rk4_translational
+from trajectory.nominal import EVENT_NAMES, NominalTrajectory, gravity_many, trn_regions_from_events
+
+#: Required columns of the import format, in order.
+STATE_COLUMNS = ("t_s",
+                 "r_i_x_m", "r_i_y_m", "r_i_z_m",
+                 "v_i_x_mps", "v_i_y_mps", "v_i_z_mps",
+                 "a_thrust_i_x_mps2", "a_thrust_i_y_mps2", "a_thrust_i_z_mps2",
+                 "mass_kg")
+#: Optional attitude columns (all four or none), scalar last.
+ATTITUDE_COLUMNS = ("q_i_l_x", "q_i_l_y", "q_i_l_z", "q_i_l_w")
+#: Thrust interpolation between rows.
+THRUST_MODES = ("hold", "linear")
+#: Default tolerance of the dynamical-consistency check: the largest unmodelled
+#: acceleration (m/s^2) that the residual between consecutive rows may imply, as
+#: ``max(|dv| / h, 2 |dr| / h^2)`` for an interval of ``h`` s. About 2x the J2
+#: acceleration at the surface: a file flown with point-mass gravity passes, a 1 %
+#: thrust scale error (about 0.02-0.04 m/s^2 in powered flight) or a unit mistake fails.
+CONSISTENCY_TOLERANCE = 1.0e-3
+#: Thrust magnitude (m/s^2) below which a row counts as coasting.
+COAST_THRUST = 1.0e-9
+#: Angle (rad) from the local vertical within which the surface-relative velocity must
+#: stay from the vertical-descent event to landing (the rule deriving it).
+VERTICAL_ANGLE = math.radians(1.0)
+#: Lowest altitude (m, above the mean radius) a sample may have: the touchdown check.
+SURFACE_TOLERANCE = 1.0
+
+
+class TrajectoryImportError(InputError):
+    """A trajectory file cannot be imported: the message names the column or event, the
+    time and the value."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ImportedTrajectory:
+    """An imported nominal and the report of its checks (JSON-ready dict)."""
+
+    nominal: NominalTrajectory
+    report: dict
+
+
+# ===================================================================== reading
+def read_table(path):
+    """The trajectory table of ``path`` (``.parquet``/``.pq``: Parquet, else CSV; lines
+    starting with ``#`` are comments) as a pandas DataFrame."""
+    import pandas as pd
+
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise TrajectoryImportError(f"{path}: no such file")
+    try:
+        if path.endswith((".parquet", ".pq")):
+            return pd.read_parquet(path)
+        return pd.read_csv(path, comment="#")
+    except Exception as exc:  # noqa: BLE001 - any reader error is a bad file
+        raise TrajectoryImportError(f"{path}: cannot read the table: {exc}") from None
+
+
+def _fmt_t(t):
+    return f"t = {t:.6g} s"
+
+
+def check_table(frame):
+    """Arrays ``(t, r, v, a, mass, q or None)`` of a table, after the column and value checks.
+
+    Refuses missing and extra columns, non-numeric, NaN and infinite values, a time that
+    does not increase, positions, velocities and masses whose magnitude says the unit is
+    wrong (km, km/s) or that lie below the surface.
+    """
+    cols = list(frame.columns)
+    known = set(STATE_COLUMNS) | set(ATTITUDE_COLUMNS)
+    for what, bad in (("missing", [c for c in STATE_COLUMNS if c not in cols]),
+                      ("unknown", [str(c) for c in cols if c not in known])):
+        if bad:
+            raise TrajectoryImportError(
+                f"{what} column{'s' if len(bad) > 1 else ''} {', '.join(bad)} (the import "
+                f"format: {', '.join(STATE_COLUMNS)}, optionally {', '.join(ATTITUDE_COLUMNS)})")
+    att = [c for c in ATTITUDE_COLUMNS if c in cols]
+    if att and len(att) != 4:
+        raise TrajectoryImportError(f"attitude columns {', '.join(att)} without "
+                                    f"{', '.join(c for c in ATTITUDE_COLUMNS if c not in att)}: "
+                                    "give all four or none")
+    names = list(STATE_COLUMNS) + att
+    data = {}
+    for c in names:
+        try:
+            data[c] = frame[c].to_numpy(dtype=np.float64)
+        except (ValueError, TypeError):
+            bad = next(x for x in frame[c] if not _is_number(x))
+            raise TrajectoryImportError(f"column {c}: {bad!r} is not a number") from None
+    n = len(frame)
+    if n < 2:
+        raise TrajectoryImportError(f"the table has {n} row{'s' if n != 1 else ''}; a "
+                                    "trajectory needs at least 2")
+    t = data["t_s"]
+    for c in names:
+        bad = np.nonzero(~np.isfinite(data[c]))[0]
+        if bad.size:
+            k = int(bad[0])
+            where = f"row {k + 1}" if c == "t_s" or not np.isfinite(t[k]) else _fmt_t(t[k])
+            raise TrajectoryImportError(f"column {c}: {data[c][k]} at {where} (values must be "
+                                        "finite numbers)")
+    dt = np.diff(t)
+    bad = np.nonzero(dt <= 0.0)[0]
+    if bad.size:
+        k = int(bad[0])
+        raise TrajectoryImportError(f"column t_s: time does not increase at row {k + 2}: "
+                                    f"{float(t[k + 1])!r} s after {float(t[k])!r} s")
+    r = np.column_stack([data[c] for c in STATE_COLUMNS[1:4]])
+    v = np.column_stack([data[c] for c in STATE_COLUMNS[4:7]])
+    a = np.column_stack([data[c] for c in STATE_COLUMNS[7:10]])
+    mass = data["mass_kg"]
+    rn = np.linalg.norm(r, axis=1)
+    k = int(np.argmin(rn))
+    if rn[k] < 0.01 * RHO_MOON:
+        unit = " (km instead of m?)" if 0.5e3 < rn[k] < 1.0e5 else ""
+        raise TrajectoryImportError(f"columns r_i_*_m: |r| = {rn[k]:.6g} at {_fmt_t(t[k])} is "
+                                    f"far inside the Moon (radius {RHO_MOON:.6g} m){unit}")
+    k = int(np.argmax(rn))
+    if rn[k] > 100.0 * RHO_MOON:
+        raise TrajectoryImportError(f"columns r_i_*_m: |r| = {rn[k]:.6g} m at {_fmt_t(t[k])} is "
+                                    "not near the Moon (Moon-centred inertial metres expected)")
+    alt = rn - RHO_MOON
+    k = int(np.argmin(alt))
+    if alt[k] < -SURFACE_TOLERANCE:
+        what = "touchdown" if k == n - 1 else "the trajectory"
+        raise TrajectoryImportError(f"columns r_i_*_m: {what} below the surface: altitude "
+                                    f"{alt[k]:.6g} m at {_fmt_t(t[k])} (mean radius "
+                                    f"{RHO_MOON:.6g} m)")
+    # velocity unit: the displacement between rows against the mean velocity times the step
+    dr = np.linalg.norm(r[1:] - r[:-1], axis=1)
+    vdt = np.linalg.norm(0.5 * (v[1:] + v[:-1]), axis=1) * dt
+    moving = vdt > 0.0
+    if np.any(moving):
+        ratio = float(np.median(dr[moving] / vdt[moving]))
+        if ratio > 100.0 or ratio < 0.01:
+            hint = " (km/s instead of m/s?)" if 300.0 < ratio < 3000.0 else ""
+            raise TrajectoryImportError(f"columns v_i_*_mps: the positions move {ratio:.4g} x the "
+                                        f"distance the velocities imply between rows{hint}")
+    k = int(np.argmin(mass))
+    if mass[k] <= 0.0:
+        raise TrajectoryImportError(f"column mass_kg: {mass[k]!r} at {_fmt_t(t[k])} (must be > 0)")
+    q = None
+    if att:
+        q = np.column_stack([data[c] for c in ATTITUDE_COLUMNS])
+        qn = np.linalg.norm(q, axis=1)
+        k = int(np.argmax(np.abs(qn - 1.0)))
+        if abs(qn[k] - 1.0) > 1.0e-6:
+            raise TrajectoryImportError(f"columns q_i_l_*: |q| = {qn[k]:.9g} at {_fmt_t(t[k])} "
+                                        "(a unit quaternion, scalar last, expected)")
+        off = np.abs(qn - 1.0) > 4.0 * np.finfo(float).eps  # a written unit quaternion as is
+        q[off] /= qn[off, None]
+    return t, r, v, a, mass, q
+
+
+def _is_number(x):
+    try:
+        float(x)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+# ===================================================================== events
+def read_events_file(path):
+    """``(events, site)`` of a sidecar ``FILE.events.toml`` (s in file time; site
+    ``(lat_deg, lon_deg)`` or None), or ``({}, None)`` when there is none."""
+    if not os.path.isfile(path):
+        return {}, None
+    raw = read_toml(path, TrajectoryImportError)
+    site = raw.pop("site", None)
+    events = {}
+    for key, val in raw.items():
+        events[key] = _event_value(key, val, path)
+    if site is not None:
+        if (not isinstance(site, dict) or set(site) != {"latitude_deg", "longitude_deg"}
+                or not all(_is_number(x) and not isinstance(x, bool) for x in site.values())):
+            raise TrajectoryImportError(f"{path}: [site] holds latitude_deg and longitude_deg "
+                                        "(numbers)")
+        site = (float(site["latitude_deg"]), float(site["longitude_deg"]))
+    return events, site
+
+
+def _event_value(key, val, where):
+    if key not in EVENT_NAMES:
+        raise TrajectoryImportError(f"{where}: unknown event {key!r}; events: "
+                                    f"{', '.join(EVENT_NAMES)}")
+    if isinstance(val, bool) or not _is_number(val) or not math.isfinite(float(val)):
+        raise TrajectoryImportError(f"{where}: event {key}: expected a time in s, got {val!r}")
+    return float(val)
+
+
+def parse_events_arg(text):
+    """``"pdi=T,braking_end=T"`` (s, file time) -> ``{name: T}``."""
+    out = {}
+    for item in filter(None, (x.strip() for x in (text or "").split(","))):
+        key, sep, val = item.partition("=")
+        if not sep:
+            raise TrajectoryImportError(f"--events: {item!r}: expected NAME=SECONDS")
+        try:
+            seconds = float(val)
+        except ValueError:
+            raise TrajectoryImportError(f"--events: event {key.strip()}: expected a time in s, "
+                                        f"got {val.strip()!r}") from None
+        out[key.strip()] = _event_value(key.strip(), seconds, "--events")
+    return out
+
+
+def _thrust_arcs(t, a):
+    """``[(start_s, end_s), ...]``: the thrusting intervals (a row's thrust is held to the
+    next row)."""
+    on = np.linalg.norm(a, axis=1) > COAST_THRUST
+    arcs = []
+    k, n = 0, len(t)
+    while k < n:
+        if on[k]:
+            j = k
+            while j + 1 < n and on[j + 1]:
+                j += 1
+            arcs.append((float(t[k]), float(t[min(j + 1, n - 1)])))
+            k = j + 1
+        else:
+            k += 1
+    return arcs
+
+
+def derive_events(t, r, v, a, given):
+    """All events (s, file time) and one note per derived one: ``(events, notes)``.
+
+    Rules: ``landing`` is the last sample; ``pdi`` the start of the last thrust arc;
+    with two arcs or more ``deorbit`` and ``deorbit_end`` are the first arc's start and
+    end, with one they are the first sample (no deorbit burn in the file);
+    ``vertical_descent`` is the first sample from which the surface-relative velocity
+    stays within :data:`VERTICAL_ANGLE` of the downward vertical. ``braking_end`` (the
+    high gate) has no rule: it must be given.
+    """
+    events = dict(given)
+    notes = []
+    arcs = _thrust_arcs(t, a)
+
+    def put(name, value, rule):
+        if name not in events:
+            events[name] = float(value)
+            notes.append(f"{name} = {value:.6g} s: {rule}")
+
+    put("landing", t[-1], "the last sample")
+    if not arcs:
+        raise TrajectoryImportError("columns a_thrust_i_*_mps2: the thrust is zero at every "
+                                    "sample; a powered descent is expected")
+    put("pdi", arcs[-1][0], "start of the last thrust arc")
+    if len(arcs) >= 2:
+        put("deorbit", arcs[0][0], "start of the first thrust arc")
+        put("deorbit_end", arcs[0][1], "end of the first thrust arc")
+    else:
+        put("deorbit", t[0], "the first sample (one thrust arc: no deorbit burn in the file)")
+        put("deorbit_end", events["deorbit"], "no deorbit burn in the file")
+    if "vertical_descent" not in events:
+        w = np.array([0.0, 0.0, OMEGA_MOON])
+        v_rel = v - np.cross(w, r)
+        up = r / np.linalg.norm(r, axis=1)[:, None]
+        speed = np.linalg.norm(v_rel, axis=1)
+        cos_down = -np.sum(v_rel * up, axis=1) / np.where(speed > 0.0, speed, 1.0)
+        ok = (cos_down >= math.cos(VERTICAL_ANGLE)) | (speed == 0.0)
+        bad = np.nonzero(~ok)[0]
+        k = 0 if bad.size == 0 else int(bad[-1]) + 1
+        if k >= len(t) - 1:
+            raise TrajectoryImportError(
+                "event vertical_descent: the surface-relative velocity is never within "
+                f"{math.degrees(VERTICAL_ANGLE):g} deg of vertical before landing; give "
+                "--events vertical_descent=T")
+        put("vertical_descent", t[k], "first sample from which the surface-relative velocity "
+            f"stays within {math.degrees(VERTICAL_ANGLE):g} deg of the downward vertical")
+    if "braking_end" not in events:
+        raise TrajectoryImportError("event braking_end (the end of braking, high gate): no rule "
+                                    "derives it from the samples; give --events braking_end=T "
+                                    "(s, file time) or put it in the FILE.events.toml sidecar")
+    order = [e for e in EVENT_NAMES]
+    for e in order:
+        if not t[0] - 1e-9 <= events[e] <= t[-1] + 1e-9:
+            raise TrajectoryImportError(f"event {e} = {events[e]:.6g} s lies outside the file's "
+                                        f"time [{t[0]:.6g}, {t[-1]:.6g}] s")
+    for e0, e1 in zip(order, order[1:]):
+        strict = e0 not in ("deorbit", "deorbit_end")
+        if events[e1] < events[e0] or (strict and events[e1] == events[e0]):
+            raise TrajectoryImportError(f"events out of order: {e1} = {events[e1]:.6g} s "
+                                        f"{'before' if events[e1] < events[e0] else 'at'} "
+                                        f"{e0} = {events[e0]:.6g} s (order: "
+                                        f"{', '.join(order)})")
+    return events, notes
+
+
+# ===================================================================== dynamics
+@njit(cache=True)
+def _propagate_rows(t, r, v, a, linear, max_step, mu, j2, r_ref):
+    """Each row's state flown to the next row's time: ``(r_pred, v_pred)`` (n-1, 3).
+
+    RK4 substeps of at most ``max_step`` s with the project's gravity; the thrust is the
+    row's (``linear`` False) or the linear interpolation to the next row's at each
+    substep's middle.
+    """
+    n = t.shape[0]
+    rp = np.empty((n - 1, 3))
+    vp = np.empty((n - 1, 3))
+    for k in range(n - 1):
+        h = t[k + 1] - t[k]
+        m = max(1, int(math.ceil(h / max_step - 1e-9)))
+        hs = h / m
+        rr = r[k].copy()
+        vv = v[k].copy()
+        for j in range(m):
+            if linear:
+                u = (j + 0.5) / m
+                ak = a[k] + u * (a[k + 1] - a[k])
+            else:
+                ak = a[k]
+            rr, vv = rk4_translational(rr, vv, ak, hs, mu, j2, r_ref)
+        rp[k] = rr
+        vp[k] = vv
+    return rp, vp
+
+
+def consistency(t, r, v, a, thrust="hold", max_step=0.1):
+    """Dynamical consistency of a table: each row flown to the next with the project's
+    gravity and the given thrust.
+
+    Returns a dict: ``worst_t_s`` (start of the worst interval, file time),
+    ``residual_mps2`` there (the unmodelled acceleration it implies, see
+    :data:`CONSISTENCY_TOLERANCE`), ``position_residual_m`` and ``velocity_residual_mps``
+    there, and the largest of each over the file.
+    """
+    rp, vp = _propagate_rows(t, r, v, a, thrust == "linear", max_step, GM_MOON, J2_MOON,
+                             R_J2_MOON)
+    h = np.diff(t)
+    er = np.linalg.norm(rp - r[1:], axis=1)
+    ev = np.linalg.norm(vp - v[1:], axis=1)
+    res = np.maximum(ev / h, 2.0 * er / h ** 2)
+    k = int(np.argmax(res))
+    return {"worst_t_s": float(t[k]), "residual_mps2": float(res[k]),
+            "position_residual_m": float(er[k]), "velocity_residual_mps": float(ev[k]),
+            "max_position_residual_m": float(er.max()),
+            "max_velocity_residual_mps": float(ev.max())}
+
+
+def _full_thrust(vehicle, mass_pdi):
+    """Full engine thrust (N): the vehicle's full-throttle acceleration at PDI times the mass
+    there (the definition of ``vehicle.initial_thrust_accel_m_per_s2``)."""
+    return float(vehicle.initial_thrust_accel) * float(mass_pdi)
+
+
+def check_thrust(t, a, mass, vehicle, t_pdi):
+    """Throttle history (fraction of full thrust) after the vehicle check: refuses a row
+    whose thrust ``|a| m`` exceeds ``vehicle.throttle_max`` of full thrust."""
+    m_pdi = float(np.interp(t_pdi, t, mass))
+    full = _full_thrust(vehicle, m_pdi)
+    throttle = np.linalg.norm(a, axis=1) * mass / full
+    k = int(np.argmax(throttle))
+    if throttle[k] > vehicle.throttle_max * (1.0 + 1.0e-6):
+        raise TrajectoryImportError(
+            f"columns a_thrust_i_*_mps2: thrust {throttle[k] * full:.6g} N (|a| = "
+            f"{np.linalg.norm(a[k]):.6g} m/s^2 at {mass[k]:.6g} kg) at {_fmt_t(t[k])} exceeds "
+            f"the vehicle's {vehicle.throttle_max:g} x {full:.6g} N (vehicle."
+            f"initial_thrust_accel_m_per_s2 = {vehicle.initial_thrust_accel:g} at the PDI mass "
+            f"{m_pdi:.6g} kg); use a scenario whose [vehicle] can fly it")
+    return throttle
+
+
+# ===================================================================== resampling
+def _on_grid(t, step):
+    x = (t - t[0]) / step
+    return bool(np.all(np.abs(x - np.round(x)) <= 1e-9 * np.maximum(1.0, x))
+                and np.all(np.diff(np.round(x)) == 1))
+
+
+def _resample(t, r, v, a, mass, q, step, thrust):
+    """The table on the grid ``t[0] + k step`` (every k up to the last sample): cubic
+    Hermite r (derivative v) and v (derivative gravity + thrust), the thrust held over each
+    grid step at the file's value (``hold``) or its mean over the step (``linear``), mass
+    and attitude linear (normalized)."""
+    n = int(math.floor((t[-1] - t[0]) / step + 1e-9)) + 1
+    tg = t[0] + np.arange(n) * step
+    k = np.clip(np.searchsorted(t, tg, side="right") - 1, 0, len(t) - 2)
+    h = (t[k + 1] - t[k])[:, None]
+    u = (tg - t[k])[:, None] / h
+    g = gravity_many(r, GM_MOON, J2_MOON, R_J2_MOON)
+    if thrust == "hold":
+        acc0 = g[k] + a[k]
+        acc1 = g[k + 1] + a[k]
+    else:
+        acc0 = g[k] + a[k]
+        acc1 = g[k + 1] + a[k + 1]
+    h00 = 2 * u ** 3 - 3 * u ** 2 + 1
+    h10 = u ** 3 - 2 * u ** 2 + u
+    h01 = -2 * u ** 3 + 3 * u ** 2
+    h11 = u ** 3 - u ** 2
+    rg = h00 * r[k] + h10 * h * v[k] + h01 * r[k + 1] + h11 * h * v[k + 1]
+    vg = h00 * v[k] + h10 * h * acc0 + h01 * v[k + 1] + h11 * h * acc1
+    if thrust == "hold":
+        ag = a[k]
+    else:
+        tm = np.minimum(tg + 0.5 * step, t[-1])
+        ag = np.column_stack([np.interp(tm, t, a[:, j]) for j in range(3)])
+    mg = np.interp(tg, t, mass)
+    qg = None
+    if q is not None:
+        q1 = q[k + 1] * np.where(np.sum(q[k] * q[k + 1], axis=1) < 0.0, -1.0, 1.0)[:, None]
+        qg = q[k] + u * (q1 - q[k])
+        qg /= np.linalg.norm(qg, axis=1)[:, None]
+    return tg, rg, vg, ag, mg, qg
+
+
+def _refly(t, r, v, a, step, k_r, k_v):
+    """Fly the table through the project's dynamics: RK4 steps of the grid with the file's
+    thrust plus the translational control law (eq. 63) with perfect navigation, tracking
+    the file's position and velocity. Returns ``(r, v, a)`` of the flight."""
+    n = len(t)
+    rf = np.empty_like(r)
+    vf = np.empty_like(v)
+    af = np.empty_like(a)
+    rf[0], vf[0] = r[0], v[0]
+    for k in range(n - 1):
+        af[k] = a[k] + k_r * (r[k] - rf[k]) + k_v * (v[k] - vf[k])
+        rf[k + 1], vf[k + 1] = rk4_translational(rf[k], vf[k], af[k], t[k + 1] - t[k],
+                                                 GM_MOON, J2_MOON, R_J2_MOON)
+    af[-1] = af[-2]
+    return rf, vf, af
+
+
+# ===================================================================== the import
+def site_from_position(r_i, t):
+    """``(lat_deg, lon_deg)``, Moon-fixed, of the point below ``r_i`` (m) at ``t`` (s)."""
+    rf = moon_rotation_dcm(float(t), OMEGA_MOON) @ np.asarray(r_i, float)
+    return (math.degrees(math.asin(rf[2] / np.linalg.norm(rf))),
+            math.degrees(math.atan2(rf[1], rf[0])))
+
+
+def import_trajectory(path, scenario, events=None, site=None, refly=False, thrust="hold",
+                      tolerance=CONSISTENCY_TOLERANCE, name=None):
+    """Import the trajectory file ``path`` for ``scenario`` (a Scenario: its vehicle, its
+    Monte Carlo step and its TRN region length): :class:`ImportedTrajectory`.
+
+    Parameters
+    ----------
+    events : {name: s in file time}, optional; with the sidecar ``path + ".events.toml"``
+        (the argument wins) and the rules of :func:`derive_events`
+    site : (lat_deg, lon_deg) Moon-fixed, optional: default the sidecar's ``[site]``, else
+        the point below the last sample
+    refly : when the file fails the dynamical-consistency check, fly it through the
+        project's dynamics and control law (:func:`_refly`) instead of refusing, and use
+        the flight; its distance from the file is reported
+    thrust : "hold" (the row's thrust until the next row) or "linear"
+    tolerance : m/s^2, :data:`CONSISTENCY_TOLERANCE`
+    name : the nominal's trajectory name (default: the file's base name)
+    """
+    from trajectory.design import attitude_history, site_track
+
+    if thrust not in THRUST_MODES:
+        raise TrajectoryImportError(f"--thrust: {thrust!r}; choose {' or '.join(THRUST_MODES)}")
+    if not tolerance > 0.0 or not math.isfinite(tolerance):
+        raise TrajectoryImportError(f"--tolerance must be a positive number of m/s^2, got "
+                                    f"{tolerance}")
+    path = os.fspath(path)
+    frame = read_table(path)
+    t, r, v, a, mass, q = check_table(frame)
+    side_events, side_site = read_events_file(path + ".events.toml")
+    given = dict(side_events)
+    given.update(events or {})
+    ev_file, notes = derive_events(t, r, v, a, given)
+    throttle_file = check_thrust(t, a, mass, scenario.vehicle, ev_file["pdi"])
+    cons = consistency(t, r, v, a, thrust)
+    report = {"source": os.path.abspath(path), "source_sha256": _sha256(path),
+              "rows": int(len(t)), "thrust_interpolation": thrust,
+              "consistency": {**cons, "tolerance_mps2": tolerance}, "derived_events": notes,
+              "max_throttle": float(throttle_file.max())}
+    step = float(scenario.simulation.imu_step)
+    t0 = float(t[0])
+    resampled = not _on_grid(t, step)
+    if resampled:
+        t, r, v, a, mass, q = _resample(t, r, v, a, mass, q, step, thrust)
+    elif thrust == "linear":
+        a = a.copy()
+        a[:-1] = 0.5 * (a[:-1] + a[1:])
+    report["resampled_to_step_s"] = step if resampled else None
+    if cons["residual_mps2"] > tolerance:
+        if not refly:
+            raise TrajectoryImportError(
+                f"dynamical consistency: flying each row to the next with the project's "
+                f"gravity and the given thrust ({thrust}) misses the next row by "
+                f"{cons['position_residual_m']:.3g} m and {cons['velocity_residual_mps']:.3g} m/s "
+                f"after {_fmt_t(cons['worst_t_s'])}: an unmodelled acceleration of "
+                f"{cons['residual_mps2']:.3g} m/s^2, above the tolerance {tolerance:g} m/s^2. "
+                "Check the units and frames (docs/own_lander.md), try --thrust linear, or "
+                "--refly to fly the thrust profile through the project's dynamics")
+        sc = scenario.control
+        r_new, v_new, a_new = _refly(t, r, v, a, step, sc.K_r, sc.K_v)
+        dr = np.linalg.norm(r_new - r, axis=1)
+        dv = np.linalg.norm(v_new - v, axis=1)
+        da = np.linalg.norm(a_new - a, axis=1)
+        report["refly"] = {"max_position_difference_m": float(dr.max()),
+                           "max_velocity_difference_mps": float(dv.max()),
+                           "max_thrust_correction_mps2": float(da.max()),
+                           "worst_t_s": float(t[int(np.argmax(dr))]),
+                           "landing_position_difference_m": float(dr[-1])}
+        r, v, a = r_new, v_new, a_new
+    # internal time from the first sample; the Moon's rotation at t0 goes into the site
+    per_s = 1.0 / step  # the grid is k / per_s, as the design's (k / 10 for 0.1 s)
+    tt = np.arange(len(t)) / per_s
+    if site is None:
+        site = side_site
+    site_note = "given"
+    if site is None:
+        site = site_from_position(r[-1], t0 + tt[-1])
+        site_note = "the point below the last sample"
+    lat_deg, lon_deg = float(site[0]), float(site[1])
+    if not -90.0 <= lat_deg <= 90.0:
+        raise TrajectoryImportError(f"--site-lat: {lat_deg} deg outside [-90, 90]")
+    lon_int = math.degrees(math.radians(lon_deg) + OMEGA_MOON * t0)
+    lon_int = (lon_int + 180.0) % 360.0 - 180.0
+    lat, lon = math.radians(lat_deg), math.radians(lon_int)
+    site_f = site_fixed_dcm(lat, lon)[0] * RHO_MOON
+    r_site = site_track(tt, site_f)
+    ev = {k: float(np.round((val - t0) * per_s) / per_s) for k, val in ev_file.items()}
+    ev["landing"] = float(tt[-1])
+    k_of = {k: int(round(val / step)) for k, val in ev.items()}
+    if q is None:
+        if np.any(np.linalg.norm(a[:k_of["deorbit_end"]], axis=1) <= COAST_THRUST):
+            raise TrajectoryImportError("columns q_i_l_*: the project's attitude rule needs the "
+                                        "file to start with the deorbit burn (or at PDI); give "
+                                        "the attitude columns")
+        w = np.array([0.0, 0.0, OMEGA_MOON])
+        kp = k_of["pdi"]
+        rf = moon_rotation_dcm(tt[kp], OMEGA_MOON)
+        n_f = rf @ np.cross(r[kp], v[kp] - np.cross(w, r[kp]))
+        n_f /= np.linalg.norm(n_f)
+        q, omega, _, _ = attitude_history(tt, r, v, a, k_of["deorbit_end"], kp,
+                                          (k_of["braking_end"], k_of["vertical_descent"]), n_f)
+        report["attitude"] = "derived by the project's attitude rule"
+    else:
+        from trajectory.design import body_rate_from_quat
+
+        q = np.ascontiguousarray(q)
+        omega = body_rate_from_quat(tt, q)
+        report["attitude"] = "from the file"
+    throttle = check_thrust(tt, a, mass, scenario.vehicle, ev["pdi"])
+    traj = dataclasses.replace(scenario.trajectory, name=name or _stem(path),
+                               site_latitude=lat, site_longitude=lon)
+    report.update({"time_offset_s": t0, "site": {"latitude_deg": lat_deg,
+                                                 "longitude_deg": lon_deg, "from": site_note,
+                                                 "longitude_at_start_deg": lon_int},
+                   "events_s": ev_file, "samples": int(len(tt))})
+    info = {"step_s": step, "imported": True, "source": report["source"],
+            "source_sha256": report["source_sha256"], "time_offset_s": t0,
+            "site_longitude_file_deg": lon_deg}
+    nominal = NominalTrajectory(
+        t=tt, r_i=r, v_i=v, a_thrust_i=a, q_i_l=q, omega_l=omega, mass=mass, throttle=throttle,
+        r_site_i=r_site, events=ev,
+        trn_regions=trn_regions_from_events(ev, traj.trn_region_duration), config=traj,
+        vehicle=scenario.vehicle, info=info)
+    return ImportedTrajectory(nominal=nominal, report=report)
+
+
+def _stem(path):
+    base = os.path.basename(os.fspath(path))
+    for ext in (".csv", ".parquet", ".pq"):
+        if base.endswith(ext):
+            return base[:-len(ext)]
+    return base
+
+
+def _sha256(path):
+    from lunarnav.scenario.load import file_sha256
+
+    return file_sha256(path)
+
+
+# ===================================================================== writing
+NOMINAL_CSV = "nominal.csv"
+SCENARIO_TOML = "scenario.toml"
+REPORT_JSON = "import.json"
+
+
+def write_import(imported, out_dir, base_name, overrides=None):
+    """Write ``out_dir/nominal.csv`` (the project's format), ``import.json`` (the report)
+    and ``scenario.toml`` (``base_name`` with ``overrides``, written-unit dotted keys as
+    ``--set`` takes them, flying the nominal): the paths."""
+    from lunarnav.io import atomic_write_json, atomic_write_text
+    from lunarnav.scenario import _deep_merge, _set_dotted
+    from lunarnav.scenario.load import _dump_toml
+
+    os.makedirs(out_dir, exist_ok=True)
+    nom_path = os.path.join(out_dir, NOMINAL_CSV)
+    imported.nominal.to_csv(nom_path)
+    traj = imported.nominal.config
+    base = base_name
+    if base_name.endswith(".toml") or os.sep in base_name:
+        base = os.path.abspath(base_name)
+    raw = {}
+    for key, value in (overrides or {}).items():
+        _set_dotted(raw, key, value)
+    raw = _deep_merge(raw, {
+        "nominal": {"file": NOMINAL_CSV},
+        "trajectory": {"name": traj.name,
+                       "site_latitude_deg": math.degrees(traj.site_latitude),
+                       "site_longitude_deg": math.degrees(traj.site_longitude)}})
+    text = (f"# {base_name} flying the nominal imported from {imported.report['source']}\n"
+            "# (lunarnav trajectory import; import.json says what was checked and derived).\n"
+            "# The site longitude is the site's at the nominal's first sample.\n"
+            f"base = {json.dumps(base)}\n\n" + _dump_toml(raw))
+    sc_path = os.path.join(out_dir, SCENARIO_TOML)
+    atomic_write_text(sc_path, text)
+    report = dict(imported.report, nominal_sha256=_sha256(nom_path), scenario=base_name,
+                  overrides=dict(overrides or {}))
+    atomic_write_json(os.path.join(out_dir, REPORT_JSON), report, sort_keys=True)
+    return {"nominal": nom_path, "scenario": sc_path, "report": os.path.join(out_dir, REPORT_JSON)}
+
+
+def export_frame(nominal):
+    """The nominal as a table of the import format (pandas DataFrame), file time."""
+    import pandas as pd
+
+    t0 = float(nominal.info.get("time_offset_s", 0.0))
+    cols = {"t_s": nominal.t + t0}
+    for j, c in enumerate("xyz"):
+        cols[f"r_i_{c}_m"] = nominal.r_i[:, j]
+    for j, c in enumerate("xyz"):
+        cols[f"v_i_{c}_mps"] = nominal.v_i[:, j]
+    for j, c in enumerate("xyz"):
+        cols[f"a_thrust_i_{c}_mps2"] = nominal.a_thrust_i[:, j]
+    cols["mass_kg"] = nominal.mass
+    for j, c in enumerate("xyzw"):
+        cols[f"q_i_l_{c}"] = nominal.q_i_l[:, j]
+    return pd.DataFrame(cols)
+
+
+def export_trajectory(nominal, path):
+    """Write ``nominal`` in the import format to ``path`` (``.parquet``: Parquet, else CSV
+    with every float exact) and its events and site to ``path + ".events.toml"``, so
+    that :func:`import_trajectory` reads it back; atomic. Returns the two paths."""
+    from lunarnav.io import atomic_write_bytes, atomic_write_text, float_csv_text
+
+    path = os.fspath(path)
+    frame = export_frame(nominal)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    if path.endswith((".parquet", ".pq")):
+        import io
+
+        buf = io.BytesIO()
+        frame.to_parquet(buf, index=False)
+        atomic_write_bytes(path, buf.getvalue())
+    else:
+        atomic_write_text(path, float_csv_text(frame))
+    t0 = float(nominal.info.get("time_offset_s", 0.0))
+    cfg = nominal.config
+    lon = nominal.info.get("site_longitude_file_deg", math.degrees(cfg.site_longitude))
+    lines = [f"# events of {os.path.basename(path)} (s, its time t_s) and the landing site "
+             "(Moon-fixed, deg)"]
+    for e in EVENT_NAMES:
+        lines.append(f"{e} = {nominal.events[e] + t0!r}")
+    lines += ["", "[site]", f"latitude_deg = {math.degrees(cfg.site_latitude)!r}",
+              f"longitude_deg = {float(lon)!r}", ""]
+    side = path + ".events.toml"
+    atomic_write_text(side, "\n".join(lines))
+    return path, side
+
+
+# ===================================================================== flying a nominal file
+def nominal_path(path):
+    """The nominal file of ``path``: a folder holding ``nominal.csv`` (an import or a
+    ``lunarnav trajectory`` output), or the file itself."""
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        inner = os.path.join(path, NOMINAL_CSV)
+        if not os.path.isfile(inner):
+            raise TrajectoryImportError(f"--nominal {path}: the folder holds no {NOMINAL_CSV} "
+                                        "(lunarnav trajectory import --out DIR writes one)")
+        return inner
+    if not os.path.isfile(path):
+        raise TrajectoryImportError(f"--nominal {path}: no such file or folder")
+    return path
+
+
+def _read_meta(path):
+    """The JSON metadata lines of a nominal file (:meth:`NominalTrajectory.to_csv`)."""
+    from trajectory.nominal import _CSV_MAGIC
+
+    meta = {}
+    with open(path) as fh:
+        if fh.readline().rstrip("\n") != _CSV_MAGIC:
+            raise TrajectoryImportError(f"{path}: not a lunarnav nominal trajectory file "
+                                        "(import a trajectory with lunarnav trajectory import)")
+        for line in fh:
+            if not line.startswith("# "):
+                break
+            key, _, val = line[2:].partition(": ")
+            meta[key] = json.loads(val)
+    return meta
+
+
+def with_nominal(scenario, path):
+    """``scenario`` flying the nominal file (or folder) ``path``: its ``[nominal]`` file set
+    and its landing site set to the nominal's (the nominal fixes the site)."""
+    path = nominal_path(path)
+    cfg = _read_meta(path)["config"]
+    return scenario.with_overrides({
+        "nominal.file": os.path.abspath(path),
+        "trajectory.site_latitude_deg": math.degrees(cfg["site_latitude"]),
+        "trajectory.site_longitude_deg": math.degrees(cfg["site_longitude"])})
+
+
+_LOADED = {}
+
+
+def load_nominal_of(scenario):
+    """The nominal of a scenario with a ``[nominal]`` file: read (cached per file content
+    and configuration), checked against the recorded sha256 and the scenario's site, with
+    the scenario's trajectory and vehicle tables and TRN regions."""
+    path, sha = scenario.nominal_file, scenario.nominal_sha256
+    key = (path, sha, scenario.trajectory, scenario.vehicle)
+    hit = _LOADED.get(key)
+    if hit is not None:
+        return hit
+    if not os.path.isfile(path):
+        raise TrajectoryImportError(f"nominal.file: {path}: no such file")
+    actual = _sha256(path)
+    if actual != sha:
+        raise TrajectoryImportError(f"nominal.file: {path} changed since the scenario recorded "
+                                    f"it (sha256 {actual[:12]}... instead of {sha[:12]}...)")
+    nom = NominalTrajectory.from_csv(path)
+    traj = scenario.trajectory
+    for what in ("site_latitude", "site_longitude"):
+        a, b = getattr(nom.config, what), getattr(traj, what)
+        if abs(a - b) > 1e-12:
+            raise TrajectoryImportError(
+                f"trajectory.{what}_deg = {math.degrees(b):.9g} differs from the site of the "
+                f"nominal {path} ({math.degrees(a):.9g} deg): the nominal fixes the site "
+                "(use --nominal, which sets it)")
+    traj = dataclasses.replace(traj, name=nom.config.name)
+    nom = dataclasses.replace(nom, config=traj, vehicle=scenario.vehicle,
+                              trn_regions=trn_regions_from_events(nom.events,
+                                                                  traj.trn_region_duration))
+    if len(_LOADED) > 4:
+        _LOADED.clear()
+    _LOADED[key] = nom
+    return nom
+
+
+__all__ = ["import_trajectory", "export_trajectory", "export_frame", "write_import",
+           "with_nominal", "load_nominal_of", "nominal_path", "check_table", "derive_events",
+           "consistency", "check_thrust", "read_table", "parse_events_arg", "ImportedTrajectory",
+           "TrajectoryImportError", "STATE_COLUMNS", "ATTITUDE_COLUMNS", "CONSISTENCY_TOLERANCE"]
