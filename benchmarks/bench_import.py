@@ -11,11 +11,12 @@ sidecar). Figures printed, each with its ratio to the 2 s target:
   vehicle and touchdown checks, the dynamical-consistency flight of every interval, the
   events and the nominal record;
 * the same plus writing the import folder (:func:`trajectory.importer.write_import`:
-  ``nominal.csv``, ``scenario.toml``, ``import.json``).
+  ``nominal.csv``, ``scenario.toml``, ``import.json``);
+* ``lunarnav trajectory import`` once, as a new process (for information: it adds the
+  start-up of Python, numpy, pandas, numba and matplotlib and the altitude-range plot).
 
 Numba kernels are compiled (or loaded from the cache) by a first import before the clock
-starts; the command line adds its start-up (Python, numpy, pandas, matplotlib imports,
-about 2-3 s) and the altitude-range plot.
+starts.
 """
 
 import argparse
@@ -60,11 +61,19 @@ def main(argv=None):
             t2 = time.perf_counter()
             best_imp = min(best_imp, t1 - t0)
             best_all = min(best_all, t2 - t0)
+        import subprocess
+
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "lunarnav", "trajectory", "import", path,
+                        "--scenario", "high", "--out", os.path.join(tmp, "cli")], check=True,
+                       stdout=subprocess.DEVNULL)
+        cli = time.perf_counter() - t0
     print(f"import of {SAMPLES} samples ({res.report['rows']} rows, events derived: "
           f"{len(res.report['derived_events'])}), best of {args.repeat}:")
     print(f"  import and checks           {best_imp:6.3f} s   ratio to the {TARGET_S:g} s target "
           f"{best_imp / TARGET_S:.2f}")
     print(f"  plus writing the folder     {best_all:6.3f} s   ratio {best_all / TARGET_S:.2f}")
+    print(f"  the command line, once      {cli:6.3f} s   (start-up, imports and the plot included)")
     return 0
 
 
