@@ -108,9 +108,8 @@ def test_round_trip_lincov_equals_the_built_run(high, imported_dir):
 
 def test_round_trip_monte_carlo_run_is_bit_identical(high, imported_dir):
     sc = imp.with_nominal(high, imported_dir)
-    t_end = 3400.0  # through PDI; the arrays of the whole flight are compared above
-    r0 = simulate_run(prepare(high, t_end=t_end), 3, 7)
-    r1 = simulate_run(prepare(sc, t_end=t_end), 3, 7)
+    r0 = simulate_run(prepare(high), 3, 7)
+    r1 = simulate_run(prepare(sc), 3, 7)
     assert r0.ok and r1.ok
     np.testing.assert_array_equal(r0.table, r1.table)
 
