@@ -8,12 +8,17 @@ Every function takes a :class:`lunarnav.scenario.Scenario` (load one, change fie
     sc = load_scenario("high").with_overrides({"sensors.altimeter.max_altitude_km": 2})
     frame = studies.history_frame(studies.run(sc))          # 3-sigma histories
     table = studies.error_sources_study(sc)                 # the "Table 5" design
+
+The studies made of many independent LinCov runs (:func:`sensor_config_study`)
+spread them over the local cores (:func:`lincov.parallel.map_ordered`); their results do not
+depend on the number of workers.
 """
 
 import numpy as np
 import pandas as pd
 
 from lincov.engine import GROUPS, SOURCES, run_lincov
+from lincov.parallel import map_ordered
 from lunarnav.constants import RHO_MOON
 
 #: Checkpoints reported everywhere: key -> nominal event.
@@ -201,31 +206,40 @@ def sensor_config_scenario(scenario, initial, max_altitude_km, config):
     return scenario.with_overrides(ov)
 
 
-def sensor_config_study(scenario, initials=("high", "low"), max_altitudes_km=MAX_ALTITUDES_KM):
+def sensor_config_study(scenario, initials=("high", "low"), max_altitudes_km=MAX_ALTITUDES_KM,
+                        workers=None):
     """Navigation position error (km, 3-sigma) by sensor configuration ("Table 6" design).
 
     Rows: initial-error set x altimeter/velocimeter maximum operating altitude; columns,
     cumulative: inertial; + altimeter; + velocimeter; + gravity-error compensation.
     Identical configurations are run once (the inertial column does not depend on the
-    operating altitude). Returns a tidy DataFrame: ``initial, max_altitude_km, config,
-    pdi_km, braking_end_km, landing_km``.
+    operating altitude). The runs are spread over ``workers`` processes (None: every local
+    core, 1: this process; :func:`lincov.parallel.map_ordered`), with the same results.
+    Returns a tidy DataFrame: ``initial, max_altitude_km, config, pdi_km, braking_end_km,
+    landing_km``.
     """
-    cache = {}
+    cells = [(initial, alt, config) for initial in initials for alt in max_altitudes_km
+             for config in SENSOR_CONFIGS]
+    scenarios = [sensor_config_scenario(scenario, *c) for c in cells]
+    unique = {}
+    for sc in scenarios:
+        unique.setdefault(sc.content_hash, sc)
+    values = dict(zip(unique, map_ordered(_nav_position, list(unique.values()), workers)))
     rows = []
-    for initial in initials:
-        for alt in max_altitudes_km:
-            for config in SENSOR_CONFIGS:
-                sc = sensor_config_scenario(scenario, initial, alt, config)
-                key = sc.content_hash
-                if key not in cache:
-                    cache[key] = run(sc).event_values("nav_error", "r")
-                v = cache[key]
-                rows.append({"initial": initial, "max_altitude_km": alt, "config": config,
-                             **{f"{k}_km": v[k] / 1000.0 for k in CHECKPOINTS}})
+    for (initial, alt, config), sc in zip(cells, scenarios):
+        v = values[sc.content_hash]
+        rows.append({"initial": initial, "max_altitude_km": alt, "config": config,
+                     **{f"{k}_km": v[k] / 1000.0 for k in CHECKPOINTS}})
     return pd.DataFrame(rows)
+
+
+def _nav_position(scenario):
+    """3-sigma navigation position error (m) at the checkpoints of one LinCov run."""
+    return run(scenario).event_values("nav_error", "r")
 
 
 def sensor_config_table(frame, checkpoint="landing"):
     """Pivot of :func:`sensor_config_study` for one checkpoint (rows initial x altitude)."""
     return frame.pivot_table(index=["initial", "max_altitude_km"], columns="config",
                              values=f"{checkpoint}_km", sort=False)[list(SENSOR_CONFIGS)]
+

@@ -62,6 +62,7 @@ from flight_sw.schedule import TRN_ANGLES, TRN_POSITION, build_schedule
 from lincov.engine import (SOURCES, Reuse, Trial, event_ticks, initial_state,
                            propagate_covariances, reset_state, source_masks)
 from lincov.model import ND_N, ND_T, LinearModel
+from lincov.parallel import map_ordered, resolve_workers
 from lincov.trn_cells import (BUDGET_GROUPS, PERFECT_FRACTION, REGIONS, REQUIREMENT_M, RTOL,
                               SCHEDULE_LABELS, SCHEDULES, SENSOR_NAMES, SIGMA_UNITS,
                               TRAJECTORIES, TRN_TYPES, Cell, CellResult, TrnStudyError,
@@ -602,6 +603,11 @@ def _solve_trajectory(name, types, regions, schedules, requirement_m, rtol, budg
     return out, bud, setup, solve, time.perf_counter() - t1
 
 
+def _solve_packed(args):
+    """:func:`_solve_trajectory` of one argument tuple (a task of :func:`map_ordered`)."""
+    return _solve_trajectory(*args)
+
+
 def _as_tuple(value, choices, what):
     vals = (value,) if isinstance(value, str) else tuple(value)
     if not vals:
@@ -613,7 +619,7 @@ def _as_tuple(value, choices, what):
 
 
 def run_study(trajectories=TRAJECTORIES, types=TRN_TYPES, regions=REGIONS, schedules=SCHEDULES,
-              requirement_m=REQUIREMENT_M, rtol=RTOL, budgets=True, workers=1, progress=None):
+              requirement_m=REQUIREMENT_M, rtol=RTOL, budgets=True, workers=None, progress=None):
     """The TRN requirement study: every trajectory x type x region x schedule.
 
     Parameters
@@ -623,8 +629,11 @@ def run_study(trajectories=TRAJECTORIES, types=TRN_TYPES, regions=REGIONS, sched
     requirement_m : landing relative navigation error requirement (m, 3-sigma)
     rtol : relative convergence of the root finding
     budgets : compute the budgets of the feasible every-10-s cells
-    workers : processes (one trajectory each); 1 runs in this process
-    progress : optional callback ``f(CellResult)`` (in-process runs only)
+    workers : processes, one trajectory each (None: every local core, at most one per
+        trajectory; 1 runs in this process); the results do not depend on it
+        (:func:`lincov.parallel.map_ordered`)
+    progress : optional callback ``f(CellResult)`` (called only when the study runs in this
+        process: one trajectory, or ``workers=1``)
 
     Returns
     -------
@@ -638,14 +647,10 @@ def run_study(trajectories=TRAJECTORIES, types=TRN_TYPES, regions=REGIONS, sched
     regions = tuple(r for r in REGIONS if r in regions)
     schedules = tuple(s for s in SCHEDULES if s in schedules)
     args = [(n, types, regions, schedules, requirement_m, rtol, budgets) for n in trajectories]
-    workers = max(1, min(int(workers), len(args)))
-    if workers == 1:
+    if resolve_workers(workers, len(args)) == 1:
         parts = [_solve_trajectory(*a, progress=progress) for a in args]
     else:
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=workers) as ex:
-            parts = list(ex.map(_solve_trajectory, *zip(*args)))
+        parts = map_ordered(_solve_packed, args, workers)
     results, bud = [], {}
     setup = solve = bsec = 0.0
     for res, b, s_, v_, w_ in parts:

@@ -1,5 +1,6 @@
 """LinCov studies and command line: study rows equal direct engine runs; CLI outputs."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -43,7 +44,11 @@ def test_error_source_rows_ordered_as_physics_says(error_sources):
 
 
 def test_sensor_config_cell_equals_direct_run(high):
-    frame = studies.sensor_config_study(high, initials=("low",), max_altitudes_km=(2,))
+    frame = studies.sensor_config_study(high, initials=("low",), max_altitudes_km=(2,),
+                                        workers=2)
+    serial = studies.sensor_config_study(high, initials=("low",), max_altitudes_km=(2,),
+                                         workers=1)
+    pd.testing.assert_frame_equal(frame, serial, check_exact=True)  # bit-identical
     assert list(frame["config"]) == list(studies.SENSOR_CONFIGS)
     sc = high.with_overrides({"initial_error.set": "low", "sensors.altimeter.max_altitude_km": 2.0,
                               "sensors.velocimeter.enabled": False,
@@ -54,6 +59,22 @@ def test_sensor_config_cell_equals_direct_run(high):
     # adding a sensor never makes the landing error worse (cumulative columns)
     land = frame["landing_km"].to_numpy()
     assert np.all(np.diff(land[:3]) <= 1e-9 * land[0])
+
+
+def test_trn_study_on_two_workers_equals_serial():
+    """One cell per trajectory, the trajectories on two processes and in this one: the same
+    results, bit for bit, in the same order."""
+    from lincov.trn_study import run_study
+
+    kw = dict(trajectories=("high", "low"), types=("position",), regions=("V",),
+              schedules=("start",), budgets=False)
+    par = run_study(workers=2, **kw)
+    ser = run_study(workers=1, **kw)
+    assert [r.cell for r in par.results] == [r.cell for r in ser.results]
+    assert [r.cell.trajectory for r in par.results] == ["high", "low"]
+    for a, b in zip(par.results, ser.results):
+        assert dataclasses.replace(a, runtime_s=0.0) == dataclasses.replace(b, runtime_s=0.0)
+    assert all(r.evaluations for r in par.results)
 
 
 def test_unknown_sensor_config_refused(high):
