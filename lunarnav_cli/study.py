@@ -39,12 +39,30 @@ def add_parser(subparsers):
                       "HIGH/LOW initial errors.",
                       "lunarnav study sensor-config --scenario low --out out/table6-low")
     add_scenario_args(cfg, "out/study-sensor-config-<scenario>")
+    add_workers_arg(cfg, "LinCov runs")
     cfg.set_defaults(func=run_sensor_config)
     _add_trn_parser(sub)
     _add_trn_check_parser(sub)
     _add_paper_parser(sub)
     p.set_defaults(func=lambda args: p.print_help() or 2)
     return p
+
+
+def add_workers_arg(p, what):
+    """``--workers N`` (default: every local core) on a command of independent LinCov runs."""
+    p.add_argument("--workers", default=None, metavar="N",
+                   help=f"processes the {what} are spread over (default: every local core; "
+                        "1 runs in this process); the results do not depend on it")
+
+
+def workers_of(args):
+    """``--workers`` as an integer >= 1, or None (every local core)."""
+    if args.workers is None:
+        return None
+    workers = nonneg_int(args.workers, "--workers")
+    if workers < 1:
+        raise InputError("--workers must be >= 1")
+    return workers
 
 
 def _add_trn_parser(sub):
@@ -73,8 +91,7 @@ def _add_trn_parser(sub):
                    help="landing relative navigation error requirement, m 3-sigma (default 100)")
     p.add_argument("--rtol", type=float, default=None,
                    help="relative convergence of the root finding (default 0.005)")
-    p.add_argument("--workers", type=int, default=1,
-                   help="processes, one trajectory each (default 1)")
+    add_workers_arg(p, "trajectories")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG files")
     p.set_defaults(func=run_trn_requirements)
     return p
@@ -188,6 +205,7 @@ def run_trn_requirements(args):
         return default if text is None else tuple(x.strip() for x in str(text).split(",")
                                                   if x.strip())
 
+    workers = workers_of(args)
     out = args.out or os.path.join("out", "study-trn")
     trajectories = pick(args.trajectories, ts.TRAJECTORIES)
     if args.set:
@@ -196,7 +214,7 @@ def run_trn_requirements(args):
         trajectories=trajectories, types=pick(args.types, ts.TRN_TYPES),
         regions=pick(args.regions, ts.REGIONS), schedules=pick(args.schedules, ts.SCHEDULES),
         requirement_m=ts.REQUIREMENT_M if args.requirement_m is None else args.requirement_m,
-        rtol=ts.RTOL if args.rtol is None else args.rtol, budgets=True, workers=args.workers)
+        rtol=ts.RTOL if args.rtol is None else args.rtol, budgets=True, workers=workers)
     ts.write_outputs(study, out, plots=not args.no_plots)
     if args.json:
         print(json.dumps(study.to_json(), indent=2))
@@ -265,8 +283,9 @@ def run_sensor_config(args):
     from lunarnav.io import atomic_write_text, markdown_table, write_csv
 
     sc = load_from_args(args)
+    workers = workers_of(args)
     t0 = time.perf_counter()
-    frame = studies.sensor_config_study(sc)
+    frame = studies.sensor_config_study(sc, workers=workers)
     wall = time.perf_counter() - t0
     out = out_dir(args, os.path.join("out", f"study-sensor-config-{sc.name}"))
     write_csv(frame, os.path.join(out, "sensor_config.csv"))
