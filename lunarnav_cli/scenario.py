@@ -5,6 +5,8 @@ Usage::
     lunarnav scenario list
     lunarnav scenario show NAME|PATH [--json] [--set KEY=VALUE ...]
     lunarnav scenario schema [--markdown]
+    lunarnav scenario init FILE --from NAME|PATH [--set KEY=VALUE ...] [--force]
+    lunarnav scenario diff A B [--set KEY=VALUE ...] [--json]
 
 ``show`` prints one line per value: the SI field path, the SI value and unit, and the
 key and value as written in the file. ``--json`` prints the resolved SI values as a JSON
@@ -12,21 +14,37 @@ object (non-finite numbers as the strings "inf"/"-inf"). ``--set`` applies an ov
 in the file's own units (the value is TOML; a bare word is a string: ``--set trn.region=III``).
 ``schema`` prints the JSON Schema (draft 2020-12) of a scenario file as written, or with
 ``--markdown`` the key table of ``docs/scenarios.md``.
+
+``init`` writes a full scenario file to start from: every key of the ``--from`` scenario
+(with the ``--set`` overrides), in the file's units, each under a comment with its meaning,
+unit, allowed values and source (:func:`lunarnav.scenario.template.scenario_template`); it
+loads as is, equal to its base (same content hash). An existing FILE is refused unless
+``--force``. ``diff`` prints one line per written key whose value differs, ``key: A -> B``
+in the files' own units (``(absent)`` for a key only one side has); ``--set`` applies to B
+only, so ``diff high high --set KEY=V`` shows what the override changes. Exit 0 whether or
+not they differ; ``--json`` prints ``{"a", "b", "differences": [{"key", "a", "b", "unit"}]}``.
 """
 
 import json
+import math
+import os
 import sys
 
+from lunarnav.errors import InputError
 from lunarnav_cli._common import add_command, add_set_arg, apply_sets
 
 
 def add_parser(subparsers):
-    """Register ``scenario`` and its ``list`` / ``show`` / ``schema`` actions."""
-    p = add_command(subparsers, "scenario", "list or show scenarios, print their schema",
-                    "List the shipped scenarios, show one resolved in SI, or print the schema "
-                    "of scenario files.",
+    """Register ``scenario`` and its ``list`` / ``show`` / ``schema`` / ``init`` / ``diff``
+    actions."""
+    p = add_command(subparsers, "scenario", "list, show, start or compare scenarios",
+                    "List the shipped scenarios, show one resolved in SI, print the schema "
+                    "of scenario files, write a full commented file to start from, or list "
+                    "the differences between two scenarios.",
                     ["lunarnav scenario list", "lunarnav scenario show high --json",
-                     "lunarnav scenario schema > scenario.schema.json"])
+                     "lunarnav scenario schema > scenario.schema.json",
+                     "lunarnav scenario init my.toml --from high",
+                     "lunarnav scenario diff high my.toml"])
     actions = p.add_subparsers(dest="scenario_action", metavar="ACTION")
     actions.required = True
     add_command(actions, "list", "list the shipped scenarios",
@@ -44,17 +62,41 @@ def add_parser(subparsers):
                          "docs/scenarios.md.", "lunarnav scenario schema --markdown")
     schema.add_argument("--markdown", action="store_true",
                         help="print the key table of docs/scenarios.md instead")
+    init = add_command(actions, "init", "write a full, commented scenario file to edit",
+                       "Write every key of a scenario (with --set applied) to FILE in the "
+                       "file's units, each under a comment with its meaning, unit, allowed "
+                       "values and source. The file loads as is and equals its base.",
+                       ["lunarnav scenario init my.toml --from high",
+                        "lunarnav scenario init alt2.toml --from low "
+                        "--set sensors.altimeter.max_altitude_km=2 --force"])
+    init.add_argument("file", metavar="FILE", help="path of the scenario file to write")
+    init.add_argument("--from", dest="base", required=True, metavar="NAME|PATH",
+                      help="scenario to start from: shipped name or path to a .toml file")
+    init.add_argument("--force", action="store_true", help="overwrite FILE if it exists")
+    add_set_arg(init)
+    diff = add_command(actions, "diff", "list the keys whose values differ between scenarios",
+                       "Print one line per written key whose value differs between A and B, "
+                       "'key: A -> B' in the files' own units ((absent) where only one side "
+                       "has the key). --set applies to B only. Exit 0 either way.",
+                       ["lunarnav scenario diff high high-paper",
+                        "lunarnav scenario diff high high --set sensors.altimeter.max_altitude_km=2",
+                        "lunarnav scenario diff my.toml high --json"])
+    diff.add_argument("a", metavar="A", help="shipped scenario name or path to a .toml file")
+    diff.add_argument("b", metavar="B", help="shipped scenario name or path to a .toml file")
+    diff.add_argument("--json", action="store_true", help="print the differences as JSON")
+    add_set_arg(diff)
     p.set_defaults(func=run)
     return p
 
 
-def _fmt_value(v):
+def format_value(v):
+    """A value as text: ``true``/``false``, floats to 10 significant digits, ``[a, b]``."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, float):
         return f"{v:.10g}"
     if isinstance(v, (tuple, list)):
-        return "[" + ", ".join(_fmt_value(x) for x in v) + "]"
+        return "[" + ", ".join(format_value(x) for x in v) + "]"
     return str(v)
 
 
@@ -64,16 +106,16 @@ def format_table(scenario):
     for si_path, si, si_unit, key, written, w_unit, three_sigma in scenario.table_rows():
         if si_path in ("name", "description"):
             continue  # in the header
-        as_written = f"{key} = {_fmt_value(written)}" + (f" {w_unit}" if w_unit else "")
+        as_written = f"{key} = {format_value(written)}" + (f" {w_unit}" if w_unit else "")
         if three_sigma:
             as_written += " (3-sigma)"
-        rows.append((si_path, _fmt_value(si), si_unit, as_written))
+        rows.append((si_path, format_value(si), si_unit, as_written))
     gains = scenario.control_gains()
-    rows.append(("derived.control.K_r", _fmt_value(gains["K_r"]), "1/s^2", "wn^2"))
-    rows.append(("derived.control.K_v", _fmt_value(gains["K_v"]), "1/s", "2 zeta wn"))
-    rows.append(("derived.control.K_theta_diag", _fmt_value([float(x) for x in gains["K_theta"].diagonal()]),
+    rows.append(("derived.control.K_r", format_value(gains["K_r"]), "1/s^2", "wn^2"))
+    rows.append(("derived.control.K_v", format_value(gains["K_v"]), "1/s", "2 zeta wn"))
+    rows.append(("derived.control.K_theta_diag", format_value([float(x) for x in gains["K_theta"].diagonal()]),
                  "N*m/rad", "I wn^2"))
-    rows.append(("derived.control.K_omega_diag", _fmt_value([float(x) for x in gains["K_omega"].diagonal()]),
+    rows.append(("derived.control.K_omega_diag", format_value([float(x) for x in gains["K_omega"].diagonal()]),
                  "N*m*s/rad", "2 zeta wn I"))
     header = ("FIELD (SI)", "VALUE", "UNIT", "AS WRITTEN")
     widths = [max(len(r[k]) for r in rows + [header]) for k in range(3)]
@@ -86,10 +128,67 @@ def format_table(scenario):
     return lines
 
 
+def run_init(args):
+    """``scenario init``: write the commented template of ``--from`` to FILE."""
+    from lunarnav.io import atomic_write_text
+    from lunarnav.scenario import load_scenario
+    from lunarnav.scenario.template import scenario_template
+
+    if os.path.isdir(args.file):
+        raise InputError(f"{args.file}: is a directory; give the path of the file to write")
+    if os.path.exists(args.file) and not args.force:
+        raise InputError(f"{args.file}: exists; --force overwrites it")
+    scenario = apply_sets(load_scenario(args.base), args.set)
+    text = scenario_template(scenario)
+    atomic_write_text(args.file, text)
+    print(f"wrote {args.file}: scenario {scenario.name!r} from {args.base}, "
+          f"{sum(1 for line in text.splitlines() if line and not line.startswith(('#', '[')))}"
+          f" keys (content sha256 {scenario.content_hash[:12]})")
+    return 0
+
+
+def _json_value(v):
+    """A written value for JSON: tuples as lists, non-finite numbers as "inf" / "-inf"."""
+    if isinstance(v, (list, tuple)):
+        return [_json_value(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return str(v)
+    return v
+
+
+def run_diff(args):
+    """``scenario diff``: the written keys that differ between A and B (``--set`` on B)."""
+    from lunarnav.scenario import load_scenario
+    from lunarnav.scenario.template import diff_lines, scenario_diff
+
+    a = load_scenario(args.a)
+    b = apply_sets(load_scenario(args.b), args.set)
+    diff = scenario_diff(a, b)
+    if args.json:
+        out = {"a": {"scenario": args.a, "content_hash": a.content_hash},
+               "b": {"scenario": args.b, "set": list(args.set), "content_hash": b.content_hash},
+               "differences": [{"key": k, "a": _json_value(va), "b": _json_value(vb), "unit": u}
+                               for k, va, vb, u in diff]}
+        json.dump(out, sys.stdout, indent=2, allow_nan=False)
+        sys.stdout.write("\n")
+    elif diff:
+        sys.stdout.write("\n".join(diff_lines(diff)) + "\n")
+    else:
+        print(f"no difference ({args.a} and {args.b}"
+              f"{' with --set' if args.set else ''} hold the same values)", file=sys.stderr)
+    return 0
+
+
 def run(args):
-    """Run ``scenario list``, ``show`` or ``schema``; returns the exit code."""
+    """Run ``scenario list``, ``show``, ``schema``, ``init`` or ``diff``; returns the exit
+    code."""
     from lunarnav.scenario import (available_scenarios, load_scenario, scenario_json_schema,
                                    scenario_markdown)
+
+    if args.scenario_action == "init":
+        return run_init(args)
+    if args.scenario_action == "diff":
+        return run_diff(args)
 
     if args.scenario_action == "schema":
         if args.markdown:
