@@ -8,11 +8,14 @@ Every function takes a :class:`lunarnav.scenario.Scenario` (load one, change fie
     sc = load_scenario("high").with_overrides({"sensors.altimeter.max_altitude_km": 2})
     frame = studies.history_frame(studies.run(sc))          # 3-sigma histories
     table = studies.error_sources_study(sc)                 # the "Table 5" design
+    grid = studies.sweep(sc, {"sensors.altimeter.max_altitude_km": [2, 20]})  # one row each
 
-The studies made of many independent LinCov runs (:func:`sensor_config_study`)
+The studies made of many independent LinCov runs (:func:`sweep`, :func:`sensor_config_study`)
 spread them over the local cores (:func:`lincov.parallel.map_ordered`); their results do not
 depend on the number of workers.
 """
+
+import itertools
 
 import numpy as np
 import pandas as pd
@@ -243,3 +246,93 @@ def sensor_config_table(frame, checkpoint="landing"):
     return frame.pivot_table(index=["initial", "max_altitude_km"], columns="config",
                              values=f"{checkpoint}_km", sort=False)[list(SENSOR_CONFIGS)]
 
+
+# ---------------------------------------------------------------- sweeps
+#: Columns of a sweep row after the varied keys: (column, block, checkpoint). 3-sigma RSS of
+#: the navigation error; ``rel``: lander relative to the landing site.
+SWEEP_METRICS = tuple(
+    [(f"nav_pos_3sigma_{k}_m", "r", k) for k in CHECKPOINTS]
+    + [(f"nav_vel_3sigma_{k}_mps", "v", k) for k in CHECKPOINTS]
+    + [("rel_pos_3sigma_landing_m", "rel", "landing")])
+
+
+def _same(a, b):
+    """Two override values are the same setting (``2`` and ``2.0`` are; ``1`` and ``true``
+    are not)."""
+    return type(a) is type(b) and a == b or (
+        isinstance(a, (int, float)) and isinstance(b, (int, float))
+        and not isinstance(a, bool) and not isinstance(b, bool) and a == b)
+
+
+def sweep_scenarios(scenario, variations):
+    """The validated scenarios of a sweep: one per combination of the varied values.
+
+    Parameters
+    ----------
+    scenario : Scenario the values are applied to
+    variations : {dotted key: sequence of values}, keys and values in the scenario file's
+        own units, as :meth:`Scenario.with_overrides` takes them
+
+    Returns
+    -------
+    (combinations, scenarios): the tuples of values (key order, last key fastest) and the
+    scenario of each
+
+    Raises :class:`lunarnav.scenario.ScenarioError` naming the key and the problem (no
+    values, a value given twice, an unknown key, a value the key does not accept, a
+    combination the scenario's cross checks refuse) before any LinCov run.
+    """
+    from lunarnav.scenario import ScenarioError
+
+    if not variations:
+        raise ScenarioError("sweep: no key to vary")
+    grid = {}
+    for key, values in dict(variations).items():
+        if not isinstance(key, str) or not key:
+            raise ScenarioError(f"{key!r}: sweep keys are dotted scenario keys")
+        vals = [values] if isinstance(values, (str, bytes)) else list(values)
+        if not vals:
+            raise ScenarioError(f"{key}: no values to sweep")
+        for k, v in enumerate(vals):
+            if any(_same(v, w) for w in vals[:k]):
+                raise ScenarioError(f"{key}: value {v!r} given twice")
+            scenario.with_overrides({key: v})  # names the key and the problem
+        grid[key] = vals
+    combos = list(itertools.product(*grid.values()))
+    scenarios = [scenario.with_overrides(dict(zip(grid, c))) for c in combos]
+    return combos, scenarios
+
+
+def sweep_row(scenario):
+    """The metrics of one sweep row (:data:`SWEEP_METRICS`) from one LinCov run: dict of
+    3-sigma errors in m and m/s."""
+    res = run(scenario)
+    idx = _event_index(res)
+    return {col: float(res.rss3("nav_error", block)[idx[cp]]) for col, block, cp in SWEEP_METRICS}
+
+
+def sweep(scenario, variations, workers=None):
+    """LinCov over the full grid of combinations of the varied keys.
+
+    Parameters
+    ----------
+    scenario : Scenario the varied values are applied to (any ``--set`` already in it)
+    variations : {dotted key: sequence of values}, in the scenario file's own units
+        (``{"sensors.altimeter.max_altitude_km": [2, 5, 10]}``), checked as
+        :func:`sweep_scenarios` says before any run
+    workers : processes (None: every local core, 1: this process)
+
+    Returns
+    -------
+    DataFrame, one row per combination (last key varying fastest): one column per varied
+    key (named as the key, values as given), then the 3-sigma navigation position error at
+    PDI, end of braking and landing (``nav_pos_3sigma_<checkpoint>_m``), the velocity error
+    (``nav_vel_3sigma_<checkpoint>_mps``) and the relative (lander-to-site) position error
+    at landing (``rel_pos_3sigma_landing_m``).
+    """
+    combos, scenarios = sweep_scenarios(scenario, variations)
+    keys = list(dict(variations))
+    rows = map_ordered(sweep_row, scenarios, workers)
+    frame = pd.DataFrame([dict(zip(keys, c)) for c in combos])
+    metrics = pd.DataFrame(rows, columns=[m[0] for m in SWEEP_METRICS])
+    return pd.concat([frame, metrics], axis=1)

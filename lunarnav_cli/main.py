@@ -24,6 +24,7 @@ COMMANDS = {
     "lincov": "lunarnav_cli.lincov",
     "budget": "lunarnav_cli.budget",
     "study": "lunarnav_cli.study",
+    "sweep": "lunarnav_cli.sweep",
     "validate": "lunarnav_cli.validate",
 }
 
