@@ -50,6 +50,9 @@ def test_bare_word_reaches_the_scenario(capsys):
 # exit code 2 and the key named, before any work (the key reaches the scenario loader).
 SCENARIO_COMMANDS = [
     ["scenario", "show", "high"],
+    ["scenario", "diff", "high", "low"],
+    ["sweep", "--scenario", "high", "--vary", "sensors.altimeter.max_altitude_km=2,5",
+     "--workers", "1"],
     ["trajectory", "--scenario", "high"],
     ["lincov", "--scenario", "high"],
     ["budget", "--scenario", "high"],
