@@ -3,7 +3,10 @@ writes its files; bad input is refused, naming the key, before any run. The proc
 (lincov.parallel): input order, errors named, workers=1 in this process."""
 
 import json
+import multiprocessing
 import os
+import signal
+import time
 
 import numpy as np
 import pandas as pd
@@ -147,3 +150,22 @@ def test_resolve_workers():
     assert parallel.resolve_workers(8, 3) == 3
     with pytest.raises(ValueError, match="workers must be an integer >= 1"):
         parallel.resolve_workers(0, 3)
+
+
+def _interrupt_the_caller(x):
+    """A task that presses Ctrl-C on the caller, then would run for a minute."""
+    if x == 0:
+        os.kill(os.getppid(), signal.SIGINT)
+    time.sleep(60)
+    return x
+
+
+def test_map_ordered_ctrl_c_stops_the_workers():
+    t0 = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        parallel.map_ordered(_interrupt_the_caller, range(4), workers=2)
+    assert time.perf_counter() - t0 < 30  # the sleeping workers were ended, not waited for
+    assert not multiprocessing.active_children()
+    assert parallel._JOB is None
+    # the pool is usable again afterwards
+    assert parallel.map_ordered(abs, [-1, -2], workers=2) == [1, 2]
