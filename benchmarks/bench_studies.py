@@ -14,13 +14,17 @@ Figures printed, each with its ratio to the target:
 
 Each command runs through :func:`lunarnav_cli.main.main` with ``--workers N``. The numba
 kernels and the nominal trajectories are loaded before the clock starts (the workers fork
-from this process and inherit them), so the figures are those of a warm machine.
+from this process and inherit them), so the figures are those of a warm machine. Beside the
+wall time: the CPU time of this process and of its workers (``cpu``), and ``cpu / wall``,
+the cores the command kept busy. On a machine shared with other work the wall time grows
+while the CPU time does not; the load average at the start says how busy it was.
 """
 
 import argparse
 import contextlib
 import io
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -51,17 +55,24 @@ def warm_up():
     ts.budget(ts.solve("position", "I", "start"))
 
 
+def _cpu_s():
+    """CPU time (s) of this process and of its finished child processes."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def time_command(argv, out):
-    """Wall time (s) of one command, its stdout discarded; raises on a non-zero exit."""
+    """(wall, cpu) seconds of one command, its stdout discarded; raises on a non-zero exit."""
     from lunarnav_cli.main import main
 
-    t0 = time.perf_counter()
+    c0, t0 = _cpu_s(), time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()):
         code = main(argv + ["--out", out])
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
     if code != 0:
         raise SystemExit(f"{' '.join(argv)}: exit code {code}")
-    return wall
+    return wall, cpu
 
 
 def main(argv=None):
@@ -75,9 +86,9 @@ def main(argv=None):
     for name in args.only or CASES:
         cmd, target = CASES[name]
         with tempfile.TemporaryDirectory() as tmp:
-            wall = time_command(cmd + ["--workers", str(args.workers)], tmp)
-        print(f"  {name:<14} {wall:7.2f} s   ratio to {target:.0f} s: "
-              f"{wall / target:.3f}")
+            wall, cpu = time_command(cmd + ["--workers", str(args.workers)], tmp)
+        print(f"  {name:<14} {wall:7.2f} s   ratio to {target:.0f} s: {wall / target:.3f}   "
+              f"cpu {cpu:7.2f} s, cpu / wall {cpu / wall:.2f}")
     return 0
 
 
