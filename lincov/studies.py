@@ -87,12 +87,13 @@ def history_frame(res):
 
 def summary(res):
     """The JSON summary of ``lunarnav lincov``."""
-    from lunarnav.provenance import code_hash
+    from lunarnav.provenance import code_hash, nominal_provenance
 
     ev = res.nominal.events
     return {
         "scenario": res.scenario.name,
         "scenario_hash": res.scenario.content_hash,
+        "nominal": nominal_provenance(res.scenario),
         "code_hash": code_hash(),
         "runtime_s": res.runtime_s,
         "events": {k: float(ev[e]) for k, e in CHECKPOINTS.items()},

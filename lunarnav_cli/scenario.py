@@ -31,7 +31,8 @@ import os
 import sys
 
 from lunarnav.errors import InputError
-from lunarnav_cli._common import add_command, add_set_arg, apply_sets
+from lunarnav.provenance import nominal_provenance
+from lunarnav_cli._common import add_command, add_set_arg, load_from_args
 
 
 def add_parser(subparsers):
@@ -122,6 +123,7 @@ def format_table(scenario):
     lines = [f"scenario {scenario.name}: {scenario.description}",
              f"source: {scenario.source_path}",
              f"content sha256: {scenario.content_hash}",
+             f"nominal: {nominal_provenance(scenario)}",
              ""]
     for r in [header] + rows:
         lines.append(f"{r[0]:<{widths[0]}}  {r[1]:>{widths[1]}}  {r[2]:<{widths[2]}}  {r[3]}".rstrip())
@@ -131,14 +133,13 @@ def format_table(scenario):
 def run_init(args):
     """``scenario init``: write the commented template of ``--from`` to FILE."""
     from lunarnav.io import atomic_write_text
-    from lunarnav.scenario import load_scenario
     from lunarnav.scenario.template import scenario_template
 
     if os.path.isdir(args.file):
         raise InputError(f"{args.file}: is a directory; give the path of the file to write")
     if os.path.exists(args.file) and not args.force:
         raise InputError(f"{args.file}: exists; --force overwrites it")
-    scenario = apply_sets(load_scenario(args.base), args.set)
+    scenario = load_from_args(args, name=args.base)
     text = scenario_template(scenario)
     atomic_write_text(args.file, text)
     print(f"wrote {args.file}: scenario {scenario.name!r} from {args.base}, "
@@ -162,7 +163,7 @@ def run_diff(args):
     from lunarnav.scenario.template import diff_lines, scenario_diff
 
     a = load_scenario(args.a)
-    b = apply_sets(load_scenario(args.b), args.set)
+    b = load_from_args(args, name=args.b)
     diff = scenario_diff(a, b)
     if args.json:
         out = {"a": {"scenario": args.a, "content_hash": a.content_hash},
@@ -202,10 +203,11 @@ def run(args):
             s = load_scenario(name)
             print(f"{name:<10} {s.description}")
         return 0
-    scenario = apply_sets(load_scenario(args.scenario), args.set)
+    scenario = load_from_args(args)
     if args.json:
         out = {"name": scenario.name, "source_path": scenario.source_path,
-               "content_hash": scenario.content_hash, "values": scenario.to_dict()}
+               "content_hash": scenario.content_hash, "nominal": nominal_provenance(scenario),
+               "values": scenario.to_dict()}
         json.dump(out, sys.stdout, indent=2, sort_keys=False, allow_nan=False)
         sys.stdout.write("\n")
     else:

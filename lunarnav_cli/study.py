@@ -72,7 +72,7 @@ def _add_trn_parser(sub):
         "(one measurement at the region start, every 30 s, every 10 s), the TRN accuracy giving "
         "a landing relative navigation error of 100 m 3-sigma, or 'cannot meet' with the "
         "landing error of a perfect instrument. Writes the grids (CSV, Markdown, PNG) and the "
-        "budgets of the feasible every-10-s cells. --set applies to every trajectory.",
+        "budgets of the feasible every-10-s cells. --set and --nominal apply to every trajectory.",
         ["lunarnav study trn-requirements --out out/trn",
          "lunarnav study trn-requirements --trajectories high --types position --regions II "
          "--set sensors.altimeter.max_altitude_km=2"])
@@ -187,9 +187,15 @@ def run_trn_check(args):
     name = os.path.splitext(os.path.basename(args.trajectory))[0]
     out = args.out or os.path.join(
         "out", f"trn-check-{name}-{args.trn_type}-{args.region}-{args.schedule}")
+    trajectory = args.trajectory
+    if args.nominal:
+        from lunarnav.scenario import load_scenario
+        from trajectory.importer import with_nominal
+
+        trajectory = with_nominal(load_scenario(trajectory), args.nominal)
     with LocalProcessExecutor(workers, preload=("truth_sim.preload", "validation.campaign")) as ex:
         ex.start()
-        res = check_cell(args.trajectory, args.trn_type, args.region, args.schedule, out,
+        res = check_cell(trajectory, args.trn_type, args.region, args.schedule, out,
                          runs=runs, seed=seed, sigma=args.sigma, executor=ex,
                          progress=not args.no_progress, overrides=overrides)
     print(json.dumps(res, indent=2) if args.json else format_check(res))
@@ -208,7 +214,7 @@ def run_trn_requirements(args):
     workers = workers_of(args)
     out = args.out or os.path.join("out", "study-trn")
     trajectories = pick(args.trajectories, ts.TRAJECTORIES)
-    if args.set:
+    if args.set or args.nominal:
         trajectories = tuple(load_from_args(args, name=t) for t in trajectories)
     study = ts.run_study(
         trajectories=trajectories, types=pick(args.types, ts.TRN_TYPES),

@@ -81,6 +81,18 @@ def test_every_scenario_command_takes_set(argv, tmp_path, capsys):
     assert not (tmp_path / "out" / "mc" / "runs").exists()
 
 
+@pytest.mark.parametrize("argv", SCENARIO_COMMANDS, ids=lambda a: " ".join(a[:2]))
+def test_every_scenario_command_takes_nominal(argv, tmp_path, capsys):
+    """``--nominal DIR`` reaches the scenario of every command: a folder without a nominal
+    is refused (exit 2, named) before any work."""
+    (tmp_path / "empty").mkdir()
+    rc = main(_with_out(argv, tmp_path) + ["--nominal", str(tmp_path / "empty")])
+    assert rc == 2
+    assert f"--nominal {tmp_path / 'empty'}: the folder holds no nominal.csv" in \
+        capsys.readouterr().err
+    assert not (tmp_path / "out" / "mc" / "runs").exists()
+
+
 def test_set_changes_the_campaign_scenario(tmp_path, capsys):
     from lunarnav.scenario import load_scenario
     from validation.campaign import read_manifest

@@ -385,3 +385,15 @@ def test_cli_refusals_exit_2_with_the_message(high, flight, tmp_path, capsys):
     assert "holds no nominal.csv" in capsys.readouterr().err
     assert main(["trajectory", "--scenario", "high", "--events", "pdi=3"]) == 2
     assert "--events: import options" in capsys.readouterr().err
+
+
+def test_scenario_init_and_diff_keep_the_nominal(high, imported_dir, tmp_path):
+    from lunarnav.scenario.template import scenario_diff, scenario_template
+
+    sc = imp.with_nominal(high, imported_dir)
+    (tmp_path / "mine.toml").write_text(scenario_template(sc))
+    back = load_scenario(tmp_path / "mine.toml")
+    assert back.content_hash == sc.content_hash
+    assert back.nominal_file == sc.nominal_file
+    diff = {key: (a, b) for key, a, b, _ in scenario_diff(high, sc)}
+    assert diff == {"nominal.sha256": (None, sc.nominal_sha256)}

@@ -75,6 +75,12 @@ def scenario_template(scenario):
         "key.")
     lines.append("")
     _table(Scenario, scenario._raw, "", lines)
+    if scenario.nominal_file is not None:
+        lines += [""] + _comment("the nominal trajectory flown instead of one built from "
+                                 "[trajectory] (docs/own_lander.md)\nand its sha256, checked "
+                                 "when it is read")
+        lines += ["[nominal]", f"file = {_written(scenario.nominal_file)}",
+                  f"sha256 = {_written(scenario.nominal_sha256)}"]
     return "\n".join(lines) + "\n"
 
 
@@ -95,10 +101,14 @@ def scenario_diff(a, b):
     Returns a list of ``(key, value in a, value in b, unit)``, keys as written in the file
     (``sensors.altimeter.max_altitude_km``), values in the file's own units (None where
     the key exists in one scenario only: a named initial-error set, a filter override),
-    in the order of ``a``'s keys then ``b``'s others. The name and description count.
+    in the order of ``a``'s keys then ``b``'s others. The name and description count, and
+    so does the nominal trajectory flown (``nominal.sha256``, absent for a built one).
     """
     ra = {r[3]: (r[4], r[5]) for r in a.table_rows()}
     rb = {r[3]: (r[4], r[5]) for r in b.table_rows()}
+    for sc, rows in ((a, ra), (b, rb)):  # the nominal flown: its content identifies it
+        if sc.nominal_file is not None:
+            rows["nominal.sha256"] = (sc.nominal_sha256, "")
     out = []
     for key in list(ra) + [k for k in rb if k not in ra]:
         va, ua = ra.get(key, (None, ""))
