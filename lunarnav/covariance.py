@@ -258,21 +258,52 @@ def discretize_multi(f_dd, f_dp, lam, s_stack, dt):
     for jj in range(nc):
         t[:, jj] = fdp[:, nz[jj]]
         shift[0, jj] = lam[nz[jj]] * h
+    # a zero density has zero noise: only the nonzero ones go through the series
+    live = np.zeros(ns, dtype=np.int64)
+    nl = 0
+    for s in range(ns):
+        for i in range(nd * nd):
+            if s_stack[s, i // nd, i % nd] != 0.0:
+                live[nl] = s
+                nl += 1
+                break
+    s_live = np.empty((nl, nd, nd))
+    for a in range(nl):
+        s_live[a] = s_stack[live[a]]
     phi, g, qv = _doublings(_phi_series(ptr, ind, val_h, nd),
                             _coupling_series(ptr, ind, val_h, t, shift, h), shift,
-                            _noise_series(ptr, ind, val, s_stack, h), h, k)
+                            _noise_series(ptr, ind, val, s_live, h), h, k)
     phi_dp = np.zeros((nd, npar))
     for jj in range(nc):
         e = np.exp(lam[nz[jj]] * dt)
         for i in range(nd):
             phi_dp[i, nz[jj]] = g[i, jj] * e
     phi_p = np.exp(lam * dt)
-    q_stack = np.empty((ns, nd, nd))
-    for s in range(ns):
+    q_stack = np.zeros((ns, nd, nd))
+    for a in range(nl):
+        s = live[a]
         for i in range(nd):
             for j in range(nd):
-                q_stack[s, i, j] = 0.5 * (qv[s * nd + i, j] + qv[s * nd + j, i])
+                q_stack[s, i, j] = 0.5 * (qv[a * nd + i, j] + qv[a * nd + j, i])
     return phi, phi_dp, phi_p, q_stack
+
+
+@njit(cache=True)
+def discretize_many(f_dd, f_dp, lam, s_stack, dt):
+    """:func:`discretize_multi` of ``n`` models at once (every input and output stacked
+    on a leading axis of length ``n``; ``dt`` (n,) s)."""
+    n, nd, npar, ns = f_dd.shape[0], f_dd.shape[1], f_dp.shape[2], s_stack.shape[1]
+    phi = np.empty((n, nd, nd))
+    phi_dp = np.empty((n, nd, npar))
+    phi_p = np.empty((n, npar))
+    q = np.empty((n, ns, nd, nd))
+    for k in range(n):
+        a, b, c, d = discretize_multi(f_dd[k], f_dp[k], lam[k], s_stack[k], dt[k])
+        phi[k] = a
+        phi_dp[k] = b
+        phi_p[k] = c
+        q[k] = d
+    return phi, phi_dp, phi_p, q
 
 
 @njit(cache=True)
