@@ -59,6 +59,7 @@ NP_T, NP_N = 69, 69                 # Markov states: truth, navigation
 ND = ND_T + ND_N                    # 27
 _NAV_V0 = NAV["v"].start            # velocity rows of the onboard kinematic block
 N_AUG = ND + NP_T + NP_N            # 165
+_N_TRUTH, _N_NAV = TRUTH.size, NAV.size     # 84, 81 (error states)
 _T_RO, _T_R, _T_V, _T_TH, _T_W = 0, 3, 6, 9, 12
 _N_RO, _N_R, _N_V, _N_TH = 15, 18, 21, 24
 
@@ -312,22 +313,70 @@ class LinearModel:
 
     # ------------------------------------------------------------ dynamics
     def step(self, t0, t1, accel_on, thrusting):
-        """Continuous closed-loop model of the interval [t0, t1] (s), linearized at its midpoint."""
-        tm = 0.5 * (t0 + t1)
-        st = self.nominal_at(tm)
-        a_i = self.mean_thrust(t0, t1) if thrusting else self._z3
-        xn = self._nav_full(st)
-        lam_h, var_h = self.markov_rates("filter", st)
-        lam_t, _ = self.markov_rates("truth", st)
-        f, fp, b, d_d, fh_dp, sh = _assemble_step(
-            st.q_i_l, st.r_i, st.v_i, st.omega_l, np.asarray(a_i, dtype=float),
-            self.mean_torque(t0, t1), xn, bool(thrusting), bool(accel_on), -lam_h[:N_PARAM],
-            self.step_model)
-        lam = np.concatenate([lam_t, lam_h])
-        var_p = np.concatenate([self.tier_variances("truth", t0), np.zeros(NP_N)])
-        var_h = self.tier_variances("filter", t0)
-        return Step(f_dd=f, f_dp=fp, lam=lam, b_w=b, s_w=self.s_w, var_p=var_p,
-                    fh_dd=d_d, fh_dp=fh_dp, lam_h=lam_h, sh_dd=sh, var_h=var_h)
+        """Continuous closed-loop model of the interval [t0, t1] (s), linearized at its midpoint
+        (:meth:`steps` of one interval)."""
+        s = self.steps([t0], [t1], [bool(accel_on)], [bool(thrusting)])
+        return Step(**{f: getattr(s, f) if f == "s_w" else getattr(s, f)[0]
+                       for f in Step.__dataclass_fields__})
+
+    def steps(self, t0, t1, accel_on, thrusting):
+        """:meth:`step` of many intervals ``[t0[k], t1[k]]`` (s) at once, stacked.
+
+        The same partials (:func:`_assemble_step`, called once per interval from one
+        compiled loop) and the same nominal inputs as :meth:`step`, computed for all
+        intervals in one pass; returns a :class:`Step` whose fields have a leading axis
+        of intervals (``s_w`` stays (18,)).
+        """
+        t0 = np.asarray(t0, dtype=float)
+        t1 = np.asarray(t1, dtype=float)
+        thrusting = np.asarray(thrusting, dtype=np.bool_)
+        accel_on = np.asarray(accel_on, dtype=np.bool_)
+        n = t0.size
+        sts = [self.nominal_at(t) for t in 0.5 * (t0 + t1)]
+        q = np.array([st.q_i_l for st in sts], dtype=float).reshape(n, 4)
+        r = np.array([st.r_i for st in sts], dtype=float).reshape(n, 3)
+        v = np.array([st.v_i for st in sts], dtype=float).reshape(n, 3)
+        w = np.array([st.omega_l for st in sts], dtype=float).reshape(n, 3)
+        r_site = np.array([st.r_site_i for st in sts], dtype=float).reshape(n, 3)
+        xn = np.zeros((n, N_NAV_FULL))
+        xn[:, NAV_FULL["r_o"]] = r_site
+        xn[:, NAV_FULL["r"]] = r
+        xn[:, NAV_FULL["v"]] = v
+        xn[:, NAV_FULL["q"]] = q
+        # mean nominal thrust (thrusting only) and torque over each interval (mean_thrust,
+        # mean_torque): the same record rows, summed in the same order
+        if self._torque is None:
+            self._torque = self.nominal.torque_feedforward(self.arrays.inertia)
+        nom = self.nominal
+        k0 = np.searchsorted(nom.t, t0 + 1e-9, side="right") - 1
+        k1 = np.maximum(k0 + 1, np.searchsorted(nom.t, t1 - 1e-9, side="right"))
+        a_i = _row_means(np.ascontiguousarray(nom.a_thrust_i, dtype=float), k0, k1)
+        a_i[~thrusting] = 0.0
+        t_nom = _row_means(np.ascontiguousarray(self._torque, dtype=float), k0, k1)
+        lam_t = self._markov_rates_batch("truth", r, v)
+        lam_h = self._markov_rates_batch("filter", r, v)
+        f, fp, b, d_d, fh_dp, sh = _assemble_steps(
+            q, r, v, w, a_i, t_nom, xn, thrusting, accel_on,
+            np.ascontiguousarray(-lam_h[:, :N_PARAM]), self.step_model)
+        var_t = np.empty((n, NP_T))
+        var_h = np.empty((n, NP_N))
+        for k in range(n):   # few distinct tiers: cached arrays
+            var_t[k] = self.tier_variances("truth", t0[k])
+            var_h[k] = self.tier_variances("filter", t0[k])
+        var_p = np.concatenate([var_t, np.zeros((n, NP_N))], axis=1)
+        return Step(f_dd=f, f_dp=fp, lam=np.concatenate([lam_t, lam_h], axis=1), b_w=b,
+                    s_w=self.s_w, var_p=var_p, fh_dd=d_d, fh_dp=fh_dp, lam_h=lam_h, sh_dd=sh,
+                    var_h=var_h)
+
+    def _markov_rates_batch(self, which, r, v):
+        """The rates ``lam`` of :meth:`markov_rates` at many nominal states (n, 69)."""
+        side = self.arrays.side(which)
+        inv_d = side.env_rate
+        lam = np.repeat(self._base_rates[which][None, :], r.shape[0], axis=0)
+        lam[:, self.terrain_k] = -_distance_rates(side.terrain_d, r, v)
+        vn = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+        lam[:, lam.shape[1] - inv_d.size:] = -vn[:, None] * inv_d[None, :]
+        return lam
 
     # ------------------------------------------------------------ measurements
     def measurement(self, tick, sensor):
@@ -369,17 +418,62 @@ class LinearModel:
             r_t = np.diag(sc.measurement_noise(name, "truth", altitude=alt) ** 2)
             r_f = np.diag(sc.measurement_noise(name, "filter", altitude=alt) ** 2)
         else:
-            hit = self._r_meas.get(sensor)
-            if hit is None:
-                hit = self._r_meas[sensor] = tuple(
-                    np.diag(self.arrays.side(w).meas_sigma[name] ** 2) for w in ("truth", "filter"))
-            r_t, r_f = hit
+            r_t, r_f = self._meas_noise(sensor)
         m = ht.shape[0]
         h_aug = np.zeros((m, N_AUG))
         h_aug[:, TRUTH_IN_STRUCT] = ht
         h_aug[:, NAV_IN_STRUCT] = -hn
         return Measurement(sensor=sensor, h_aug=h_aug, h_truth=ht, h_nav=hn, r_truth=r_t,
                            r_filter=r_f)
+
+    def measurement_stack(self, ticks, sensors):
+        """:meth:`measurement` of many events, stacked and zero-padded to 3 rows.
+
+        Returns ``rows`` (ne,) int, ``h_aug`` (ne, 3, 165), ``h_nav`` (ne, 3, 81),
+        ``r_truth`` and ``r_filter`` (ne, 3, 3). The star-camera events (most of them) take
+        their rows from one compiled loop over the same model functions; the others one
+        :meth:`measurement` each.
+        """
+        ticks = np.asarray(ticks, dtype=np.int64)
+        sensors = np.asarray(sensors, dtype=np.int64)
+        ne = ticks.size
+        rows = np.zeros(ne, dtype=np.int64)
+        h_aug = np.zeros((ne, 3, N_AUG))
+        h_nav = np.zeros((ne, 3, NAV.size))
+        r_t = np.zeros((ne, 3, 3))
+        r_f = np.zeros((ne, 3, 3))
+        sc = np.flatnonzero(sensors == STARCAM)
+        if sc.size:
+            sts = [self.nominal_at(t) for t in ticks[sc] * self.schedule.step]
+            xt = np.zeros((sc.size, N_TRUTH_FULL))
+            xn = np.zeros((sc.size, N_NAV_FULL))
+            for x, lay in ((xt, TRUTH_FULL), (xn, NAV_FULL)):
+                for blk, f in (("r_o", "r_site_i"), ("r", "r_i"), ("v", "v_i"), ("q", "q_i_l")):
+                    x[:, lay[blk]] = np.array([getattr(st, f) for st in sts]).reshape(sc.size, -1)
+            xt[:, TRUTH_FULL["omega"]] = np.array([st.omega_l for st in sts]).reshape(sc.size, 3)
+            ht, hn = _starcam_stack(xt, xn, self.arrays.truth.q_l_sc, self.arrays.filter.q_l_sc)
+            rows[sc] = 3
+            h_aug[sc[:, None], :, TRUTH_IN_STRUCT[None, :]] = np.transpose(ht, (0, 2, 1))
+            h_aug[sc[:, None], :, NAV_IN_STRUCT[None, :]] = -np.transpose(hn, (0, 2, 1))
+            h_nav[sc] = hn
+            r_t[sc], r_f[sc] = self._meas_noise(STARCAM)
+        for e in np.flatnonzero(sensors != STARCAM):
+            m = self.measurement(int(ticks[e]), int(sensors[e]))
+            k = rows[e] = m.h_aug.shape[0]
+            h_aug[e, :k] = m.h_aug
+            h_nav[e, :k] = m.h_nav
+            r_t[e, :k, :k] = m.r_truth
+            r_f[e, :k, :k] = m.r_filter
+        return rows, h_aug, h_nav, r_t, r_f
+
+    def _meas_noise(self, sensor):
+        """(R_truth, R_filter) of a sensor whose noise does not depend on the state."""
+        hit = self._r_meas.get(sensor)
+        if hit is None:
+            name = SENSORS[sensor]
+            hit = self._r_meas[sensor] = tuple(
+                np.diag(self.arrays.side(w).meas_sigma[name] ** 2) for w in ("truth", "filter"))
+        return hit
 
     # ------------------------------------------------------------ initial covariance
     def initial_truth_covariance(self, which="truth"):
@@ -535,3 +629,66 @@ def _assemble_step(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, inv_tau_h, m
             sh[_NAV_V0 + i, _NAV_V0 + i] += s_nongrav
     return f, fp, b, np.ascontiguousarray(d_d), fh_dp, sh
 
+
+
+@njit(cache=True)
+def _row_means(x, k0, k1):
+    """``x[k0[j]:k1[j]].mean(axis=0)`` for every ``j`` (rows summed in order), (n, m)."""
+    n, m = k0.size, x.shape[1]
+    out = np.zeros((n, m))
+    for j in range(n):
+        for k in range(k0[j], k1[j]):
+            for i in range(m):
+                out[j, i] += x[k, i]
+        cnt = k1[j] - k0[j]
+        for i in range(m):
+            out[j, i] = out[j, i] / cnt
+    return out
+
+
+@njit(cache=True)
+def _distance_rates(d, r, v):
+    """The terrain state's rate :func:`distance_rate` at the surface-relative speed of
+    each nominal state (rows of ``r`` (m), ``v`` (m/s))."""
+    out = np.empty(r.shape[0])
+    for k in range(r.shape[0]):
+        out[k] = distance_rate(d, relative_speed(r[k], v[k], OMEGA_MOON))
+    return out
+
+
+@njit(cache=True)
+def _assemble_steps(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, inv_tau_h, model):
+    """:func:`_assemble_step` of every interval (inputs and outputs stacked on axis 0)."""
+    n = q.shape[0]
+    f = np.empty((n, ND, ND))
+    fp = np.empty((n, ND, NP_T + NP_N))
+    b = np.empty((n, ND, 18))
+    d_d = np.empty((n, ND_N, ND_N))
+    fh_dp = np.empty((n, ND_N, NP_N))
+    sh = np.empty((n, ND_N, ND_N))
+    for k in range(n):
+        fk, fpk, bk, ddk, fhk, shk = _assemble_step(q[k], r[k], v[k], w[k], a_i[k], t_nom[k],
+                                                    xn[k], thrusting[k], accel_on[k],
+                                                    inv_tau_h[k], model)
+        f[k] = fk
+        fp[k] = fpk
+        b[k] = bk
+        d_d[k] = ddk
+        fh_dp[k] = fhk
+        sh[k] = shk
+    return f, fp, b, d_d, fh_dp, sh
+
+
+@njit(cache=True)
+def _starcam_stack(xt, xn, q_t, q_f):
+    """Star-camera rows (:func:`lunarnav.models.measurements.starcam_truth_rows`,
+    ``starcam_nav_rows``) of stacked full states: H truth (ne, 3, 84), H nav (ne, 3, 81)."""
+    ne = xt.shape[0]
+    ht = np.empty((ne, 3, _N_TRUTH))
+    hn = np.empty((ne, 3, _N_NAV))
+    for k in range(ne):
+        _, a = meas.starcam_truth_rows(xt[k], q_t)
+        _, b = meas.starcam_nav_rows(xn[k], q_f)
+        ht[k] = a
+        hn[k] = b
+    return ht, hn
