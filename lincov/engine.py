@@ -20,7 +20,14 @@ attitude and site-relative position; never the 165 x 165 history).
 Cost (high baseline: 2108 steps, 2289 updates): one Taylor pass per step discretizes the
 model and every noise group at once (:func:`lunarnav.covariance.discretize_multi`); the
 updates only touch the rows of the gain and the columns of ``H_aug``
-(:func:`lunarnav.covariance.joseph_update_inplace`). In a budget, sources of random
+(:func:`lunarnav.covariance.joseph_update_inplace`). The models, discretizations and
+measurements of 256 intervals at a time are computed in batches
+(:meth:`lincov.model.LinearModel.steps`, :func:`discretize_intervals`,
+``measurement_stack``) and, without hooks, their propagations, updates and outputs run in
+one compiled loop (:func:`_run_intervals`) that calls the same kernels; it hands back to
+Python only for resets and for the rare changes of a budget's representation. No two
+intervals of a run share their model (the nominal moves, coast included), so nothing is
+reused within a run; a :class:`Reuse` shares them across runs. In a budget, sources of random
 constants only are carried as sensitivity matrices and the others as covariances on the
 states they can reach (:class:`_Budget`); results equal a dense textbook loop to
 round-off (``tests/test_lincov_fast.py`` keeps one as the reference).
@@ -33,17 +40,20 @@ each update.
 
 import time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import NamedTuple
 
+import math
+
 import numpy as np
+from numba import njit
 
 from flight_sw.schedule import SENSORS, build_schedule
 from lincov.model import NOISE_INPUTS, LinearModel
-from lunarnav.covariance import (csr_rows, density_stack, discretize_multi, joseph_stack,
+from lunarnav.covariance import (csr_rows, density_stack, discretize_many, joseph_stack,
                                  joseph_update_inplace, kalman_gain, markov_q, propagate,
                                  propagate_stack, select_blocks, select_sparse, select_stack)
-from lunarnav.covariance import psi_propagate as cv_psi_propagate
-from lunarnav.covariance import psi_update as cv_psi_update
+from lunarnav.covariance import psi_propagate, psi_update
 from lunarnav.states import TRUTH
 
 #: Error sources of the budget: initial-covariance blocks (truth layout), Markov blocks with
@@ -326,31 +336,47 @@ class _Budget:
         return len(self.slot)
 
     # ------------------------------------------------------------ operations
-    def noise_densities(self, b_w, s_w):
-        """Dense-block noise densities (n_groups, nd, nd) of the sources with noise inputs
-        (in slot order), then of the inputs no source owns (if any)."""
-        if self.noise_group is None or self.noise_group.size != b_w.shape[1]:
-            self.noise_group = -np.ones(b_w.shape[1], dtype=np.int64)
+    def noise_groups(self, n_inputs):
+        """``(group (n_inputs,), n_groups)``: the noise group of each input column, the
+        sources with noise inputs in slot order, then the inputs no source owns (if any)."""
+        if self.noise_group is None or self.noise_group.size != n_inputs:
+            self.noise_group = -np.ones(n_inputs, dtype=np.int64)
             for g, cols in enumerate(self.noise_cols):
                 self.noise_group[cols] = g
             self.n_groups = len(self.noise_cols)
             if np.any(self.noise_group < 0) or not self.n_groups:
                 self.noise_group[self.noise_group < 0] = self.n_groups   # inputs no source owns
                 self.n_groups += 1
-        return density_stack(b_w, s_w, self.noise_group, self.n_groups)
+        return self.noise_group, self.n_groups
+
+    def noise_densities(self, b_w, s_w):
+        """Dense-block noise densities (n_groups, nd, nd) of the groups of
+        :meth:`noise_groups`."""
+        group, n_groups = self.noise_groups(b_w.shape[1])
+        return density_stack(b_w, s_w, group, n_groups)
 
     def propagate(self, phi_dd, phi_dp, phi_p, q_src, q_p):
+        self.to_full_where_driven(q_p)
+        if self.psi.shape[1]:
+            psi_propagate(self.psi, self.nd, phi_dd, phi_dp, phi_p)
+        self.propagate_full(np.ones(self.n_full, dtype=np.bool_), phi_dd, phi_dp, phi_p, q_src,
+                            q_p)
+
+    def to_full_where_driven(self, q_p):
+        """Sensitivity sources whose Markov states receive driving noise ``q_p`` become
+        covariances."""
         if self.psi_names:
             hit = np.any(self.pmask_psi * q_p != 0.0, axis=1)
             for b in [b for b, h in zip(self.psi_names, hit) if h]:
                 self._to_full(b)
-            if self.psi.shape[1]:
-                cv_psi_propagate(self.psi, self.nd, phi_dd, phi_dp, phi_p)
+
+    def propagate_full(self, todo, phi_dd, phi_dp, phi_p, q_src, q_p):
+        """:func:`lunarnav.covariance.propagate_stack` of the covariance sources ``todo``,
+        widening the active sets that it flags."""
         nf = self.n_full
         if not nf:
             return
         q_stack = np.ascontiguousarray(q_src) if len(q_src) else np.zeros((1, self.nd, self.nd))
-        todo = np.ones(nf, dtype=np.bool_)
         args = (phi_dd, phi_dp, phi_p, q_stack, self.qsel[:nf], q_p, self.pmask[:nf])
         flags = self.flags[:nf]
         for _ in range(3):
@@ -371,11 +397,15 @@ class _Budget:
 
     def update(self, k, h, r, sensor):
         if self.psi.shape[1]:
-            cv_psi_update(self.psi, k, h)
+            psi_update(self.psi, k, h)
+        self.update_full(np.ones(self.n_full, dtype=np.bool_), k, h, r, sensor)
+
+    def update_full(self, todo, k, h, r, sensor):
+        """:func:`lunarnav.covariance.joseph_stack` of the covariance sources ``todo``,
+        widening the active sets that it flags."""
         nf = self.n_full
         if not nf:
             return
-        todo = np.ones(nf, dtype=np.bool_)
         r_on = np.ascontiguousarray(self.sensors[:nf, sensor])
         flags = self.flags[:nf]
         for _ in range(2):
@@ -457,13 +487,13 @@ def event_ticks(schedule, max_step_coast, max_step_powered, extra=()):
     changes = np.nonzero(np.diff(mode))[0] + 1
     base = np.unique(np.concatenate([[0, n], schedule.meas_tick, schedule.output_ticks, changes,
                                      [x for x in extra if 0 < x <= n]]).astype(np.int64))
-    ticks = [0]
-    for a, b in zip(base[:-1], base[1:]):
-        mx = max_step_powered if schedule.thrusting[min(a, n - 1)] else max_step_coast
-        k = max(1, int(np.ceil((b - a) * step / mx - 1e-9)))
-        sub = np.round(np.linspace(a, b, k + 1)).astype(int)[1:]
-        ticks.extend(int(x) for x in sub)
-    return np.unique(np.array(ticks, dtype=np.int64))
+    a, b = base[:-1], base[1:]
+    mx = np.where(schedule.thrusting[np.minimum(a, n - 1)], max_step_powered, max_step_coast)
+    k = np.maximum(1, np.ceil((b - a) * step / mx - 1e-9).astype(np.int64))
+    ticks = [np.zeros(1, dtype=np.int64), b[k == 1]]        # one interval: its end
+    for aa, bb, kk in zip(a[k > 1], b[k > 1], k[k > 1]):
+        ticks.append(np.round(np.linspace(aa, bb, kk + 1)).astype(np.int64)[1:])
+    return np.unique(np.concatenate(ticks))
 
 
 # ---------------------------------------------------------------- pieces of the loop
@@ -503,23 +533,59 @@ class Interval(NamedTuple):
     var_h: np.ndarray
 
 
-def discretize_interval(model, schedule, a, b, budget=None):
-    """:class:`Interval` of the ticks ``[a, b]``: one :func:`discretize_multi` pass for the
-    truth model and every noise group of ``budget`` (a :class:`_Budget` or None), one for
-    the onboard model."""
+def discretize_intervals(model, schedule, a, b, budget=None):
+    """The intervals of the ticks ``[a[k], b[k]]``: an :class:`Interval` whose fields are
+    stacked on a leading axis of intervals.
+
+    The models of all intervals come from one :meth:`lincov.model.LinearModel.steps`; each
+    interval takes one :func:`lunarnav.covariance.discretize_multi` pass for the truth model
+    and every noise group of ``budget`` (a :class:`_Budget` or None), one for the onboard
+    model (:func:`lunarnav.covariance.discretize_many`).
+    """
+    a = np.asarray(a, dtype=np.int64)
+    b = np.asarray(b, dtype=np.int64)
     step = schedule.step
     dt = (b - a) * step
-    s = model.step(a * step, b * step, bool(schedule.accel_on[a]), bool(schedule.thrusting[a]))
+    if hasattr(model, "steps"):
+        s = model.steps(a * step, b * step, schedule.accel_on[a], schedule.thrusting[a])
+    else:
+        s = _stacked_steps(model, a * step, b * step, schedule.accel_on[a],
+                           schedule.thrusting[a])
     if budget is None:
-        dens = np.array([(s.b_w * s.s_w) @ s.b_w.T])
+        dens = np.matmul(s.b_w * s.s_w, np.transpose(s.b_w, (0, 2, 1)))[:, None]
     else:
         # the total is the sum of the sources' noise and of the inputs no source owns
-        dens = budget.noise_densities(s.b_w, s.s_w)
-    phi_dd, phi_dp, phi_p, q_src = discretize_multi(s.f_dd, s.f_dp, s.lam, dens, dt)
-    q_dd = q_src[0] if budget is None else q_src.sum(axis=0)
-    ph_dd, ph_dp, ph_p, qh = discretize_multi(s.fh_dd, s.fh_dp, s.lam_h, s.sh_dd[None], dt)
-    return Interval(phi_dd, phi_dp, phi_p, q_dd, q_src, s.var_p, ph_dd, ph_dp, ph_p, qh[0],
+        group, n_groups = budget.noise_groups(s.b_w.shape[2])
+        dens = _densities(s.b_w, s.s_w, group, n_groups)
+    phi_dd, phi_dp, phi_p, q_src = discretize_many(s.f_dd, s.f_dp, s.lam, dens, dt)
+    q_dd = q_src[:, 0] if budget is None else q_src.sum(axis=1)
+    ph_dd, ph_dp, ph_p, qh = discretize_many(s.fh_dd, s.fh_dp, s.lam_h, s.sh_dd[:, None], dt)
+    return Interval(phi_dd, phi_dp, phi_p, q_dd, q_src, s.var_p, ph_dd, ph_dp, ph_p, qh[:, 0],
                     s.var_h)
+
+
+def _stacked_steps(model, t0, t1, accel_on, thrusting):
+    """The ``step`` of each interval of a model without ``steps``, fields stacked."""
+    ss = [model.step(float(x), float(y), bool(p), bool(q))
+          for x, y, p, q in zip(t0, t1, accel_on, thrusting)]
+    names = ("f_dd", "f_dp", "lam", "b_w", "var_p", "fh_dd", "fh_dp", "lam_h", "sh_dd", "var_h")
+    out = {f: np.array([getattr(x, f) for x in ss], dtype=float) for f in names}
+    return SimpleNamespace(s_w=np.asarray(ss[0].s_w, dtype=float), **out)
+
+
+def discretize_interval(model, schedule, a, b, budget=None):
+    """:class:`Interval` of the ticks ``[a, b]`` (:func:`discretize_intervals` of one)."""
+    return Interval(*(x[0] for x in discretize_intervals(model, schedule, [a], [b], budget)))
+
+
+@njit(cache=True)
+def _densities(b_w, s_w, group, n_groups):
+    """:func:`lunarnav.covariance.density_stack` of every interval: (n, n_groups, nd, nd)."""
+    n, nd = b_w.shape[0], b_w.shape[1]
+    out = np.empty((n, n_groups, nd, nd))
+    for k in range(n):
+        out[k] = density_stack(b_w[k], s_w, group, n_groups)
+    return out
 
 
 class Reuse:
@@ -674,7 +740,9 @@ def propagate_covariances(model, schedule, ticks, masks=None, check_consistency=
     ----------
     model : provides ``nd``, ``nd_nav``, ``n_aug``, ``truth_in_struct``, ``nav_in_struct``,
         ``nav_in_truth``, the selectors ``sel_err``, ``sel_disp``, ``sel_onb``, ``m_err``,
-        ``step(t0, t1, accel_on, thrusting)``, ``measurement(tick, sensor)``,
+        ``step(t0, t1, accel_on, thrusting)`` (or ``steps`` of arrays of them, as
+        :meth:`lincov.model.LinearModel.steps`), ``measurement(tick, sensor)`` (optionally
+        ``measurement_stack``),
         ``initial_truth_covariance(which)``, ``resets`` ({tick: [Reset]}) and ``lvlh_at(t)``
     schedule : flight_sw.schedule.Schedule
     ticks : propagation grid (from :func:`event_ticks`)
@@ -713,14 +781,46 @@ def propagate_covariances(model, schedule, ticks, masks=None, check_consistency=
                    check_consistency)
     meas_start = np.searchsorted(schedule.meas_tick, ticks, side="left")
     meas_stop = np.searchsorted(schedule.meas_tick, ticks, side="right")
-    n_steps = n_upd = 0
     out.record(int(ticks[0]), step, c, p_hat, budget)
-    for j in range(1, ticks.size):
-        a, b = int(ticks[j - 1]), int(ticks[j])
+    if reuse is None and trial is None and on_tick is None and on_update is None:
+        _compiled_loop(model, schedule, ticks, meas_start, meas_stop, c, p_hat, budget, out)
+        n_steps = ticks.size - 1
+        n_upd = int(np.sum(meas_stop[1:] - meas_start[1:]))
+    else:
+        n_steps, n_upd = _python_loop(model, schedule, ticks, meas_start, meas_stop, c, p_hat,
+                                      budget, out, on_tick, reuse, trial, on_update)
+    c_out = budget.covariances() if budget is not None else c_src
+    return dict(out.result(schedule), n_steps=n_steps, n_updates=n_upd,
+                state=(int(ticks[-1]), c, p_hat, c_out))
+
+
+#: Intervals discretized at once (bounds the memory of the stacked matrices: ~50 kB each)
+_CHUNK = 256
+
+
+def _chunks(ticks, reuse, model, schedule, budget):
+    """``(j, Interval)`` for every interval ``j`` (ticks ``[j-1, j]``), discretized
+    :data:`_CHUNK` at a time (or taken from ``reuse``)."""
+    for j0 in range(1, ticks.size, _CHUNK):
+        j1 = min(ticks.size, j0 + _CHUNK)
         if reuse is None:
-            iv = discretize_interval(model, schedule, a, b, budget)
+            ivs = discretize_intervals(model, schedule, ticks[j0 - 1:j1 - 1], ticks[j0:j1],
+                                       budget)
+            for j in range(j0, j1):
+                yield j, Interval(*(x[j - j0] for x in ivs))
         else:
-            iv = reuse.interval(model, schedule, a, b, budget)
+            for j in range(j0, j1):
+                yield j, reuse.interval(model, schedule, int(ticks[j - 1]), int(ticks[j]),
+                                        budget)
+
+
+def _python_loop(model, schedule, ticks, meas_start, meas_stop, c, p_hat, budget, out, on_tick,
+                 reuse, trial, on_update):
+    """The loop of :func:`propagate_covariances` one interval at a time (budgets and hooks)."""
+    step = schedule.step
+    n_steps = n_upd = 0
+    for j, iv in _chunks(ticks, reuse, model, schedule, budget):
+        b = int(ticks[j])
         propagate_interval(model, iv, c, p_hat, budget, trial)
         n_steps += 1
         apply_resets(model.resets.get(b, ()), c, p_hat, budget)
@@ -735,9 +835,234 @@ def propagate_covariances(model, schedule, ticks, masks=None, check_consistency=
         out.record(b, step, c, p_hat, budget)
         if on_tick is not None:
             on_tick(b, c, p_hat)
-    c_out = budget.covariances() if budget is not None else c_src
-    return dict(out.result(schedule), n_steps=n_steps, n_updates=n_upd,
-                state=(int(ticks[-1]), c, p_hat, c_out))
+    return n_steps, n_upd
+
+
+def _measurement_stack(model, schedule, ticks_of_events, sensors):
+    """The measurements of several events stacked for :func:`_run_intervals`: rows ``m``
+    (ne,), ``h_aug`` (ne, m_max, n_aug), ``h_nav`` (ne, m_max, 81), ``r_truth`` and
+    ``r_filter`` (ne, m_max, m_max), zero-padded."""
+    if hasattr(model, "measurement_stack"):
+        return model.measurement_stack(ticks_of_events, sensors)
+    ms = [model.measurement(int(t), int(s)) for t, s in zip(ticks_of_events, sensors)]
+    ne = len(ms)
+    mx = max([m.h_aug.shape[0] for m in ms] or [1])
+    rows = np.array([m.h_aug.shape[0] for m in ms], dtype=np.int64)
+    h_aug = np.zeros((ne, mx, model.n_aug))
+    h_nav = np.zeros((ne, mx, model.nav_in_struct.size))
+    r_t = np.zeros((ne, mx, mx))
+    r_f = np.zeros((ne, mx, mx))
+    for e, m in enumerate(ms):
+        k = rows[e]
+        h_aug[e, :k] = m.h_aug
+        h_nav[e, :k] = m.h_nav
+        r_t[e, :k, :k] = m.r_truth
+        r_f[e, :k, :k] = m.r_filter
+    return rows, h_aug, h_nav, r_t, r_f
+
+
+class _NoBudget:
+    """The arrays of an empty :class:`_Budget` (no source), for :func:`_run_intervals`."""
+
+    def __init__(self, model):
+        n, npar = model.n_aug, model.n_aug - model.nd
+        self.n_full = 0
+        self.psi = np.zeros((n, 0))
+        self.pmask_psi = np.zeros((0, npar))
+        self.cs = np.zeros((0, n, n))
+        self.idx = np.zeros((0, n), dtype=np.int64)
+        self.na = np.zeros(0, dtype=np.int64)
+        self.pos = np.zeros((0, n), dtype=np.int64)
+        self.qsel = np.zeros(0, dtype=np.int64)
+        self.pmask = np.zeros((0, npar))
+        self.sensors = np.zeros((0, max(8, len(SENSORS))), dtype=np.bool_)
+        self.flags = np.zeros(0, dtype=np.int8)
+        self.full_order = np.zeros(0, dtype=np.int64)
+        self.psi_order = np.zeros(0, dtype=np.int64)
+        self.psi_c0 = np.zeros((0, 0))
+        self.psi_ranges = np.zeros((0, 2), dtype=np.int64)
+
+
+def _compiled_loop(model, schedule, ticks, meas_start, meas_stop, c, p_hat, budget, out):
+    """The loop of :func:`propagate_covariances` without hooks: the intervals of one chunk
+    (discretized together) and their measurements run in :func:`_run_intervals`, which
+    hands back to Python for the resets and for the rare steps that change the budget's
+    representation (:class:`_Budget` methods): a sensitivity source that becomes a
+    covariance, an active set to widen."""
+    step = schedule.step
+    n = ticks.size
+    bud = _NoBudget(model) if budget is None else budget
+    has_reset = np.array([int(t) in model.resets for t in ticks])
+    slot = np.array([out.pos.get(int(t), -1) for t in ticks], dtype=np.int64)
+    se, sd, so = out.csr
+    check = out.cons is not None
+    me = out.me_csr if check else (np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    cons = out.cons if check else np.zeros(1)
+    nav_in_struct = model.nav_in_struct.astype(np.int64)
+    for j0 in range(1, n, _CHUNK):
+        j1 = min(n, j0 + _CHUNK)
+        iv = discretize_intervals(model, schedule, ticks[j0 - 1:j1 - 1], ticks[j0:j1], budget)
+        e0, e1 = int(meas_start[j0]), int(meas_stop[j1 - 1])
+        rows, h_aug, h_nav, r_t, r_f = meas = _measurement_stack(
+            model, schedule, schedule.meas_tick[e0:e1], schedule.meas_sensor[e0:e1])
+        sensor = schedule.meas_sensor[e0:e1].astype(np.int64)
+        lo = (meas_start[j0:j1] - e0).astype(np.int64)
+        hi = (meas_stop[j0:j1] - e0).astype(np.int64)
+        k_out = np.zeros((model.n_aug, h_aug.shape[1]))
+        j, stage, e = 0, 0, 0
+        while True:
+            nf = bud.n_full
+            status, j, e = _run_intervals(
+                c, p_hat, model.nd, model.nd_nav, iv.phi_dd, iv.phi_dp, iv.phi_p, iv.q_dd,
+                iv.q_src, iv.var_p, iv.ph_dd, iv.ph_dp, iv.ph_p, iv.qh_dd, iv.var_h, j, stage, e,
+                has_reset[j0:j1], lo, hi, slot[j0:j1], *meas, sensor, nav_in_struct, *se, *sd,
+                *so, out.nav_err, out.disp, out.onb, *me, cons, check, bud.psi, bud.pmask_psi,
+                bud.cs[:nf], bud.idx[:nf], bud.na[:nf], bud.pos[:nf], bud.qsel[:nf],
+                bud.pmask[:nf], bud.sensors[:nf], bud.flags[:nf], out.se_cols, out.se_sel,
+                out.sd_cols, out.sd_sel, out.bud, out.bud_d, bud.full_order, bud.psi_order,
+                bud.psi_c0, bud.psi_ranges, k_out)
+            if status == 0:
+                break
+            if status == 4:      # a measurement update to widen
+                m = rows[e]
+                budget.update_full(budget.flags[:nf].astype(np.bool_),
+                                   np.ascontiguousarray(k_out[:, :m]), h_aug[e, :m],
+                                   np.ascontiguousarray(r_t[e, :m, :m]), int(sensor[e]))
+                stage, e = 2, e + 1
+                continue
+            q_p = markov_q(iv.phi_p[j], iv.var_p[j])
+            args = (iv.phi_dd[j], iv.phi_dp[j], iv.phi_p[j], iv.q_src[j], q_p)
+            if status == 1:      # a sensitivity source driven by noise
+                budget.propagate(*args)
+            elif status == 2:    # a propagation to widen
+                budget.propagate_full(budget.flags[:nf].astype(np.bool_), *args)
+            if has_reset[j0 + j]:
+                apply_resets(model.resets[int(ticks[j0 + j])], c, p_hat, budget)
+            stage, e = 2, int(lo[j])
+    for t, i in zip(ticks[1:], slot[1:]):
+        if i >= 0:
+            out.lvlh[i] = model.lvlh_at(int(t) * step)
+
+
+@njit(cache=True)
+def _run_intervals(c, p_hat, nd, nd_nav, phi_dd, phi_dp, phi_p, q_dd, q_src, var_p, ph_dd, ph_dp,
+                   ph_p, qh_dd, var_h, j0, stage, e0, reset, lo, hi, slot, rows, h_aug, h_nav,
+                   r_t, r_f, sensor, nav_in_struct, se_ptr, se_ind, se_val, sd_ptr, sd_ind,
+                   sd_val, so_ptr, so_ind, so_val, nav_err, disp, onb, me_ptr, me_ind, me_val,
+                   cons, check, psi, pmask_psi, cs, idx, na, pos, qsel, pmask, sensors, flags,
+                   se_cols, se_sel, sd_cols, sd_sel, bud, bud_d, full_order, psi_order, psi_c0,
+                   psi_ranges, k_out):
+    """:func:`propagate_interval`, :func:`update` and the outputs of consecutive intervals.
+
+    Interval ``j`` (stacked :class:`Interval` fields) propagates ``C``, ``P_hat`` and the
+    budget (the arrays of :class:`_Budget`, empty without one), takes the measurements
+    ``lo[j]:hi[j]`` (rows of the stacked :func:`_measurement_stack`) and records the
+    selected blocks at output ``slot[j]`` (>= 0) of ``nav_err``, ``disp``, ``onb``, the
+    budget's ``bud`` and ``bud_d`` (and ``cons`` if ``check``), all in place.
+
+    Starts at interval ``j0``: at its beginning (``stage`` 0), after the propagation of
+    ``C`` and ``P_hat`` (1) or at its measurement ``e0`` (2). Returns ``(status, j, e)``:
+    0 when every interval is done, else where Python takes over (:meth:`_Budget.propagate`
+    or :meth:`_Budget.propagate_full`, the resets, :meth:`_Budget.update_full` with the
+    gain left in ``k_out``): 1 a sensitivity source whose Markov states receive driving
+    noise (before the budget's propagation of ``j``), 2 sources flagged by
+    :func:`lunarnav.covariance.propagate_stack`, 3 a reset at the end of ``j`` (the budget
+    propagated), 4 sources flagged by :func:`lunarnav.covariance.joseph_stack` at
+    measurement ``e`` (the other sources updated).
+    """
+    n = phi_dd.shape[0]
+    n_aug = c.shape[0]
+    nf = cs.shape[0]
+    kc = psi.shape[1]
+    n_psi = pmask_psi.shape[0]
+    npar = phi_p.shape[1]
+    todo = np.ones(nf, dtype=np.bool_)
+    r_on = np.empty(nf, dtype=np.bool_)
+    for j in range(j0, n):
+        st = stage if j == j0 else 0
+        if st == 0:
+            propagate(c, nd, phi_dd[j], phi_dp[j], phi_p[j], q_dd[j],
+                      markov_q(phi_p[j], var_p[j]))
+            propagate(p_hat, nd_nav, ph_dd[j], ph_dp[j], ph_p[j], qh_dd[j],
+                      markov_q(ph_p[j], var_h[j]))
+        if st <= 1:
+            q_p = markov_q(phi_p[j], var_p[j])
+            for s in range(n_psi):
+                for col in range(npar):
+                    if pmask_psi[s, col] * q_p[col] != 0.0:
+                        return 1, j, 0
+            if kc > 0:
+                psi_propagate(psi, nd, phi_dd[j], phi_dp[j], phi_p[j])
+            if nf > 0:
+                propagate_stack(cs, idx, na, pos, todo, nd, phi_dd[j], phi_dp[j], phi_p[j],
+                                q_src[j], qsel, q_p, pmask, flags)
+                for s in range(nf):
+                    if flags[s]:
+                        return 2, j, 0
+            if reset[j]:
+                return 3, j, 0
+        e_first = e0 if st == 2 else lo[j]
+        for e in range(e_first, hi[j]):
+            m = rows[e]
+            hn = np.ascontiguousarray(h_nav[e, :m])
+            ha = np.ascontiguousarray(h_aug[e, :m])
+            rf = np.ascontiguousarray(r_f[e, :m, :m])
+            rt = np.ascontiguousarray(r_t[e, :m, :m])
+            k_hat, _, _ = kalman_gain(p_hat, hn, rf)
+            joseph_update_inplace(p_hat, k_hat, hn, rf)
+            k_aug = np.zeros((n_aug, m))      # L = [0; K_hat], Joseph gain -L
+            for i in range(nav_in_struct.size):
+                for a in range(m):
+                    k_aug[nav_in_struct[i], a] = -k_hat[i, a]
+            joseph_update_inplace(c, k_aug, ha, rt)
+            if kc > 0:
+                psi_update(psi, k_aug, ha)
+            if nf > 0:
+                for s in range(nf):
+                    r_on[s] = sensors[s, sensor[e]]
+                joseph_stack(cs, idx, na, pos, todo, k_aug, ha, rt, r_on, flags)
+                for s in range(nf):
+                    if flags[s]:
+                        k_out[:, :] = 0.0
+                        k_out[:, :m] = k_aug
+                        return 4, j, e
+        i = slot[j]
+        if i >= 0:
+            nav_err[i] = select_sparse(c, se_ptr, se_ind, se_val)
+            disp[i] = select_sparse(c, sd_ptr, sd_ind, sd_val)
+            onb[i] = select_sparse(p_hat, so_ptr, so_ind, so_val)
+            if check:
+                cons[i] = _consistency(c, p_hat, me_ptr, me_ind, me_val)
+            if nf > 0:
+                x = select_stack(cs, pos, se_cols, se_sel)
+                y = select_stack(cs, pos, sd_cols, sd_sel)
+                for s in range(nf):
+                    bud[full_order[s], i] = x[s]
+                    bud_d[full_order[s], i] = y[s]
+            if n_psi > 0 and kc > 0:
+                x = select_blocks(psi, se_cols, se_sel, psi_c0, psi_ranges)
+                y = select_blocks(psi, sd_cols, sd_sel, psi_c0, psi_ranges)
+                for g in range(n_psi):
+                    bud[psi_order[g], i] = x[g]
+                    bud_d[psi_order[g], i] = y[g]
+    return 0, n, 0
+
+
+@njit(cache=True)
+def _consistency(c, p_hat, ptr, ind, val):
+    """Largest ``|E - P_hat| / sqrt(P_hat_ii P_hat_jj)`` over the defined entries, with
+    ``E = M C M^T`` the true navigation-error covariance (0 when none is defined)."""
+    e = select_sparse(c, ptr, ind, val)
+    n = p_hat.shape[0]
+    worst = 0.0
+    for i in range(n):
+        for j in range(n):
+            d = math.sqrt(max(p_hat[i, i] * p_hat[j, j], 0.0))
+            if d > 0.0:
+                x = abs(e[i, j] - p_hat[i, j]) / d
+                if x > worst:
+                    worst = x
+    return worst
 
 
 def prepare(scenario, nominal=None, max_step_coast=2.0, max_step_powered=1.0):
@@ -753,6 +1078,22 @@ def prepare(scenario, nominal=None, max_step_coast=2.0, max_step_powered=1.0):
     model.precompute(np.concatenate([0.5 * (ticks[1:] + ticks[:-1]) * sched.step,
                                      ticks * sched.step, [nominal.t[0]]]))
     return nominal, sched, model, ticks
+
+
+def load_kernels(scenario, nominal=None):
+    """Load (or compile) every compiled kernel of a run of ``scenario``, so that the
+    runtime of a run that follows is the engine's own.
+
+    Runs the loop over the first intervals, with and without the full budget, and
+    linearizes the first measurement of each sensor of the schedule.
+    """
+    nominal, sched, model, ticks = prepare(scenario, nominal)
+    stop = int(ticks[min(ticks.size - 1, 3)])
+    for masks in ({}, source_masks(model, tuple(SOURCES))):
+        propagate_covariances(model, sched, ticks, masks, stop_tick=stop)
+    codes, first = np.unique(sched.meas_sensor, return_index=True)
+    if codes.size:
+        model.measurement_stack(sched.meas_tick[first], codes)
 
 
 def run_lincov(scenario, *, nominal=None, budget=None, max_step_coast=2.0, max_step_powered=1.0,
