@@ -3,7 +3,8 @@
 Writes ``history.csv`` (1-sigma per LVLH axis and 3-sigma RSS over time), ``covariance.nc``
 (the 12 x 12 covariance histories, :mod:`lincov.export`), ``summary.md`` (values at PDI,
 end of braking and landing) and ``histories.png`` to ``--out``; ``--json`` prints the
-summary.
+summary. The reported ``runtime_s`` is the engine's run (:func:`lincov.engine.run_lincov`)
+with its compiled kernels already loaded (:func:`lincov.engine.load_kernels`).
 """
 
 import json
@@ -45,7 +46,12 @@ def run(args):
     from lincov.plots import plot_histories
     from lunarnav.io import atomic_write_text, save_figure, write_csv
 
+    from lincov.engine import load_kernels
+    from trajectory.design import build_nominal
+
     sc = load_from_args(args)
+    # kernels loaded first: the reported runtime is the engine's (the nominal is cached)
+    load_kernels(sc, build_nominal(sc))
     res = studies.run(sc)
     out = out_dir(args, os.path.join("out", f"lincov-{sc.name}"))
     frame = studies.history_frame(res)
