@@ -102,7 +102,9 @@ def test_schema_has_every_key_of_the_rows():
             else:
                 yield full
 
-    assert sorted(props(schema, "")) == sorted(["base"] + [r["path"] for r in schema_rows()])
+    # ``base`` and the ``[nominal]`` table (a nominal file flown) are not model keys
+    assert sorted(props(schema, "")) == sorted(["base", "nominal"]
+                                               + [r["path"] for r in schema_rows()])
 
 
 def test_description_names_unit_and_source():
@@ -140,3 +142,13 @@ def test_schema_and_loader_agree_on_a_round_trip(validator):
     raw = tomllib.loads(s.to_toml())
     assert problems(validator, copy.deepcopy(raw)) == []
     assert "base" not in raw
+
+
+def test_nominal_table(validator):
+    """A scenario flying a nominal file (``[nominal]``, docs/own_lander.md) is valid; an
+    unknown key or a malformed sha256 in it is not."""
+    assert problems(validator, {"base": "high", "nominal": {"file": "nominal.csv"}}) == []
+    assert problems(validator, {"base": "high", "nominal": {"file": "n.csv", "sha": "1"}}) == [
+        (["nominal"], "additionalProperties")]
+    assert problems(validator, {"base": "high", "nominal": {"file": "n.csv", "sha256": "x"}}) == [
+        (["nominal", "sha256"], "pattern")]
