@@ -7,7 +7,8 @@ cores (one BLAS/numba thread per worker), shows a progress bar on stderr and wri
 interruption completes the campaign without redoing finished runs. ``--only K[,K...]``
 rebuilds single runs (bit-identical to the same runs of the full campaign);
 ``--sources gravity,initial_state`` keeps only those error sources on; ``--set`` changes
-scenario values. ``--json`` prints the campaign summary (counts, rejected stored runs and
+scenario values. ``--outputs nav_error,dispersion`` stores only those output groups and
+``--output-step 10`` a row every 10 s (and the last); the summary uses every row. ``--json`` prints the campaign summary (counts, rejected stored runs and
 the ensemble statistics at PDI, end of braking and landing) on one line; otherwise the
 ensemble 3-sigma is printed as tables (also in summary.json). More failed runs than
 ``--max-failed`` allows give exit code 3. ``--dask-local N`` or
@@ -55,6 +56,7 @@ def add_parser(subparsers):
                         "gravity,initial_state; default: the scenario's switches")
     p.add_argument("--t-end", dest="t_end", default=None,
                    help="stop every run at this time (s from deorbit start); default landing")
+    add_outputs_args(p)
     p.add_argument("--force", action="store_true",
                    help="replace a directory holding a campaign of another scenario/seed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -66,6 +68,22 @@ def add_parser(subparsers):
     add_cli_options(p)
     p.set_defaults(func=run)
     return p
+
+
+#: The names of :data:`truth_sim.simulator.OUTPUT_GROUPS`, for the help text (building the
+#: parser imports no numba; tests/test_cli.py checks the two agree).
+OUTPUT_GROUP_NAMES = ("truth", "estimate", "nav_error", "rel_error", "dispersion",
+                      "filter_sigma", "filter_cov")
+
+
+def add_outputs_args(p):
+    """``--outputs GROUPS`` and ``--output-step S`` (what the run files keep)."""
+    p.add_argument("--outputs", default=None, metavar="GROUPS",
+                   help="comma-separated output groups to store (t always): "
+                        f"{', '.join(OUTPUT_GROUP_NAMES)}; default all")
+    p.add_argument("--output-step", dest="output_step", default=None, metavar="S",
+                   help="store a row every S seconds (a multiple of the scenario's "
+                        "simulation.output_interval_s) and the last; default every output time")
 
 
 def parse_options(args):
@@ -106,6 +124,9 @@ def parse_options(args):
             raise InputError(f"--sources: unknown source(s) {', '.join(bad)}; known: "
                              f"{', '.join(SOURCE_NAMES)}")
         opts["sources"] = tuple(names)
+    from validation.campaign import check_outputs
+
+    opts["outputs"], opts["output_step"] = check_outputs(args.outputs, args.output_step)
     parse_sets(args.set)  # syntax checked before any work starts
     opts["max_failed"] = max_failed_of(args)
     return opts
@@ -139,7 +160,8 @@ def run(args):
             scenario = effective_scenario(args, opts)
             summary = run_campaign(scenario, args.out, opts["seed"], runs=opts["runs"],
                                    only=opts["only"], executor=ex, t_end=opts["t_end"],
-                                   force=args.force, progress=not args.no_progress)
+                                   force=args.force, progress=not args.no_progress,
+                                   outputs=opts["outputs"], output_step=opts["output_step"])
     except WorkersLostError as exc:
         print(f"lunarnav mc: error: {exc}; run the same command again to resume", file=sys.stderr)
         return EXIT_WORKERS_LOST

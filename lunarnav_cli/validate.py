@@ -5,7 +5,9 @@
 and the LinCov on the same scenario, compares sigma by sigma (95 % intervals, the 10 %
 equivalence test, mean check, kurtosis, NEES, the multiple-comparison allowance) and writes
 ``report.md``, a self-contained ``report.html``, ``comparisons.csv`` and the plots.
-``--sources NAME`` validates one error source alone, ``--set`` changes scenario values.
+``--sources NAME`` validates one error source alone, ``--set`` changes scenario values;
+``--outputs`` / ``--output-step`` choose what the campaign stores (the compared groups
+nav_error, rel_error and dispersion are required; a coarser step compares fewer times).
 ``--json`` prints the verdict summary. Exit code 0 for agree (and inconclusive, with a
 warning), 1 for disagree (0 with ``--no-fail``), 3 when more runs failed than
 ``--max-failed`` allows.
@@ -21,6 +23,8 @@ from lunarnav.errors import InputError
 
 
 def add_parser(subparsers):
+    from lunarnav_cli.mc import add_outputs_args
+
     p = add_command(
         subparsers, "validate", "compare Monte Carlo statistics with LinCov",
         "Run the Monte Carlo campaign and LinCov on one scenario and test, with statistical "
@@ -38,6 +42,7 @@ def add_parser(subparsers):
                    help="comma-separated error sources to keep on (others off)")
     p.add_argument("--t-end", dest="t_end", default=None,
                    help="compare up to this time (s from deorbit start); default landing")
+    add_outputs_args(p)
     p.add_argument("--force", action="store_true",
                    help="replace OUT/mc if it holds a campaign of another scenario/seed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -57,6 +62,9 @@ def run(args):
     opts = parse_options(args)
     if opts["runs"] < 2:
         raise InputError(f"--runs must be >= 2 for a comparison, got {opts['runs']}")
+    from validation.harness import check_kept_outputs
+
+    check_kept_outputs(opts["outputs"])
     from validation.executors import limit_threads
 
     limit_threads()
@@ -69,7 +77,8 @@ def run(args):
             comp, summary, paths = validate(scenario, args.out, opts["runs"], opts["seed"],
                                             executor=ex, t_end=opts["t_end"], force=args.force,
                                             progress=not args.no_progress,
-                                            release_executor=True)
+                                            release_executor=True, outputs=opts["outputs"],
+                                            output_step=opts["output_step"])
     except WorkersLostError as exc:
         print(f"lunarnav validate: error: {exc}; run the same command again to resume",
               file=sys.stderr)

@@ -129,6 +129,21 @@ OUTPUT_COLUMNS = tuple(
     + [f"cov_rv_{i}{j}" for i in range(6) for j in range(i, 6)])
 N_OUTPUT_COLUMNS = len(OUTPUT_COLUMNS)
 assert N_OUTPUT_COLUMNS == 81
+#: Groups of output columns a campaign may keep (``lunarnav mc --outputs``); ``t`` is always
+#: kept. Every other column is in exactly one group.
+OUTPUT_GROUPS = {
+    "truth": tuple(_vec("r", _XYZ) + _vec("v", _XYZ) + _vec("q", ("x", "y", "z", "w"))),
+    "estimate": tuple(_vec("r_hat", _XYZ) + _vec("v_hat", _XYZ)
+                      + _vec("q_hat", ("x", "y", "z", "w"))),
+    "nav_error": tuple(_vec("err_r", _XYZ) + _vec("err_v", _XYZ) + _vec("err", _LV)
+                       + _vec("err", _LVV) + _vec("err_att", _XYZ)),
+    "rel_error": tuple(_vec("err_rel", _LV)),
+    "dispersion": tuple(_vec("disp", _LV) + _vec("disp", _LVV) + _vec("disp_att", _XYZ)),
+    "filter_sigma": tuple(_vec("sig", _LV) + _vec("sig", _LVV) + _vec("sig_att", _XYZ)
+                          + _vec("sig_rel", _LV)),
+    "filter_cov": tuple(f"cov_rv_{i}{j}" for i in range(6) for j in range(i, 6)),
+}
+assert sorted(c for g in OUTPUT_GROUPS.values() for c in g) == sorted(OUTPUT_COLUMNS[1:])
 _M, _MPS, _RAD = ("m",) * 3, ("m/s",) * 3, ("rad",) * 3
 #: SI unit of each output column ("1": a quaternion component).
 OUTPUT_UNITS = dict(zip(OUTPUT_COLUMNS, (

@@ -53,7 +53,10 @@ PARQUET_OPTIONS = dict(compression="zstd", compression_level=3, use_dictionary=F
                        use_byte_stream_split=True)
 #: Keys of the manifest that identify a campaign (a resumed campaign must match them):
 #: runs of other code (``code_hash``, :func:`lunarnav.provenance.code_hash`) are never mixed in.
-IDENTITY_KEYS = ("scenario_hash", "root_seed", "t_end", "code_hash")
+#: ``outputs`` (the kept output groups, None for all) and ``output_step`` (s between kept
+#: rows, None for every output time) are part of it: a campaign's files all hold the same
+#: columns and rows.
+IDENTITY_KEYS = ("scenario_hash", "root_seed", "t_end", "code_hash", "outputs", "output_step")
 
 
 class CampaignError(InputError):
@@ -116,6 +119,84 @@ def run_paths(out_dir, index):
             os.path.join(out_dir, RUNS_DIR, name + ".json"))
 
 
+# ---------------------------------------------------------------- kept outputs
+def check_outputs(outputs=None, output_step=None, output_interval=None):
+    """The normalized output selection ``(groups, step)`` of ``--outputs`` / ``--output-step``.
+
+    ``outputs``: None (every column) or group names of
+    :data:`truth_sim.simulator.OUTPUT_GROUPS` (a comma-separated string or a sequence;
+    ``all`` means every group); returned as a tuple in the groups' order, or None when
+    every group is kept. ``output_step``: None (every output time) or seconds between kept
+    rows, > 0 and, when ``output_interval`` (the scenario's ``simulation.output_interval_s``)
+    is given, an integer multiple of it; returned as a float, or None when it equals the
+    interval. Raises :class:`CampaignError` naming the option and the problem.
+    """
+    import math
+
+    from truth_sim.simulator import OUTPUT_GROUPS
+
+    groups = None
+    if outputs is not None:
+        names = ([x.strip() for x in outputs.split(",")] if isinstance(outputs, str)
+                 else [str(x).strip() for x in outputs])
+        names = [x for x in names if x]
+        if not names:
+            raise CampaignError("--outputs: give at least one output group, e.g. "
+                                "--outputs nav_error,dispersion (known: "
+                                f"{', '.join(OUTPUT_GROUPS)}, or all)")
+        bad = [x for x in names if x != "all" and x not in OUTPUT_GROUPS]
+        if bad:
+            raise CampaignError(f"--outputs: unknown output group(s) {', '.join(bad)}; known: "
+                                f"{', '.join(OUTPUT_GROUPS)} (or all)")
+        if "all" not in names:
+            groups = tuple(g for g in OUTPUT_GROUPS if g in names)
+            if len(groups) == len(OUTPUT_GROUPS):
+                groups = None
+    step = None
+    if output_step is not None:
+        try:
+            step = float(output_step)
+        except (TypeError, ValueError):
+            raise CampaignError(f"--output-step: expected seconds, got {output_step!r}") from None
+        if not (math.isfinite(step) and step > 0.0):
+            raise CampaignError(f"--output-step must be a finite number of seconds > 0, got "
+                                f"{output_step!r}")
+        if output_interval is not None:
+            k = step / float(output_interval)
+            if abs(k - round(k)) > 1e-9 * max(1.0, k) or round(k) < 1:
+                raise CampaignError(
+                    f"--output-step {step:g} s must be an integer multiple of the scenario's "
+                    f"output interval (simulation.output_interval_s = {output_interval:g} s)")
+            if round(k) == 1:
+                step = None
+    return groups, step
+
+
+def kept_columns(groups):
+    """The output columns a campaign keeping ``groups`` (None: all) stores, ``t`` first,
+    in :data:`truth_sim.simulator.OUTPUT_COLUMNS` order."""
+    from truth_sim.simulator import OUTPUT_COLUMNS, OUTPUT_GROUPS
+
+    if groups is None:
+        return list(OUTPUT_COLUMNS)
+    keep = {"t"}.union(*(OUTPUT_GROUPS[g] for g in groups))
+    return [c for c in OUTPUT_COLUMNS if c in keep]
+
+
+def kept_rows(output_ticks, dt, step):
+    """Indices of the output rows kept at ``step`` s (None: all): the output times that are
+    multiples of ``step``, and always the last (landing, or the end time)."""
+    import numpy as np
+
+    ticks = np.asarray(output_ticks, dtype=np.int64)
+    if step is None:
+        return np.arange(ticks.size)
+    every = int(round(step / dt))
+    keep = ticks % every == 0
+    keep[-1] = True
+    return np.nonzero(keep)[0]
+
+
 # ---------------------------------------------------------------- one run (worker side)
 #: The prepared setup of the campaign a worker flies: one entry at most, keyed by the
 #: campaign's directory, scenario, end time and the code identity.
@@ -145,8 +226,10 @@ def _setup_for(out_dir, scenario_hash, t_end):
     return setup
 
 
-def result_table(result, campaign=None):
-    """pyarrow Table of a run's output rows: ``run`` (int64) then OUTPUT_COLUMNS (float64).
+def result_table(result, campaign=None, columns=None, rows=None):
+    """pyarrow Table of a run's output rows: ``run`` (int64) then the output columns
+    (float64): ``columns`` (names, default all of OUTPUT_COLUMNS, in that order) at the
+    row indices ``rows`` (default all).
 
     The schema's key-value metadata hold the unit of every column (``lunarnav.units``,
     JSON) and, when ``campaign`` (a dict: the manifest's identity) is given, that dict with
@@ -157,11 +240,14 @@ def result_table(result, campaign=None):
 
     from truth_sim.simulator import OUTPUT_COLUMNS, OUTPUT_UNITS
 
-    n = result.table.shape[0]
+    table = result.table if rows is None else result.table[rows]
+    names = list(OUTPUT_COLUMNS) if columns is None else list(columns)
+    col = {c: j for j, c in enumerate(OUTPUT_COLUMNS)}
+    n = table.shape[0]
     cols = {"run": pa.array(np.full(n, result.index, dtype=np.int64))}
-    for j, name in enumerate(OUTPUT_COLUMNS):
-        cols[name] = pa.array(np.ascontiguousarray(result.table[:, j]))
-    meta = {"lunarnav.units": json.dumps(dict(run="", **OUTPUT_UNITS))}
+    for name in names:
+        cols[name] = pa.array(np.ascontiguousarray(table[:, col[name]]))
+    meta = {"lunarnav.units": json.dumps(dict(run="", **{c: OUTPUT_UNITS[c] for c in names}))}
     if campaign is not None:
         meta["lunarnav.campaign"] = json.dumps(dict(campaign, run=int(result.index)),
                                                sort_keys=True)
@@ -212,11 +298,14 @@ class RunTask:
     worker, so nothing large travels between processes.
     """
 
-    def __init__(self, out_dir, scenario_hash, root_seed, t_end):
+    def __init__(self, out_dir, scenario_hash, root_seed, t_end, outputs=None,
+                 output_step=None):
         self.out_dir = os.path.abspath(out_dir)
         self.scenario_hash = scenario_hash
         self.root_seed = int(root_seed)
         self.t_end = t_end
+        self.outputs = None if outputs is None else list(outputs)
+        self.output_step = output_step
 
     def identity(self):
         """The campaign identity each run file carries (its manifest's identity keys)."""
@@ -224,7 +313,8 @@ class RunTask:
 
         return {"scenario_hash": self.scenario_hash, "root_seed": self.root_seed,
                 "t_end": None if self.t_end is None else float(self.t_end),
-                "code_hash": code_hash()}
+                "code_hash": code_hash(), "outputs": self.outputs,
+                "output_step": self.output_step}
 
     def __call__(self, index):
         from truth_sim.simulator import simulate_run
@@ -238,9 +328,12 @@ class RunTask:
                   "tick": res.tick, "seed": {"root": self.root_seed, "spawn_key": [int(index)]},
                   "counts": res.counts.tolist(), "wall_s": round(wall, 4)}
         if res.ok:
-            record["rows"] = int(res.table.shape[0])
+            rows = kept_rows(setup.output_ticks, setup.geo.dt, self.output_step)
+            record["rows"] = int(rows.size)
             campaign = dict(self.identity(), seed=record["seed"])
-            record["sha256"] = _write_parquet_atomic(result_table(res, campaign), pq_path)
+            table = result_table(res, campaign, kept_columns(self.outputs), rows)
+            record["sha256"] = _write_parquet_atomic(table, pq_path)
+            # the summary's values come from every output time and column, kept or not
             record["checkpoints"] = checkpoint_values(res.table, setup.nominal.events)
         elif os.path.exists(pq_path):
             os.unlink(pq_path)
@@ -295,11 +388,12 @@ def verify_run(out_dir, index, expected_rows, rejected=None):
 
 
 # ---------------------------------------------------------------- the campaign
-def _identity(scenario, root_seed, t_end):
+def _identity(scenario, root_seed, t_end, outputs=None, output_step=None):
     from lunarnav.provenance import code_hash
 
     return {"scenario_hash": scenario.content_hash, "root_seed": int(root_seed),
-            "t_end": None if t_end is None else float(t_end), "code_hash": code_hash()}
+            "t_end": None if t_end is None else float(t_end), "code_hash": code_hash(),
+            "outputs": None if outputs is None else list(outputs), "output_step": output_step}
 
 
 def _prepare_dir(out_dir, identity, force):
@@ -318,8 +412,9 @@ def _prepare_dir(out_dir, identity, force):
             if not force:
                 diff = ", ".join(f"{k}: {man.get(k)!r} there, {identity[k]!r} here"
                                  for k in IDENTITY_KEYS if man.get(k) != identity[k])
-                raise CampaignError(f"--out {out_dir} holds a campaign of another scenario/seed "
-                                    f"({diff}); use another --out or --force to replace it")
+                raise CampaignError(f"--out {out_dir} holds a campaign of another scenario, seed "
+                                    f"or kept outputs ({diff}); use another --out or --force "
+                                    "to replace it")
             _wipe(out_dir)
     elif os.path.isdir(out_dir) and os.listdir(out_dir):
         if not force:
@@ -412,7 +507,7 @@ def format_ensemble(ensemble):
 
 
 def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=None, t_end=None,
-                 force=False, progress=True):
+                 force=False, progress=True, outputs=None, output_step=None):
     """Run (or resume) a campaign and write its directory.
 
     Parameters
@@ -425,6 +520,11 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
     t_end : optional end time of every run (s from deorbit start)
     force : replace a directory holding another campaign
     progress : show a tqdm progress bar (rate, ETA) on stderr
+    outputs : output groups to store (names of :data:`truth_sim.simulator.OUTPUT_GROUPS`;
+        default all), :func:`check_outputs`
+    output_step : seconds between stored rows (a multiple of the scenario's output
+        interval; default every output time); the last row is always stored. The
+        summary's ensemble statistics use every row and column whatever is stored.
 
     Returns
     -------
@@ -438,7 +538,9 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
     indices = _run_indices(runs, only)
     if int(root_seed) < 0:
         raise CampaignError(f"--seed must be >= 0, got {root_seed}")
-    identity = _identity(scenario, root_seed, t_end)
+    outputs, output_step = check_outputs(outputs, output_step,
+                                         scenario.simulation.output_interval)
+    identity = _identity(scenario, root_seed, t_end, outputs, output_step)
     os.makedirs(out_dir, exist_ok=True)
     _prepare_dir(out_dir, identity, force)
     executor = executor if executor is not None else SerialExecutor()
@@ -451,7 +553,7 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
 
     records, todo, rejected = _stored_runs(out_dir, indices, expected_rows)
     reused = len(records)
-    task = RunTask(out_dir, identity["scenario_hash"], root_seed, t_end)
+    task = RunTask(out_dir, identity["scenario_hash"], root_seed, t_end, outputs, output_step)
     _fly(executor, task, todo, records, len(indices), progress)
     results = os.path.join(out_dir, RESULTS)
     ensemble = ensemble_statistics([records[k] for k in indices])
@@ -499,12 +601,14 @@ def _write_setup(out_dir, scenario, identity, t_end):
         setup = prepare(scenario, t_end=t_end, nominal=nominal)
     except ValueError as exc:
         raise CampaignError(f"--t-end: {exc}") from None
-    expected_rows = int(setup.output_ticks.shape[0])
+    expected_rows = int(kept_rows(setup.output_ticks, setup.geo.dt,
+                                  identity["output_step"]).size)
     atomic_write_bytes(os.path.join(out_dir, SCENARIO_FILE), scenario.to_toml().encode())
     atomic_write_bytes(nom_path, pickle.dumps(nominal, protocol=pickle.HIGHEST_PROTOCOL))
     man = dict(identity)
     man.update({"scenario_name": scenario.name, "nominal": nominal_provenance(scenario),
                 "rows_per_run": expected_rows,
+                "columns": ["run", *kept_columns(identity["outputs"])],
                 "versions": package_versions(),
                 "seeding": "run k: numpy.random.SeedSequence(root_seed, spawn_key=(k,)), "
                            "PCG64", "layout": "one row per run and output time"})
@@ -570,16 +674,36 @@ def result_files(out_dir):
     return files
 
 
+def stored_columns(out_dir):
+    """The columns the campaign in ``out_dir`` stores (``run``, ``t`` and its kept output
+    groups), from its manifest (campaigns that predate ``--outputs`` store them all)."""
+    man = read_manifest(out_dir) or {}
+    return list(man.get("columns") or ["run", *kept_columns(man.get("outputs"))])
+
+
+def require_columns(out_dir, columns, what):
+    """Raise :class:`CampaignError` when the campaign in ``out_dir`` did not keep every one
+    of ``columns`` (``what`` names the consumer), naming the output groups to keep."""
+    from truth_sim.simulator import OUTPUT_GROUPS
+
+    missing = [c for c in columns if c not in set(stored_columns(out_dir))]
+    if missing:
+        groups = [g for g, cs in OUTPUT_GROUPS.items() if set(cs) & set(missing)]
+        raise CampaignError(f"{what} needs output column(s) {', '.join(missing[:6])}"
+                            f"{' ...' if len(missing) > 6 else ''}, which the campaign in "
+                            f"{out_dir} did not keep: keep output group(s) "
+                            f"{', '.join(groups)} (--outputs)")
+
+
 def load_results(out_dir, columns=None):
     """The results of a campaign (its successful runs, index order) as a pandas DataFrame;
-    only ``columns`` if given (a 1000-run campaign holds about 1.2 GB of float64 in all its
-    columns)."""
+    only ``columns`` if given, else every stored column (a 1000-run campaign holds about
+    1.2 GB of float64 in all its columns)."""
     import pyarrow.dataset as ds
 
-    from truth_sim.simulator import OUTPUT_COLUMNS
-
     files = result_files(out_dir)
-    cols = ["run", *OUTPUT_COLUMNS] if columns is None else list(columns)
+    cols = stored_columns(out_dir) if columns is None else list(columns)
+    require_columns(out_dir, cols, "load_results")
     if not files:
         import pandas as pd
 

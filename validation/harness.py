@@ -38,6 +38,25 @@ for _k, (_a, _mc) in enumerate(zip(_AX, ("dr", "cr", "alt"))):
     OUTPUTS[f"disp_vel_{_a}"] = (f"disp_v{_mc}", ("dispersion", 3 + _k))
 #: inertial position and velocity navigation errors (NEES against the onboard covariance)
 PV_COLUMNS = ("err_r_x", "err_r_y", "err_r_z", "err_v_x", "err_v_y", "err_v_z")
+#: Every Monte Carlo column the comparison reads.
+COMPARED_COLUMNS = ("run", "t", *(col for col, _ in OUTPUTS.values()), *PV_COLUMNS)
+
+
+def check_kept_outputs(outputs):
+    """Refuse (:class:`validation.campaign.CampaignError`, naming ``--outputs``) output
+    groups that leave out a column the comparison reads."""
+    from truth_sim.simulator import OUTPUT_GROUPS
+    from validation.campaign import CampaignError, check_outputs, kept_columns
+
+    groups, _ = check_outputs(outputs)
+    kept = set(kept_columns(groups)) | {"run"}
+    missing = [c for c in COMPARED_COLUMNS if c not in kept]
+    if missing:
+        need = [g for g, cs in OUTPUT_GROUPS.items() if set(cs) & set(COMPARED_COLUMNS)]
+        lack = [g for g in need if g not in (groups or ())]
+        raise CampaignError(f"--outputs: validate compares the output groups {', '.join(need)}; "
+                            f"{', '.join(lack)} would not be kept (add them to --outputs; "
+                            "other groups are optional)")
 
 
 def lincov_to(scenario, t_end=None, nominal=None):
@@ -86,7 +105,7 @@ def lincov_sigmas(res):
 
 def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, force=False,
              progress=True, alpha=0.05, tol=0.10, multiplicity="bonferroni",
-             release_executor=False, _lincov_scenario=None):
+             release_executor=False, outputs=None, output_step=None, _lincov_scenario=None):
     """Run the comparison and write the report into ``out_dir``.
 
     Returns ``(comparison, summary_dict, paths)``; the summary is the ``--json`` output.
@@ -95,19 +114,25 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
     along the whole trajectory), which the binomial allowance assumes away.
     ``release_executor``: close ``executor`` once the campaign is flown, so that its
     workers' memory is free while the comparison runs (the command line does).
+    ``outputs`` / ``output_step``: what the campaign keeps
+    (:func:`validation.campaign.run_campaign`); groups the comparison reads are required
+    (:func:`check_kept_outputs`, before any run), and a coarser step compares at fewer times.
     ``_lincov_scenario`` (tests only) gives LinCov a different scenario than the Monte
     Carlo, to show that the harness sees a modelling mismatch.
     """
     from lunarnav.provenance import code_hash, nominal_provenance
-    from validation.campaign import package_versions, result_files, run_campaign
+    from validation.campaign import (package_versions, require_columns, result_files,
+                                     run_campaign)
     from validation.compare import build_comparison, worst_runs
     from validation.report import MAX_PLOTTED_RUNS, summary_json, write_report
     from validation.samples import CampaignSamples
 
+    check_kept_outputs(outputs)
     t0 = time.perf_counter()
     mc_dir = os.path.join(out_dir, "mc")
     camp = run_campaign(scenario, mc_dir, root_seed, runs=runs, executor=executor, t_end=t_end,
-                        force=force, progress=progress)
+                        force=force, progress=progress, outputs=outputs, output_step=output_step)
+    require_columns(mc_dir, COMPARED_COLUMNS, "validate")
     if release_executor and executor is not None:
         executor.close()
     res = lincov_to(_lincov_scenario or scenario, t_end)
