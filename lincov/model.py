@@ -27,7 +27,6 @@ The onboard covariance ``P_hat`` (81, navigation layout, already ``[12 | 69]``) 
 propagated with the filter's own copy of the models (``which="filter"``).
 """
 
-import math
 from collections import namedtuple
 from dataclasses import dataclass
 
@@ -194,7 +193,7 @@ class LinearModel:
         self.terrain_k = TRUTH["alt_terrain"].start - TRUTH["params"].start
         self._z3 = np.zeros(3)
         self.s_w = np.concatenate([np.full(3, arr.truth.psd[k]) for k in NOISE_INPUTS])
-        # constant parts of the Markov rates (markov_rates): the parameters' -1/tau, the
+        # constant parts of the Markov rates: the parameters' -1/tau, the
         # terrain and environment rates follow the speed
         self._base_rates = {w: np.concatenate([-arr.side(w).rate, np.zeros(NP_T - N_PARAM)])
                             for w in ("truth", "filter")}
@@ -250,22 +249,6 @@ class LinearModel:
         hit = getattr(self, "_cache", {}).get(float(t))
         return hit if hit is not None else self.nominal.state_at(float(t))
 
-    def mean_torque(self, t0, t1):
-        """Mean nominal torque feed-forward (N m, body) over [t0, t1) from the record."""
-        if self._torque is None:
-            self._torque = self.nominal.torque_feedforward(self.arrays.inertia)
-        nom = self.nominal
-        k0 = nom.index(t0 + 1e-9)
-        k1 = max(k0 + 1, nom.index(t1 - 1e-9) + 1)
-        return self._torque[k0:k1].mean(axis=0)
-
-    def mean_thrust(self, t0, t1):
-        """Mean nominal thrust acceleration (inertial) over [t0, t1) from the ZOH record."""
-        nom = self.nominal
-        k0 = nom.index(t0 + 1e-9)
-        k1 = max(k0 + 1, nom.index(t1 - 1e-9) + 1)
-        return nom.a_thrust_i[k0:k1].mean(axis=0)
-
     def _truth_full(self, st):
         x = np.zeros(N_TRUTH_FULL)
         x[TRUTH_FULL["r_o"]] = st.r_site_i
@@ -283,9 +266,6 @@ class LinearModel:
         x[NAV_FULL["q"]] = st.q_i_l
         return x
 
-    def surface_speed(self, st):
-        return relative_speed(st.r_i, st.v_i, OMEGA_MOON)
-
     def tier_variances(self, which, t):
         """Steady-state variances (69,) of the Markov states at ``t`` (s), tier switches applied."""
         active = tuple(k for k, (ts, _, _) in enumerate(self._tiers) if t >= ts - 1e-9)
@@ -299,17 +279,6 @@ class LinearModel:
                 var[idx] = getattr(side, tier) ** 2
             self._var_cache[key] = var
         return var
-
-    def markov_rates(self, which, st):
-        """(lam (69,), var (69,)) of the parameter + environment states."""
-        side = self.arrays.side(which)
-        inv_d = side.env_rate
-        lam = self._base_rates[which].copy()
-        lam[self.terrain_k] = -distance_rate(side.terrain_d, self.surface_speed(st))
-        v = st.v_i
-        vn = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-        lam[lam.size - inv_d.size:] = -vn * inv_d
-        return lam, side.var
 
     # ------------------------------------------------------------ dynamics
     def step(self, t0, t1, accel_on, thrusting):
@@ -343,8 +312,8 @@ class LinearModel:
         xn[:, NAV_FULL["r"]] = r
         xn[:, NAV_FULL["v"]] = v
         xn[:, NAV_FULL["q"]] = q
-        # mean nominal thrust (thrusting only) and torque over each interval (mean_thrust,
-        # mean_torque): the same record rows, summed in the same order
+        # mean nominal thrust (thrusting only) and torque over each interval: the record's
+        # rows of the interval (tests/test_lincov_compiled.py sums them one interval at a time)
         if self._torque is None:
             self._torque = self.nominal.torque_feedforward(self.arrays.inertia)
         nom = self.nominal
@@ -369,7 +338,9 @@ class LinearModel:
                     var_h=var_h)
 
     def _markov_rates_batch(self, which, r, v):
-        """The rates ``lam`` of :meth:`markov_rates` at many nominal states (n, 69)."""
+        """The rates ``lam`` (n, 69) of the parameter + environment states at many nominal
+        states: the constant ``-1/tau``, the terrain's distance rate at the surface-relative
+        speed and the environment's ``-|v|/d``."""
         side = self.arrays.side(which)
         inv_d = side.env_rate
         lam = np.repeat(self._base_rates[which][None, :], r.shape[0], axis=0)

@@ -175,3 +175,20 @@ def out_dir(args, default):
     path = args.out or default
     os.makedirs(path, exist_ok=True)
     return path
+
+
+def add_workers_arg(p, what):
+    """``--workers N`` (default: every local core) on a command of independent LinCov runs."""
+    p.add_argument("--workers", default=None, metavar="N",
+                   help=f"processes the {what} are spread over (default: every local core; "
+                        "1 runs in this process); the results do not depend on it")
+
+
+def workers_of(args):
+    """``--workers`` as an integer >= 1, or None (every local core)."""
+    if args.workers is None:
+        return None
+    workers = nonneg_int(args.workers, "--workers")
+    if workers < 1:
+        raise InputError("--workers must be >= 1")
+    return workers

@@ -13,9 +13,9 @@ import json
 import os
 
 from lunarnav_cli._common import (add_command, add_max_failed_arg, add_no_fail_arg,
-                                       add_scenario_args, add_set_arg, load_from_args,
-                                       max_failed_of, nonneg_int, out_dir, parse_sets,
-                                       runs_failed_code, verdict_code)
+                                  add_scenario_args, add_set_arg, add_workers_arg,
+                                  load_from_args, max_failed_of, nonneg_int, out_dir,
+                                  parse_sets, runs_failed_code, verdict_code, workers_of)
 from lunarnav.errors import InputError
 
 
@@ -46,23 +46,6 @@ def add_parser(subparsers):
     _add_paper_parser(sub)
     p.set_defaults(func=lambda args: p.print_help() or 2)
     return p
-
-
-def add_workers_arg(p, what):
-    """``--workers N`` (default: every local core) on a command of independent LinCov runs."""
-    p.add_argument("--workers", default=None, metavar="N",
-                   help=f"processes the {what} are spread over (default: every local core; "
-                        "1 runs in this process); the results do not depend on it")
-
-
-def workers_of(args):
-    """``--workers`` as an integer >= 1, or None (every local core)."""
-    if args.workers is None:
-        return None
-    workers = nonneg_int(args.workers, "--workers")
-    if workers < 1:
-        raise InputError("--workers must be >= 1")
-    return workers
 
 
 def _add_trn_parser(sub):

@@ -25,10 +25,9 @@ import json
 import os
 
 from lunarnav.errors import InputError
-from lunarnav_cli._common import (add_command, add_scenario_arg, add_set_arg, load_from_args,
-                                  out_dir, parse_sets)
+from lunarnav_cli._common import (add_command, add_scenario_arg, add_set_arg, add_workers_arg,
+                                  load_from_args, out_dir, parse_sets, workers_of)
 from lunarnav_cli.scenario import format_value
-from lunarnav_cli.study import add_workers_arg, workers_of
 
 
 def add_parser(subparsers):

@@ -227,7 +227,7 @@ def run_import(args):
     st = rep["site"]
     print(f"  site         {st['latitude_deg']:.6f} deg, {st['longitude_deg']:.6f} deg "
           f"({st['from']}); max throttle {rep['max_throttle']:.3f}; attitude {rep['attitude']}")
-    print(f"  next         lunarnav lincov --scenario {args.scenario} --nominal {out}")
+    print(f"  next         lunarnav lincov --scenario {os.path.join(out, 'scenario.toml')}")
     return 0
 
 

@@ -4,14 +4,16 @@
   hook is given; a hook (``on_tick``) sends it down the interval-at-a-time Python loop.
   Both must give the same bits, without and with the full budget.
 * :meth:`lincov.model.LinearModel.steps` and ``measurement_stack`` (batched) against the
-  per-interval inputs (:meth:`~lincov.model.LinearModel.mean_thrust`, ``mean_torque``,
-  ``markov_rates``) and :meth:`~lincov.model.LinearModel.measurement`.
+  per-interval inputs computed one interval at a time here (:func:`_mean_thrust`,
+  :func:`_mean_torque`, :func:`_markov_rates`) and
+  :meth:`~lincov.model.LinearModel.measurement`.
 * The outputs of a full high run with the budget against values stored before the loop
   was compiled (``tests/data/lincov_reference_high.npz``, recorded from commit bf797e3 by
   :func:`_record`): round-off only (1e-12 of each history's largest value, the tolerance
   of ``benchmarks/structure_guard.py``).
 """
 
+import math
 import os
 
 import numpy as np
@@ -20,6 +22,9 @@ import pytest
 from flight_sw.schedule import STARCAM
 from lincov.engine import SOURCES, prepare, propagate_covariances, run_lincov, source_masks
 from lincov.model import N_PARAM, _assemble_step
+from lunarnav.constants import OMEGA_MOON
+from lunarnav.frames import relative_speed
+from lunarnav.models.markov import distance_rate
 from lunarnav.scenario import load_scenario
 from trajectory.design import build_nominal
 
@@ -31,6 +36,37 @@ TOL = 1e-12
 def high_setup():
     sc = load_scenario("high")
     return prepare(sc, build_nominal(sc))
+
+
+def _rows(model, t0, t1):
+    nom = model.nominal
+    k0 = nom.index(t0 + 1e-9)
+    return k0, max(k0 + 1, nom.index(t1 - 1e-9) + 1)
+
+
+def _mean_thrust(model, t0, t1):
+    """Mean nominal thrust acceleration (inertial) over [t0, t1) from the ZOH record."""
+    k0, k1 = _rows(model, t0, t1)
+    return model.nominal.a_thrust_i[k0:k1].mean(axis=0)
+
+
+def _mean_torque(model, t0, t1):
+    """Mean nominal torque feed-forward (N m, body) over [t0, t1) from the record."""
+    k0, k1 = _rows(model, t0, t1)
+    torque = model.nominal.torque_feedforward(model.arrays.inertia)
+    return torque[k0:k1].mean(axis=0)
+
+
+def _markov_rates(model, which, st):
+    """(lam (69,), var (69,)) of the parameter + environment states at one nominal state."""
+    side = model.arrays.side(which)
+    lam = model._base_rates[which].copy()
+    lam[model.terrain_k] = -distance_rate(side.terrain_d,
+                                          relative_speed(st.r_i, st.v_i, OMEGA_MOON))
+    v = st.v_i
+    lam[lam.size - side.env_rate.size:] = -math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) \
+        * side.env_rate
+    return lam, side.var
 
 
 def _hook(*_):
@@ -93,11 +129,11 @@ def test_batched_steps_equal_interval_inputs(high_setup):
     for k in range(sel.size):
         st = model.nominal_at(0.5 * (t0[k] + t1[k]))
         thr = bool(sched.thrusting[a[k]])
-        a_i = model.mean_thrust(t0[k], t1[k]) if thr else np.zeros(3)
-        lam_h, var_h = model.markov_rates("filter", st)
-        lam_t, _ = model.markov_rates("truth", st)
+        a_i = _mean_thrust(model, t0[k], t1[k]) if thr else np.zeros(3)
+        lam_h, var_h = _markov_rates(model, "filter", st)
+        lam_t, _ = _markov_rates(model, "truth", st)
         ref = _assemble_step(st.q_i_l, st.r_i, st.v_i, st.omega_l, np.asarray(a_i, dtype=float),
-                             model.mean_torque(t0[k], t1[k]), model._nav_full(st), thr,
+                             _mean_torque(model, t0[k], t1[k]), model._nav_full(st), thr,
                              bool(sched.accel_on[a[k]]), -lam_h[:N_PARAM], model.step_model)
         for x, y in zip((s.f_dd, s.f_dp, s.b_w, s.fh_dd, s.fh_dp, s.sh_dd), ref):
             np.testing.assert_array_equal(x[k], y)

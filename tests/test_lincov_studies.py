@@ -61,6 +61,7 @@ def test_sensor_config_cell_equals_direct_run(high):
     assert np.all(np.diff(land[:3]) <= 1e-9 * land[0])
 
 
+@pytest.mark.slow  # the serial/parallel equality is also tested by the sensor-config study
 def test_trn_study_on_two_workers_equals_serial():
     """One cell per trajectory, the trajectories on two processes and in this one: the same
     results, bit for bit, in the same order."""

@@ -106,6 +106,7 @@ def test_round_trip_lincov_equals_the_built_run(high, imported_dir):
         assert _max_rel(a[k], b[k]) <= 1e-9, k
 
 
+@pytest.mark.slow  # a whole flight twice; CI runs it in its slow stage
 def test_round_trip_monte_carlo_run_is_bit_identical(high, imported_dir):
     sc = imp.with_nominal(high, imported_dir)
     r0 = simulate_run(prepare(high), 3, 7)

@@ -46,21 +46,29 @@ def _assert_equal_within_band(comp, n_runs):
     assert not bad, f"outside the equality band [{lo:.3f}, {hi:.3f}]: {bad}"
 
 
-def test_ci_sized_comparison_agrees(tmp_path, executor):
+@pytest.fixture(scope="module")
+def ci_dir(tmp_path_factory):
+    """The folder of the CI-sized comparison: its campaign (300 runs, seed 11, 600 s) is
+    reused by the next test, which only changes LinCov."""
+    return tmp_path_factory.mktemp("ci300")
+
+
+def test_ci_sized_comparison_agrees(ci_dir, executor):
     """300 seeded runs over the deorbit burn and 600 s of coast."""
     sc = load_scenario("high")
-    comp, summary, paths = validate(sc, tmp_path, 300, 11, executor=executor, t_end=600.0,
+    comp, summary, paths = validate(sc, ci_dir, 300, 11, executor=executor, t_end=600.0,
                                    progress=False)
     assert summary["runs"] == 300 and summary["runs_failed"] == 0
     assert summary["verdict"] != "disagree"
     assert summary["failures"] <= summary["allowed_failures"]
     _assert_equal_within_band(comp, 300)
     for f in ("report.md", "report.html", "comparisons.csv"):
-        assert (tmp_path / f).stat().st_size > 0
-    html = (tmp_path / "report.html").read_text()
+        assert (ci_dir / f).stat().st_size > 0
+    html = (ci_dir / "report.html").read_text()
     assert "src=\"http" not in html and "11" in html  # self-contained, seed in provenance
 
 
+@pytest.mark.slow  # 300 full flights (about 2 min); CI runs it in its slow stage
 def test_linear_limit_every_source_scaled_down(tmp_path, executor):
     """Every error source at 1/100, deorbit to landing: the closed loop is linear to high
     accuracy, so the Monte Carlo must match LinCov inside the equality band at PDI, end of
@@ -71,12 +79,13 @@ def test_linear_limit_every_source_scaled_down(tmp_path, executor):
     _assert_equal_within_band(comp, 300)
 
 
-def test_harness_detects_a_modelling_error(tmp_path, executor):
+def test_harness_detects_a_modelling_error(ci_dir, executor):
     """LinCov told the initial errors are 30 % larger than the Monte Carlo flies: the
-    harness must see the mismatch."""
+    harness must see the mismatch (on the campaign of the CI-sized comparison, reused when
+    that test ran first)."""
     sc = load_scenario("high")
-    comp, summary, _ = validate(sc, tmp_path, 200, 2, executor=executor, t_end=600.0, progress=False,
-                                _lincov_scenario=sc.with_overrides(
+    comp, summary, _ = validate(sc, ci_dir, 300, 11, executor=executor, t_end=600.0,
+                                progress=False, _lincov_scenario=sc.with_overrides(
                                     {"sources.initial_state.scale": 1.3}))
     assert summary["failures"] > summary["allowed_failures"] or summary["verdict"] == "disagree"
 
