@@ -14,21 +14,12 @@ identical runs; the exit code is 1 when any run differs.
 """
 
 import argparse
-import hashlib
 import json
 import os
 import subprocess
 import sys
 import tempfile
 import time
-
-
-def _sha(path):
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def fly(out, runs, seed, t_end, workers, dask):
@@ -47,7 +38,7 @@ def fly(out, runs, seed, t_end, workers, dask):
 
 def compare(a, b, runs):
     """(identical run count, list of (index, reason)) of campaigns ``a`` and ``b``."""
-    from validation.campaign import run_paths
+    from validation.campaign import _sha256 as _sha, run_paths
 
     same, diffs = 0, []
     for k in range(runs):
