@@ -17,6 +17,7 @@ is re-raised in the caller with a note naming the task (its remote traceback cha
 import multiprocessing as mp
 import os
 import signal
+import time
 
 #: ``(func, items)`` of the running :func:`map_ordered`, inherited by forked workers.
 _JOB = None
@@ -49,18 +50,31 @@ def _forked_task(index):
     return func(items[index])
 
 
-def _stop(pool):
-    """Cancel what has not started and end the worker processes now."""
+def _stop(pool, before):
+    """Cancel what has not started and end the worker processes now. ``before``: the
+    child processes that existed before the pool; any other child still alive after the
+    pool's own are ended is a worker the pool had not yet registered (an interrupt that
+    lands while it starts one), and is ended too."""
     terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
     if terminate is not None:
         terminate()
-        return
-    procs = list((getattr(pool, "_processes", None) or {}).values())  # shutdown clears it
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in procs:
-        proc.terminate()
-    for proc in procs:
-        proc.join()
+    else:
+        procs = list((getattr(pool, "_processes", None) or {}).values())  # shutdown clears it
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            proc.join()
+    for _ in range(50):  # a worker still starting shows up a moment later
+        stray = [p for p in mp.active_children() if p not in before]
+        for proc in stray:
+            proc.terminate()
+        for proc in stray:
+            proc.join()
+        if not stray:
+            time.sleep(0.01)
+            if not [p for p in mp.active_children() if p not in before]:
+                return
 
 
 def map_ordered(func, items, workers=None):
@@ -92,6 +106,7 @@ def map_ordered(func, items, workers=None):
     ctx = mp.get_context("fork" if forked else "spawn")
     if forked:
         _JOB = (func, items)
+    before = set(mp.active_children())
     pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_ignore_sigint)
     try:
         if forked:
@@ -106,7 +121,7 @@ def map_ordered(func, items, workers=None):
                 raise exc
         results = [fut.result() for fut in futures]
     except BaseException:
-        _stop(pool)
+        _stop(pool, before)
         raise
     finally:
         _JOB = None
