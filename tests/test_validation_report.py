@@ -58,7 +58,10 @@ def test_agree_at_1000_runs(agree):
     assert len(c.table) == (len(HEAD) + len(INFO)) * TIMES.size
     assert c.comparisons == len(HEAD) * TIMES.size
     assert c.failures <= c.allowed_failures
-    assert c.failures == int(((~c.table["equal"]) & c.table["headline"]).sum())
+    unequal = (~c.table["equal"]) & c.table["headline"]
+    assert c.failures + c.failures_within_tol == int(unequal.sum())
+    assert c.failures == int((unequal & ~c.table["equivalent"]).sum()) == int(c.table["failed"].sum())
+    assert c.failures_within_tol == int(c.table["unequal_within_tol"].sum())
     assert set(c.table.loc[c.table["output"].isin(INFO), "group"]) == {"informative"}
     assert not c.table.loc[c.table["output"].isin(INFO), "failed"].any()
     assert (c.failing["kind"] == "checkpoint").sum() == 0
@@ -125,7 +128,8 @@ def test_undetermined_item_is_inconclusive_not_disagree():
 
 
 def test_too_many_equality_failures_is_disagree():
-    # a 6 % mismatch everywhere: inside 10 %, but far more equality failures than chance
+    # a 6 % mismatch everywhere at N = 1000: far more equality failures than chance, at
+    # times where agreement within 10 % is not shown (the equivalence band ends at 1.059)
     mc, lc = _case(1000, seed=11)
     mc = {n: a * (1.06 if n in HEAD else 1.0) for n, a in mc.items()}
     c = build_comparison(mc, lc, TIMES, CP)
@@ -135,6 +139,27 @@ def test_too_many_equality_failures_is_disagree():
     eq = c.failing[c.failing["kind"] == "equality"]
     assert eq["count"].sum() == c.failures
     assert set(eq["where"]) <= set(compare.PHASES)
+
+
+def test_detected_difference_within_tolerance_is_not_disagreement():
+    # N = 10,000 and a 4 % mismatch of one output everywhere: the Bonferroni equality test
+    # (band about 1 +- 0.027 here, M = 366) rejects at most times, but the equivalence test shows
+    # the ratio within +-10 % at every time, so the verdict is agree, with a note
+    mc, lc = _case(10_000, seed=21)
+    mc["nav_pos_altitude"] *= 1.04
+    c = build_comparison(mc, lc, TIMES, CP, multiplicity="bonferroni")
+    rows = c.table[c.table["output"] == "nav_pos_altitude"]
+    assert rows["equivalent"].all()
+    assert c.failures == 0 and c.failures_within_tol > TIMES.size // 2
+    assert c.failures_within_tol == int(rows["unequal_within_tol"].sum())
+    assert c.verdict == "agree", c.summary_lines()
+    note = next(n for n in c.notes if "where agreement within +-10 % is shown" in n)
+    assert f"nav_pos_altitude ({c.failures_within_tol})" in note
+    assert summary_json(c)["failures_within_tol"] == c.failures_within_tol
+    # the same mismatch beyond the tolerance (12 %) still disagrees
+    mc["nav_pos_altitude"] *= 1.12 / 1.04
+    c = build_comparison(mc, lc, TIMES, CP, multiplicity="bonferroni")
+    assert c.verdict == "disagree" and c.failures > 0 and c.failures_within_tol == 0
 
 
 def test_bonferroni_rule(agree):

@@ -17,9 +17,16 @@ Verdict
 * ``disagree`` -- some headline item at a checkpoint is demonstrably outside +-tol (the
   one-sided ``1 - alpha`` bound on its true sigma ratio lies beyond ``1 +- tol``), or the
   headline equality tests over all output times fail more often than the multiple-
-  comparison allowance.
+  comparison allowance at times where agreement within +-tol is not shown.
 * ``agree`` -- every headline item at every checkpoint passes the equivalence test
   (within +-tol shown) and the failures stay within the allowance.
+
+An equality failure at a time where the equivalence test passes is a difference the
+campaign is large enough to detect yet demonstrably smaller than +-tol (at 10,000 runs
+the equality test sees a 3 % difference): it is reported in the notes, with the worst
+ratio and its interval, and does not count against the verdict, whose question is
+agreement within +-tol. Below a few thousand runs the Bonferroni equality band is wider
+than the equivalence band, so no such failure can occur there.
 * ``inconclusive`` -- otherwise: either the run count is below the minimum at which
   agreement within +-tol can be shown at all, or some checkpoint items are neither shown
   within nor shown outside +-tol (more runs would decide; the failing items say how many).
@@ -94,7 +101,9 @@ class Comparison:
         One row per (output, time): the columns of
         :data:`validation.statistics.TABLE_COLUMNS` plus ``group`` (headline group or
         ``"informative"``), ``headline``, ``phase``, ``checkpoint`` (name or ``""``) and
-        ``failed`` (counted as a failure under the multiplicity rule; headline rows only).
+        ``failed`` (counted as a failure under the multiplicity rule: a headline equality
+        failure where agreement within +-tol is not shown) and ``unequal_within_tol`` (a
+        headline equality failure where it is shown; not counted).
     nees : pandas.DataFrame or None
         ``time, nees, lo, hi, inside`` when position-velocity errors were given.
     checkpoints : dict
@@ -110,7 +119,11 @@ class Comparison:
         Informative findings that do not enter the verdict (mean bias, NEES, kurtosis).
     runs, comparisons, failures, allowed_failures, min_runs : int
         Monte Carlo runs N, headline comparisons M (outputs x times), failed headline
-        comparisons, the allowance, and the run count needed to show agreement at all.
+        comparisons (counted), the allowance, and the run count needed to show agreement
+        at all.
+    failures_within_tol : int
+        Headline equality failures at times where agreement within +-tol is shown (not
+        counted in ``failures``).
     nees_outside, nees_allowed : int
         Times with the NEES outside its band and the binomial allowance (-1 without NEES).
     times : ndarray, shape (T,)
@@ -140,6 +153,7 @@ class Comparison:
     headline: dict = field(repr=False)
     settings: dict = field(repr=False)
     run_nees: object = field(default=None, repr=False)
+    failures_within_tol: int = 0
 
     @property
     def headline_outputs(self):
@@ -309,13 +323,17 @@ def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
     head = table["headline"].to_numpy()
     M = int(np.count_nonzero(head))
     if multiplicity == "binomial":
-        failed = head & ~table["equal"].to_numpy()
+        unequal = head & ~table["equal"].to_numpy()
         allowance = st.allowed_failures(M, alpha, failure_quantile)
     else:
-        failed = head & (table["p_equal"].to_numpy() < st.bonferroni_alpha(alpha, M))
+        unequal = head & (table["p_equal"].to_numpy() < st.bonferroni_alpha(alpha, M))
         allowance = 0
+    shown_within = table["equivalent"].to_numpy()
+    failed = unequal & ~shown_within
     table["failed"] = failed
+    table["unequal_within_tol"] = unequal & shown_within
     n_failed = int(np.count_nonzero(failed))
+    n_within = int(np.count_nonzero(unequal & shown_within))
     min_runs = st.min_runs_for_equivalence(alpha, tol, about_zero)
 
     summaries, fail_rows = _checkpoint_summaries(table, head_names, headline, times, cp,
@@ -331,10 +349,13 @@ def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
 
     rule = (f"binomial {100 * failure_quantile:g} % allowance" if multiplicity == "binomial"
             else f"Bonferroni, level {alpha:g}/{M}")
-    count_text = f"{n_failed} of {M} headline equality tests failed (allowed {allowance}, {rule})"
+    count_text = (f"{n_failed} of {M} headline equality tests failed where agreement within "
+                  f"+-{100 * tol:.0f} % is not shown (allowed {allowance}, {rule})")
     verdict, reasons = _verdict(summaries, n_failed > allowance, count_text, N, min_runs, alpha,
                                 tol)
     notes = _notes(table, head, M, alpha, kurtosis_threshold, nees_df, nees_out, nees_allow, T)
+    if n_within:
+        notes = [_within_tol_note(table[table["unequal_within_tol"]], N, tol)] + notes
 
     return Comparison(
         table=table, nees=nees_df, checkpoints=summaries, failing=failing, verdict=verdict,
@@ -344,7 +365,7 @@ def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
         settings=dict(alpha=float(alpha), tol=float(tol), about_zero=bool(about_zero),
                       multiplicity=multiplicity, failure_quantile=float(failure_quantile),
                       kurtosis_threshold=float(kurtosis_threshold), bootstrap=int(bootstrap)),
-        run_nees=run_nees)
+        run_nees=run_nees, failures_within_tol=n_within)
 
 
 # The phases of build_comparison, in order: check the inputs, label the table rows, summarize
@@ -512,6 +533,18 @@ def _equality_failures(failed_rows, tol):
             1)
         rows.append(_failing_row("equality", worst, ph, "unequal", int(len(grp)), None, ev))
     return rows
+
+
+def _within_tol_note(rows, N, tol):
+    """The note on equality failures where agreement within +-tol is shown."""
+    worst = rows.iloc[int(np.argmax(np.abs(np.log(rows["ratio"].to_numpy()))))]
+    per = ", ".join(f"{o} ({k})" for o, k in rows.groupby("output", sort=False).size().items())
+    return (f"{len(rows)} headline equality test(s) failed where agreement within "
+            f"+-{100 * tol:.0f} % is shown: differences that N = {N} runs detect but smaller "
+            f"than the tolerance, not counted against the verdict; {per}; worst "
+            f"{worst.output} at t = {worst.time:g} s ({worst.phase}): ratio {worst.ratio:.3f} "
+            f"[{worst.ratio_lo:.3f}, {worst.ratio_hi:.3f}], equivalence band "
+            f"[{worst.equiv_lo:.3f}, {worst.equiv_hi:.3f}]")
 
 
 def _verdict(summaries, too_many, count_text, N, min_runs, alpha, tol):

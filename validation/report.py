@@ -132,7 +132,8 @@ def summary_json(comparison):
     Returns
     -------
     dict
-        ``{"verdict", "runs", "failures", "allowed_failures", "comparisons", "min_runs",
+        ``{"verdict", "runs", "failures", "failures_within_tol", "allowed_failures",
+        "comparisons", "min_runs",
         "tolerance", "reasons", "checkpoints": {name: {"time", "nav_position_ratio",
         "nav_velocity_ratio", "passed", "items": {output: {"ratio", "interval",
         "status"}}}}, "nees": {...} or None}``; plain Python types only (NaN -> None).
@@ -155,6 +156,7 @@ def summary_json(comparison):
         "verdict": comparison.verdict,
         "runs": comparison.runs,
         "failures": comparison.failures,
+        "failures_within_tol": comparison.failures_within_tol,
         "allowed_failures": comparison.allowed_failures,
         "comparisons": comparison.comparisons,
         "min_runs": comparison.min_runs,
@@ -460,8 +462,10 @@ def _sections(comparison, prov, worst=None):
                      "spread " + ("about zero (N dof)" if s["about_zero"]
                                   else "about the sample mean (N - 1 dof)"),
                      f"multiple comparisons: {s['multiplicity']}; {comparison.failures} of "
-                     f"{comparison.comparisons} headline comparisons failed, allowed "
-                     f"{comparison.allowed_failures}",
+                     f"{comparison.comparisons} headline comparisons failed where agreement "
+                     f"within +-{100 * s['tol']:.0f} % is not shown, allowed "
+                     f"{comparison.allowed_failures}; {comparison.failures_within_tol} failed "
+                     "where it is shown (not counted)",
                      f"kurtosis threshold {s['kurtosis_threshold']:g}; bootstrap resamples "
                      f"{s['bootstrap']}",
                      "headline outputs: " + ", ".join(comparison.headline_outputs)
