@@ -58,6 +58,19 @@ def tree_memory(root):
     return pss, big
 
 
+COMPARE_ONLY = """
+import json, os, sys
+from lunarnav.scenario import load_scenario
+from validation.harness import compare_campaign
+out = sys.argv[1]
+with open(os.path.join(out, "mc", "manifest.json")) as fh:
+    man = json.load(fh)
+scenario = load_scenario(os.path.join(out, "mc", "scenario.toml"))
+_, summary, _ = compare_campaign(scenario, out, man["root_seed"], man["t_end"])
+print(json.dumps(summary))
+"""
+
+
 def folder_bytes(path):
     return sum(os.path.getsize(os.path.join(d, f)) for d, _, fs in os.walk(path) for f in fs)
 
@@ -67,19 +80,36 @@ def main():
     ap.add_argument("--runs", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--scenario", default="high")
-    ap.add_argument("--keep", metavar="DIR", help="write the campaign here and keep it")
+    ap.add_argument("--keep", metavar="DIR", help="write the campaign here and keep it (a "
+                    "finished campaign there is resumed: the comparison alone is measured)")
+    ap.add_argument("--compare-only", action="store_true", help="measure only the "
+                    "comparison and report of the finished campaign in --keep DIR (even one "
+                    "flown by other code: validation.harness.compare_campaign reads it as "
+                    "it is), not the campaign")
+    ap.add_argument("--timeline", metavar="CSV", help="write every sample (elapsed s, PSS "
+                    "MB, largest RSS MB) here, to see which phase peaks")
     args = ap.parse_args()
+    if args.compare_only and not args.keep:
+        ap.error("--compare-only needs --keep DIR (a finished campaign)")
     out = args.keep or tempfile.mkdtemp(prefix="bench-memory-")
     cmd = [sys.executable, "-m", "lunarnav", "validate", "--scenario", args.scenario,
            "--runs", str(args.runs), "--seed", str(args.seed), "--out", out, "--no-progress",
            "--json"]
+    if args.compare_only:
+        cmd = [sys.executable, "-c", COMPARE_ONLY, out]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     peak_pss = peak_rss = 0
+    samples = []
     while proc.poll() is None:
         pss, rss = tree_memory(proc.pid)
         peak_pss, peak_rss = max(peak_pss, pss), max(peak_rss, rss)
+        samples.append((time.perf_counter() - t0, pss / 1024, rss / 1024))
         time.sleep(0.25)
+    if args.timeline:
+        with open(args.timeline, "w") as f:
+            f.write("elapsed_s,pss_mb,largest_rss_mb\n")
+            f.writelines(f"{t:.2f},{p:.1f},{r:.1f}\n" for t, p, r in samples)
     wall = time.perf_counter() - t0
     stdout = proc.stdout.read()
     if proc.returncode not in (0, 1):
@@ -88,7 +118,8 @@ def main():
     disk = folder_bytes(os.path.join(out, "mc"))
     per_run = sum(folder_bytes(os.path.join(out, "mc", d)) for d in ("results", "runs"))
     per_1000 = disk - per_run + per_run / args.runs * 1000  # fixed files (nominal...) once
-    print(f"lunarnav validate, {args.scenario}, {args.runs} full runs: {wall:.1f} s wall, "
+    what = "comparison of the campaign in " + out if args.compare_only else "lunarnav validate"
+    print(f"{what}, {args.scenario}, {args.runs} full runs: {wall:.1f} s wall, "
           f"verdict {verdict}")
     print(f"  peak memory of the command (PSS summed over its processes): {peak_pss / 1024:.0f} "
           f"MB; ratio to the 1 GB target: {peak_pss / 1024 / 1000:.2f}")

@@ -165,6 +165,26 @@ def test_background_start_then_runs_or_close():
     ex.close()
 
 
+def test_stop_fork_server_frees_it_and_a_later_pool_starts_it_again():
+    from multiprocessing import forkserver
+
+    from validation.executors import stop_fork_server
+
+    with LocalProcessExecutor(1, start_method="forkserver") as ex:
+        assert list(ex.map_runs(_square, [3])) == [(3, 9)]
+    pid = forkserver._forkserver._forkserver_pid
+    assert pid is not None
+    stop_fork_server()
+    assert forkserver._forkserver._forkserver_pid is None
+    with pytest.raises(ProcessLookupError):
+        for _ in range(200):  # the server exits once its socket closes
+            os.kill(pid, 0)
+            time.sleep(0.05)
+    stop_fork_server()  # nothing running: nothing happens
+    with LocalProcessExecutor(1, start_method="forkserver") as ex:
+        assert list(ex.map_runs(_square, [4])) == [(4, 16)]
+
+
 def test_only_k_equals_campaign_run(serial_ref, tmp_path):
     ref, _ = serial_ref
     out = str(tmp_path / "only")

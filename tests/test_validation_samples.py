@@ -85,3 +85,28 @@ def test_missing_output_time_drops_the_run(campaign):
     times = np.unique(cp.load_results(campaign, columns=["t"])["t"].to_numpy())
     with samples.CampaignSamples(campaign, ["err_dr"], np.append(times, times[-1] + 0.5)) as s:
         assert s.shape[0] == 0 and s.dropped.tolist() == list(range(12))
+
+
+def test_a_block_is_read_from_its_own_bytes_only(campaign, monkeypatch):
+    """Each block of output times is stored contiguously and read alone: spoiling every
+    other block's bytes in the scratch file leaves the block read unchanged (what bounds
+    the comparison's memory by one block, whatever N), and a small write buffer (a flush
+    every few runs) stores the same values."""
+    times = np.unique(cp.load_results(campaign, columns=["t"])["t"].to_numpy())
+    monkeypatch.setattr(samples, "BLOCK", 8)
+    monkeypatch.setattr(samples.CampaignSamples, "BUFFER_BYTES", 5 * 8 * 8 * -(-times.size // 8))
+    ref, _ = _in_memory(campaign, times)
+    with samples.CampaignSamples(campaign, ["err_alt"], times) as source:
+        np.testing.assert_array_equal(source.block("err_alt", 0, times.size),
+                                      ref["nav_pos_altitude"])
+        np.testing.assert_array_equal(source.block("err_alt", 5, 19),
+                                      ref["nav_pos_altitude"][:, 5:19])
+        first = source.block("err_alt", 8, 16)
+        path = source._path("err_alt")
+        data = np.fromfile(path)
+        n = source.shape[0]
+        spoiled = np.full_like(data, np.nan)
+        spoiled[8 * n:16 * n] = data[8 * n:16 * n]  # block 1 (times 8..15) kept
+        spoiled.tofile(path)
+        np.testing.assert_array_equal(source.block("err_alt", 8, 16), first)
+        assert np.isnan(source.block("err_alt", 0, 8)).all()

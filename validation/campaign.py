@@ -443,38 +443,92 @@ _SIGMA_OF = {f"err_{a}": f"sig_{a}" for a in ("dr", "cr", "alt", "vdr", "vcr", "
 _SIGMA_OF.update({f"err_rel_{a}": f"sig_rel_{a}" for a in ("dr", "cr", "alt")})
 
 
-def ensemble_statistics(records):
-    """Ensemble statistics at the checkpoints, from the runs' records (no pass over the
-    rows: each run's record carries its values there, :func:`checkpoint_values`).
+class EnsembleMoments:
+    """Ensemble statistics at the checkpoints from running moments, folded as runs land.
 
-    ``records``: the JSON records of the campaign's runs in index order; failed runs are
-    left out. For each checkpoint and each of :data:`ENSEMBLE_COLUMNS`: mean, sample
-    standard deviation, 3-sigma and, for navigation errors, the RMS of the filter's own
-    sigma over the runs.
-
-    Returns ``{checkpoint: {"t": s, "runs": n, "columns": {col: {...}}}}`` ({} without runs).
+    ``indices``: the campaign's run indices. :meth:`add` takes each run's JSON record in
+    any order (resumed runs first, then as the executor returns them); the values are
+    folded in index order (Welford's mean and sum of squared deviations, and the sum of
+    the filter sigmas squared), a run that lands early waiting as a compact vector until
+    the runs before it have. So the statistics do not depend on the executor or on a
+    resume, and the campaign keeps a few numbers per checkpoint and column, not the runs.
     """
-    import numpy as np
 
-    ok = [r["checkpoints"] for r in records if r["status"] == 0]
-    if not ok:
-        return {}
-    out = {}
-    for name, point in ok[0].items():
-        def column(c):
-            return np.array([r[name]["values"][c] for r in ok])
+    _NAMES = list(ENSEMBLE_COLUMNS) + sorted(set(_SIGMA_OF.values()))
 
-        stats = {}
-        for col in ENSEMBLE_COLUMNS:
-            x = column(col)
-            sd = float(np.std(x, ddof=1)) if x.size > 1 else None
-            entry = {"mean": float(np.mean(x)), "sigma": sd,
-                     "three_sigma": None if sd is None else 3.0 * sd}
-            if col in _SIGMA_OF:
-                entry["filter_sigma_rms"] = float(np.sqrt(np.mean(column(_SIGMA_OF[col]) ** 2)))
-            stats[col] = entry
-        out[name] = {"t": point["t"], "runs": len(ok), "columns": stats}
-    return out
+    def __init__(self, indices):
+        self._order = list(indices)
+        self._next = 0
+        self._waiting = {}
+        self._points = None  # checkpoint names and times, from the first successful run
+        self.runs = 0
+        self._mean = self._m2 = None
+
+    def add(self, index, record):
+        """Take run ``index``'s record (a failed run, status != 0, is left out)."""
+        import numpy as np
+
+        value = None
+        if record["status"] == 0:
+            cps = record["checkpoints"]
+            value = (cps, np.array([[cp["values"][c] for c in self._NAMES]
+                                    for cp in cps.values()], dtype=float))
+        self._waiting[index] = value
+        while self._next < len(self._order) and self._order[self._next] in self._waiting:
+            self._fold(self._waiting.pop(self._order[self._next]))
+            self._next += 1
+
+    def _fold(self, value):
+        import numpy as np
+
+        if value is None:
+            return
+        cps, x = value
+        if self._points is None:
+            self._points = [(name, cp["t"]) for name, cp in cps.items()]
+            self._mean = np.zeros_like(x)
+            self._m2 = np.zeros_like(x)
+        self.runs += 1
+        d = x - self._mean
+        self._mean += d / self.runs
+        self._m2 += d * (x - self._mean)
+
+    def statistics(self):
+        """``{checkpoint: {"t": s, "runs": n, "columns": {col: {...}}}}`` ({} without
+        runs): for each of :data:`ENSEMBLE_COLUMNS` the mean, the sample standard
+        deviation, 3-sigma and, for navigation errors, the RMS of the filter's own sigma
+        over the runs (of the runs folded so far: all of them once every run has landed)."""
+        import numpy as np
+
+        if not self.runs:
+            return {}
+        col = {c: j for j, c in enumerate(self._NAMES)}
+        out = {}
+        for i, (name, t) in enumerate(self._points):
+            stats = {}
+            for c in ENSEMBLE_COLUMNS:
+                sd = (float(np.sqrt(self._m2[i, col[c]] / (self.runs - 1))) if self.runs > 1
+                      else None)
+                entry = {"mean": float(self._mean[i, col[c]]), "sigma": sd,
+                         "three_sigma": None if sd is None else 3.0 * sd}
+                if c in _SIGMA_OF:
+                    k = col[_SIGMA_OF[c]]
+                    # mean of squares = mean^2 + M2 / n
+                    entry["filter_sigma_rms"] = float(np.sqrt(
+                        self._mean[i, k] ** 2 + self._m2[i, k] / self.runs))
+                stats[c] = entry
+            out[name] = {"t": t, "runs": self.runs, "columns": stats}
+        return out
+
+
+def ensemble_statistics(records):
+    """Ensemble statistics at the checkpoints (:meth:`EnsembleMoments.statistics`) of the
+    runs' records, in index order; failed runs are left out. No pass over the rows: each
+    run's record carries its values there (:func:`checkpoint_values`)."""
+    moments = EnsembleMoments(range(len(records)))
+    for k, rec in enumerate(records):
+        moments.add(k, rec)
+    return moments.statistics()
 
 
 _ROWS = (("nav position (m)", "err", ("dr", "cr", "alt")),
@@ -551,14 +605,14 @@ def run_campaign(scenario, out_dir, root_seed, runs=None, only=None, executor=No
     for name in (RUNS_DIR, RESULTS):
         os.makedirs(os.path.join(out_dir, name), exist_ok=True)
 
-    records, todo, rejected = _stored_runs(out_dir, indices, expected_rows)
-    reused = len(records)
+    tally = _Tally(indices)
+    todo, rejected = _stored_runs(out_dir, indices, expected_rows, tally.add)
+    reused = len(indices) - len(todo)
     task = RunTask(out_dir, identity["scenario_hash"], root_seed, t_end, outputs, output_step)
-    _fly(executor, task, todo, records, len(indices), progress)
+    _fly(executor, task, todo, tally, len(indices), progress)
     results = os.path.join(out_dir, RESULTS)
-    ensemble = ensemble_statistics([records[k] for k in indices])
-    failures = [{"index": k, "seed": records[k]["seed"], "error": records[k]["error"],
-                 "status": records[k]["status"]} for k in indices if records[k]["status"] != 0]
+    ensemble = tally.moments.statistics()
+    failures = [tally.failures[k] for k in sorted(tally.failures)]
     summary = {"runs_completed": len(indices) - len(failures), "runs_failed": len(failures),
                "runs_reused": reused, "runs_rejected": rejected,
                "wall_s": round(time.perf_counter() - t_start, 3),
@@ -616,41 +670,54 @@ def _write_setup(out_dir, scenario, identity, t_end):
     return expected_rows
 
 
-def _stored_runs(out_dir, indices, expected_rows):
-    """``(records, todo, rejected)``: the verified stored runs, the runs still to fly, and
-    the stored runs found damaged (reported on stderr; flown again)."""
-    records, todo, rejected = {}, [], []
+class _Tally:
+    """What a campaign keeps of its runs' records as they come: the running moments of
+    the checkpoint values (:class:`EnsembleMoments`) and the failed runs."""
+
+    def __init__(self, indices):
+        self.moments = EnsembleMoments(indices)
+        self.failures = {}
+
+    def add(self, index, record):
+        self.moments.add(index, record)
+        if record["status"] != 0:
+            self.failures[index] = {"index": index, "seed": record["seed"],
+                                    "error": record["error"], "status": record["status"]}
+
+
+def _stored_runs(out_dir, indices, expected_rows, on_record):
+    """``(todo, rejected)``: the runs still to fly and the stored runs found damaged
+    (reported on stderr; flown again); each verified stored run's record goes to
+    ``on_record(index, record)``."""
+    todo, rejected = [], []
     for k in indices:
         rec = verify_run(out_dir, k, expected_rows, rejected)
         if rec is None:
             todo.append(k)
         else:
-            records[k] = rec
+            on_record(k, rec)
     for r in rejected:
         print(f"mc: stored run {r['index']} rejected, running it again: {r['reason']}",
               file=sys.stderr)
-    return records, todo, rejected
+    return todo, rejected
 
 
-def _fly(executor, task, todo, records, total, progress):
-    """Fly the runs ``todo`` on ``executor``, adding each record to ``records`` as it lands,
+def _fly(executor, task, todo, tally, total, progress):
+    """Fly the runs ``todo`` on ``executor``, handing each record to ``tally`` as it lands,
     with a tqdm progress bar (rate, ETA, failures) on stderr when ``progress``."""
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=total, initial=len(records), unit="run", file=sys.stderr,
+        bar = tqdm(total=total, initial=total - len(todo), unit="run", file=sys.stderr,
                    dynamic_ncols=True, smoothing=0.1, desc="mc")
-    n_fail = sum(1 for r in records.values() if r["status"] != 0)
     try:
         for k, rec in executor.map_runs(task, todo):
-            records[k] = rec
-            if rec["status"] != 0:
-                n_fail += 1
+            tally.add(k, rec)
             if bar is not None:
                 bar.update(1)
-                if n_fail:
-                    bar.set_postfix(failed=n_fail)
+                if tally.failures:
+                    bar.set_postfix(failed=len(tally.failures))
     finally:
         if bar is not None:
             bar.close()

@@ -178,3 +178,15 @@ class LocalProcessExecutor(Executor):
             self._warm = None
 
 
+def stop_fork_server():
+    """Stop this process's multiprocessing fork server, if one runs (it holds the
+    preloaded simulator: a few hundred MB the caller no longer needs once its campaign is
+    flown; a later pool starts it again). Uses the standard library's own stop method,
+    which is not public: where it is missing, nothing happens."""
+    from multiprocessing import forkserver
+
+    server = getattr(forkserver, "_forkserver", None)
+    stop = getattr(server, "_stop", None)
+    if stop is not None and getattr(server, "_forkserver_pid", None) is not None:
+        stop()
+

@@ -112,29 +112,47 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
     ``multiplicity``: Bonferroni by default, because the comparisons at neighbouring output
     times are strongly correlated (one sampling fluctuation of the initial draws persists
     along the whole trajectory), which the binomial allowance assumes away.
-    ``release_executor``: close ``executor`` once the campaign is flown, so that its
-    workers' memory is free while the comparison runs (the command line does).
+    ``release_executor``: close ``executor`` once the campaign is flown, and stop the fork
+    server, so that the memory of its workers and of the server's preloaded simulator is
+    free while the comparison runs (the command line does).
     ``outputs`` / ``output_step``: what the campaign keeps
     (:func:`validation.campaign.run_campaign`); groups the comparison reads are required
     (:func:`check_kept_outputs`, before any run), and a coarser step compares at fewer times.
     ``_lincov_scenario`` (tests only) gives LinCov a different scenario than the Monte
     Carlo, to show that the harness sees a modelling mismatch.
     """
-    from lunarnav.provenance import code_hash, nominal_provenance
-    from validation.campaign import (package_versions, require_columns, result_files,
-                                     run_campaign)
-    from validation.compare import build_comparison, worst_runs
-    from validation.report import MAX_PLOTTED_RUNS, summary_json, write_report
-    from validation.samples import CampaignSamples
+    from validation.campaign import run_campaign
 
     check_kept_outputs(outputs)
     t0 = time.perf_counter()
     mc_dir = os.path.join(out_dir, "mc")
     camp = run_campaign(scenario, mc_dir, root_seed, runs=runs, executor=executor, t_end=t_end,
                         force=force, progress=progress, outputs=outputs, output_step=output_step)
-    require_columns(mc_dir, COMPARED_COLUMNS, "validate")
     if release_executor and executor is not None:
+        from validation.executors import stop_fork_server
+
         executor.close()
+        stop_fork_server()
+    return compare_campaign(scenario, out_dir, root_seed, t_end, camp.get("wall_s"), t0,
+                            alpha=alpha, tol=tol, multiplicity=multiplicity,
+                            _lincov_scenario=_lincov_scenario)
+
+
+def compare_campaign(scenario, out_dir, root_seed, t_end=None, mc_wall_s=None, t0=None,
+                     alpha=0.05, tol=0.10, multiplicity="bonferroni", _lincov_scenario=None):
+    """The comparison half of :func:`validate`: LinCov against the finished campaign in
+    ``out_dir/mc`` (read in bounded memory, :class:`validation.samples.CampaignSamples`)
+    and the report. Returns what :func:`validate` returns. ``mc_wall_s``: the campaign's
+    wall time for the provenance; ``t0``: the ``time.perf_counter()`` at which the
+    validation started (default now)."""
+    from lunarnav.provenance import code_hash, nominal_provenance
+    from validation.campaign import package_versions, result_files
+    from validation.compare import build_comparison, worst_runs
+    from validation.report import MAX_PLOTTED_RUNS, summary_json, write_report
+    from validation.samples import CampaignSamples
+
+    t0 = time.perf_counter() if t0 is None else t0
+    mc_dir = os.path.join(out_dir, "mc")
     res = lincov_to(_lincov_scenario or scenario, t_end)
     files = result_files(mc_dir)
     if not files:
@@ -168,7 +186,7 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
             "nominal": nominal_provenance(scenario), "root_seed": int(root_seed), "runs": int(good.size), "runs_failed": int(failed.size),
             "code_hash": code_hash(), "versions": package_versions(),
             "t_end_s": float(t_end) if t_end is not None else None,
-            "mc_wall_s": camp.get("wall_s"), "lincov_runtime_s": res.runtime_s,
+            "mc_wall_s": mc_wall_s, "lincov_runtime_s": res.runtime_s,
             "validation_wall_s": wall}
     pos_cov = {"nav_pos": res.in_lvlh(res.nav_error)[idx, :3, :3],
                "disp_pos": res.in_lvlh(res.dispersion)[idx, :3, :3]}

@@ -4,9 +4,13 @@ The comparison needs, per compared output, the N runs' values at T output times.
 once that is N x T x outputs float64 (about 0.4 GB at 1000 full runs, 4 GB at 10,000).
 :class:`ArraySamples` wraps arrays already in memory (tests, small campaigns);
 :class:`CampaignSamples` reads a campaign's run files once, a group of runs at a time,
-and writes each column to a scratch file of its own (N x T, run-major). The comparison
-then reads one column's block of output times at a time (:meth:`block`), so its memory is
-set by one block, whatever N.
+and writes each column to a scratch file of its own, laid out block by block of
+:data:`BLOCK` output times (each block N x BLOCK, run-major, contiguous). The comparison
+then reads one column's block of output times at a time (:meth:`block`) with a plain
+sequential read of that block alone, so its memory is set by one block, whatever N. (A
+memory map of a run-major N x T file would not do: reading one block of times touches a
+page in every run's row, and the kernel's fault-around then maps nearly the whole column,
+0.3 GB per column at 10,000 full runs.)
 
 Both give the same values in the same order, so the comparison's numbers do not depend on
 which one it reads (tested).
@@ -82,6 +86,9 @@ class CampaignSamples(ArraySamples):
         ``(N, T)``.
     """
 
+    #: bytes of run values buffered (all columns) before they are written out block by block
+    BUFFER_BYTES = 32 * 2**20
+
     def __init__(self, mc_dir, columns, times, scratch_dir=None):
         import pyarrow.parquet as pq
 
@@ -91,27 +98,50 @@ class CampaignSamples(ArraySamples):
         key = np.round(times, 6)
         source = dict(columns) if isinstance(columns, dict) else {c: c for c in columns}
         self._names = list(source)
+        self._block = int(BLOCK)
+        T = times.size
+        n_blocks = -(-T // self._block)
+        width = n_blocks * self._block  # the last block padded
+        paths = result_files(mc_dir)
+        self._slots = len(paths)  # rows reserved per block: one per run file
+        group = max(1, self.BUFFER_BYTES // (8 * width * max(1, len(source))))
         self._dir = tempfile.mkdtemp(prefix=".samples-", dir=scratch_dir or mc_dir)
         files = {n: open(self._path(n), "wb") for n in self._names}
+        buf = {n: np.zeros((group, width)) for n in self._names}
         read = sorted(set(source.values()) | {"run", "t"})
         runs, dropped = [], []
+
+        def flush(first, count):
+            for n, fh in files.items():
+                for b in range(n_blocks):
+                    fh.seek(8 * self._block * (b * self._slots + first))
+                    fh.write(np.ascontiguousarray(
+                        buf[n][:count, b * self._block:(b + 1) * self._block]).tobytes())
+
         try:
-            for path in result_files(mc_dir):  # one run file (about 0.4 MB read) at a time
+            filled = 0
+            for path in paths:  # one run file (about 0.4 MB read) at a time
                 table = pq.read_table(path, columns=read)
                 keep = np.isin(np.round(table.column("t").to_numpy(), 6), key)
                 run = int(table.column("run")[0].as_py())
-                if np.count_nonzero(keep) != times.size:
+                if np.count_nonzero(keep) != T:
                     dropped.append(run)
                     continue
                 for n, c in source.items():
-                    np.ascontiguousarray(table.column(c).to_numpy()[keep]).tofile(files[n])
+                    buf[n][filled, :T] = table.column(c).to_numpy()[keep]
                 runs.append(run)
+                filled += 1
+                if filled == group:
+                    flush(len(runs) - filled, filled)
+                    filled = 0
+            if filled:
+                flush(len(runs) - filled, filled)
         finally:
             for fh in files.values():
                 fh.close()
         self.runs = np.asarray(runs, dtype=int)
         self.dropped = np.asarray(dropped, dtype=int)
-        self.shape = (self.runs.size, times.size)
+        self.shape = (self.runs.size, T)
 
     def _path(self, name):
         return os.path.join(self._dir, f"{name}.f8")
@@ -120,20 +150,23 @@ class CampaignSamples(ArraySamples):
         if T != self.shape[1]:
             raise ValueError(f"mc[{name!r}] holds {self.shape[1]} output times, not {T}")
 
-    def _map(self, name):
-        return np.memmap(self._path(name), dtype=np.float64, mode="r", shape=self.shape)
+    def _stored_block(self, name, b):
+        """Stored block ``b`` of column ``name``: (N, BLOCK), read in one sequential read."""
+        N, B = self.shape[0], self._block
+        out = np.fromfile(self._path(name), dtype=np.float64, count=N * B,
+                          offset=8 * B * b * self._slots)
+        return out.reshape(N, B)
 
     def block(self, name, j0, j1):
-        m = self._map(name)
-        out = np.array(m[:, j0:j1], order="C")
-        del m  # unmapped: the pages read do not stay resident
-        return out
+        B = self._block
+        parts = [self._stored_block(name, b)[:, max(j0 - b * B, 0):min(j1 - b * B, B)]
+                 for b in range(j0 // B, -(-j1 // B))]
+        return np.ascontiguousarray(parts[0] if len(parts) == 1 else np.hstack(parts))
 
     def rows(self, name, runs):
-        m = self._map(name)
-        out = np.array(m[np.asarray(runs, dtype=int)])
-        del m
-        return out
+        runs = np.asarray(runs, dtype=int)
+        return np.hstack([self._stored_block(name, b)[runs]
+                          for b in range(-(-self.shape[1] // self._block))])[:, :self.shape[1]]
 
     def close(self):
         shutil.rmtree(self._dir, ignore_errors=True)
