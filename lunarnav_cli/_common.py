@@ -140,14 +140,21 @@ def _toml_value(key, text):
         return text
 
 
+def split_assignment(item, option, form):
+    """``"KEY=TEXT"`` -> ``(key, text)``, the key stripped; InputError naming ``option``
+    and the expected ``form`` when there is no ``=`` or no key."""
+    key, sep, text = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise InputError(f"{option} {item!r}: expected {form}")
+    return key, text
+
+
 def parse_sets(items):
     """``["KEY=VALUE", ...]`` -> ``{key: value}`` (raises InputError naming the key)."""
     out = {}
     for item in items:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise InputError(f"{item}: --set expects KEY=VALUE")
+        key, text = split_assignment(item, "--set", "KEY=VALUE")
         out[key] = _toml_value(key, text)
     return out
 

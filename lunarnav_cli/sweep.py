@@ -26,7 +26,8 @@ import os
 
 from lunarnav.errors import InputError
 from lunarnav_cli._common import (add_command, add_scenario_arg, add_set_arg, add_workers_arg,
-                                  load_from_args, out_dir, parse_sets, workers_of)
+                                  load_from_args, out_dir, parse_sets, split_assignment,
+                                  workers_of)
 from lunarnav_cli.scenario import format_value
 
 
@@ -88,10 +89,7 @@ def parse_varies(items):
         raise InputError("--vary: give at least one KEY=V1,V2,...")
     out = {}
     for item in items:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise InputError(f"--vary {item!r}: expected KEY=V1,V2,...")
+        key, text = split_assignment(item, "--vary", "KEY=V1,V2,...")
         if key in out:
             raise InputError(f"--vary {key}: key varied twice (give all its values in one "
                              "--vary)")
