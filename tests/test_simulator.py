@@ -449,3 +449,23 @@ def test_monte_carlo_and_lincov_take_their_models_from_one_place(high):
         np.testing.assert_array_equal(setup.init["p0"], initial_nav_covariance(sc, nom))
         np.testing.assert_array_equal(initial_covariance(sc, nom), setup.init["p0"])
     assert setup.tru.env_sigma[3] == 2 * sim.prepare(high, t_end=1.0, nominal=nom).tru.env_sigma[3]
+
+
+def test_the_kernel_sees_one_type_of_nominal_arrays(high):
+    """A nominal with writable arrays and one with read-only arrays (as read from the
+    cache) reach the run kernel as the same numba type: the kernel compiles once."""
+    import copy
+
+    import numba
+
+    from trajectory.design import build_nominal
+
+    nom = build_nominal(high)
+    writable = copy.copy(nom)
+    for name in ("r_i", "v_i", "a_thrust_i", "q_i_l", "r_site_i"):
+        object.__setattr__(writable, name, np.array(getattr(nom, name)))
+        assert getattr(writable, name).flags.writeable
+    types = {str(numba.typeof(sim.prepare(high, t_end=1.0, nominal=n).nom))
+             for n in (nom, writable)}
+    assert len(types) == 1, types
+    assert "readonly" in types.pop()

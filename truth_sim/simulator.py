@@ -576,6 +576,16 @@ def _cov_sqrt(c):
         return v * np.sqrt(np.clip(w, 0.0, None))
 
 
+def _read_only(x):
+    """``x`` as a read-only C-contiguous float64 array (a view when it already is one).
+    Every nominal array reaches the kernel read-only, whether the nominal was just built
+    (writable arrays) or read from the cache (some read-only), so the kernel has one
+    signature and compiles once, not once per kind of nominal."""
+    out = np.ascontiguousarray(x, dtype=np.float64).view()
+    out.flags.writeable = False
+    return out
+
+
 def prepare(scenario, t_end=None, coast_ticks=20, burn_ticks=10, nominal=None):
     """Pack a scenario into the kernel's arrays (nominal, schedule, models, geometry).
 
@@ -606,12 +616,11 @@ def prepare(scenario, t_end=None, coast_ticks=20, burn_ticks=10, nominal=None):
     n_rows = n + 1
     arrays = scenario_arrays(scenario)
     nom = NominalArrays(
-        r=np.ascontiguousarray(nominal.r_i[:n_rows]), v=np.ascontiguousarray(nominal.v_i[:n_rows]),
-        a=np.ascontiguousarray(nominal.a_thrust_i[:n_rows]),
-        q=np.ascontiguousarray(nominal.q_i_l[:n_rows]),
-        w_prev=np.ascontiguousarray(_mean_rates(nominal)[:n_rows]),
-        tff=np.ascontiguousarray(nominal.torque_feedforward(arrays.inertia)[:n_rows]),
-        site=np.ascontiguousarray(nominal.r_site_i[:n_rows]))
+        r=_read_only(nominal.r_i[:n_rows]), v=_read_only(nominal.v_i[:n_rows]),
+        a=_read_only(nominal.a_thrust_i[:n_rows]), q=_read_only(nominal.q_i_l[:n_rows]),
+        w_prev=_read_only(_mean_rates(nominal)[:n_rows]),
+        tff=_read_only(nominal.torque_feedforward(arrays.inertia)[:n_rows]),
+        site=_read_only(nominal.r_site_i[:n_rows]))
     cov_epoch = np.zeros(n + 1, dtype=np.bool_)
     cov_epoch[covariance_ticks(schedule, n_run, coast_ticks, burn_ticks)] = True
     out_ticks = schedule.output_ticks[schedule.output_ticks <= n_run].astype(np.int64)
