@@ -110,3 +110,14 @@ def test_a_block_is_read_from_its_own_bytes_only(campaign, monkeypatch):
         spoiled.tofile(path)
         np.testing.assert_array_equal(source.block("err_alt", 8, 16), first)
         assert np.isnan(source.block("err_alt", 0, 8)).all()
+
+
+def test_blocks_narrow_as_the_runs_grow():
+    """One column's block stays within BLOCK_BYTES whatever N (at least 8 times)."""
+    assert samples.block_size(1000) == 256 and samples.block_size(12) == 256
+    assert samples.block_size(10_000) == 52
+    assert samples.block_size(10**7) == 8
+    for n in (1, 999, 5000, 10_000, 123_457):
+        b = samples.block_size(n)
+        assert 8 <= b <= samples.BLOCK and (b == 8 or n * b * 8 <= samples.BLOCK_BYTES)
+    assert samples.ArraySamples({"x": np.zeros((10_000, 3))}).block_size == 52

@@ -435,7 +435,7 @@ def _sigma_table(samples, names, sigmas, times, opts):
     output at a time (the bootstrap draws in the same order as over all at once)."""
     parts = []
     for k, n in enumerate(names):
-        for j0, j1 in blocks(times.size):
+        for j0, j1 in blocks(times.size, samples.block_size):
             parts.append(st.sigma_ratio_table(samples.block(n, j0, j1)[:, :, None],
                                               sigmas[j0:j1, k:k + 1], [n], times[j0:j1],
                                               **opts))
@@ -451,7 +451,7 @@ def _nees(samples, pv_names, pv_cov, times, alpha):
     if P.shape != (T, n, n):
         raise ValueError(f"pv_cov must have shape (T, n, n) = {(T, n, n)}, got {P.shape}")
     rows, total = [], None
-    for j0, j1 in blocks(T):
+    for j0, j1 in blocks(T, samples.block_size):
         E = np.stack([samples.block(c, j0, j1) for c in pv_names], axis=2)
         for j in range(j0, j1):
             try:

@@ -5,7 +5,8 @@ once that is N x T x outputs float64 (about 0.4 GB at 1000 full runs, 4 GB at 10
 :class:`ArraySamples` wraps arrays already in memory (tests, small campaigns);
 :class:`CampaignSamples` reads a campaign's run files once, a group of runs at a time,
 and writes each column to a scratch file of its own, laid out block by block of
-:data:`BLOCK` output times (each block N x BLOCK, run-major, contiguous). The comparison
+:func:`block_size` output times (each block N x block, run-major, contiguous; blocks
+narrow as N grows, so that one is at most :data:`BLOCK_BYTES`). The comparison
 then reads one column's block of output times at a time (:meth:`block`) with a plain
 sequential read of that block alone, so its memory is set by one block, whatever N. (A
 memory map of a run-major N x T file would not do: reading one block of times touches a
@@ -22,8 +23,18 @@ import tempfile
 
 import numpy as np
 
-#: output times per block handed to the statistics (N x BLOCK float64 per column)
+#: output times per block handed to the statistics, at most (N x block float64 per column)
 BLOCK = 256
+#: bytes of one column's block, at most: blocks narrow as N grows (:func:`block_size`)
+BLOCK_BYTES = 4 * 2**20
+
+
+def block_size(runs):
+    """Output times per block for ``runs`` runs: :data:`BLOCK`, or fewer so that one
+    column's block (runs x block float64) stays within :data:`BLOCK_BYTES` (at least 8
+    times): 256 at 1000 runs, 52 at 10,000. The comparison's memory then does not grow
+    with N."""
+    return int(max(8, min(BLOCK, BLOCK_BYTES // (8 * max(1, int(runs))))))
 
 
 class ArraySamples:
@@ -39,6 +50,11 @@ class ArraySamples:
     @property
     def names(self):
         return list(self._names)
+
+    @property
+    def block_size(self):
+        """Output times per block the comparison asks for (:func:`block_size`)."""
+        return block_size(self.shape[0])
 
     def __contains__(self, name):
         return name in self._names
@@ -98,12 +114,12 @@ class CampaignSamples(ArraySamples):
         key = np.round(times, 6)
         source = dict(columns) if isinstance(columns, dict) else {c: c for c in columns}
         self._names = list(source)
-        self._block = int(BLOCK)
+        paths = result_files(mc_dir)
+        self._slots = len(paths)  # rows reserved per block: one per run file
+        self._block = block_size(self._slots)
         T = times.size
         n_blocks = -(-T // self._block)
         width = n_blocks * self._block  # the last block padded
-        paths = result_files(mc_dir)
-        self._slots = len(paths)  # rows reserved per block: one per run file
         group = max(1, self.BUFFER_BYTES // (8 * width * max(1, len(source))))
         self._dir = tempfile.mkdtemp(prefix=".samples-", dir=scratch_dir or mc_dir)
         files = {n: open(self._path(n), "wb") for n in self._names}
@@ -145,6 +161,10 @@ class CampaignSamples(ArraySamples):
 
     def _path(self, name):
         return os.path.join(self._dir, f"{name}.f8")
+
+    @property
+    def block_size(self):
+        return self._block
 
     def check(self, name, T):
         if T != self.shape[1]:
