@@ -91,6 +91,9 @@ def main():
     args = ap.parse_args()
     if args.compare_only and not args.keep:
         ap.error("--compare-only needs --keep DIR (a finished campaign)")
+    if args.compare_only and not os.path.exists(os.path.join(args.keep, "mc", "manifest.json")):
+        ap.error(f"--compare-only: {args.keep} holds no campaign ({args.keep}/mc/manifest.json "
+                 "is missing)")
     out = args.keep or tempfile.mkdtemp(prefix="bench-memory-")
     cmd = [sys.executable, "-m", "lunarnav", "validate", "--scenario", args.scenario,
            "--runs", str(args.runs), "--seed", str(args.seed), "--out", out, "--no-progress",
