@@ -231,6 +231,7 @@ def wrong_lincov(monkeypatch):
     return set_factor
 
 
+@pytest.mark.slow  # in CI's slow stage (.ci/run)
 def test_validate_exit_codes(tmp_path, wrong_lincov, capsys):
     """Same campaign (20 runs, 60 s): the true LinCov cannot be shown within 10 % with 20
     runs (inconclusive: 0 and a warning); LinCov sigmas halved: disagree, exit 1, or 0 with

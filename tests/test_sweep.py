@@ -161,9 +161,15 @@ def _interrupt_the_caller(x):
 
 
 def test_map_ordered_ctrl_c_stops_the_workers():
-    t0 = time.perf_counter()
-    with pytest.raises(KeyboardInterrupt):
-        parallel.map_ordered(_interrupt_the_caller, range(4), workers=2)
+    # Ctrl-C as at a terminal: a process started in the background of a non-interactive
+    # shell inherits SIGINT ignored, and Python then raises no KeyboardInterrupt
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        t0 = time.perf_counter()
+        with pytest.raises(KeyboardInterrupt):
+            parallel.map_ordered(_interrupt_the_caller, range(4), workers=2)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert time.perf_counter() - t0 < 30  # the sleeping workers were ended, not waited for
     assert not multiprocessing.active_children()
     assert parallel._JOB is None

@@ -10,6 +10,7 @@ from lunarnav_cli.main import main
 from validation.trn_check import REL_OUTPUTS, RESULT_FILE, verdict_of
 
 
+@pytest.mark.slow  # in CI's slow stage (.ci/run)
 def test_check_cell_compares_the_landing_relative_error(tmp_path, capsys):
     """A small check of a position-TRN cell at a given accuracy, through the command line:
     the Monte Carlo 3-sigma is the root-sum-square of the sigmas about zero at landing
