@@ -65,16 +65,13 @@ def _stop(pool, before):
             proc.terminate()
         for proc in procs:
             proc.join()
-    for _ in range(50):  # a worker still starting shows up a moment later
+    for _ in range(3):  # a worker still starting shows up a moment later
         stray = [p for p in mp.active_children() if p not in before]
         for proc in stray:
             proc.terminate()
         for proc in stray:
             proc.join()
-        if not stray:
-            time.sleep(0.01)
-            if not [p for p in mp.active_children() if p not in before]:
-                return
+        time.sleep(0.01)
 
 
 def map_ordered(func, items, workers=None):

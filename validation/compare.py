@@ -330,10 +330,11 @@ def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
         allowance = 0
     shown_within = table["equivalent"].to_numpy()
     failed = unequal & ~shown_within
+    within = unequal & shown_within
     table["failed"] = failed
-    table["unequal_within_tol"] = unequal & shown_within
+    table["unequal_within_tol"] = within
     n_failed = int(np.count_nonzero(failed))
-    n_within = int(np.count_nonzero(unequal & shown_within))
+    n_within = int(np.count_nonzero(within))
     min_runs = st.min_runs_for_equivalence(alpha, tol, about_zero)
 
     summaries, fail_rows = _checkpoint_summaries(table, head_names, headline, times, cp,
@@ -355,7 +356,7 @@ def build_comparison(mc, lc, times, checkpoints, *, pv_errors=None, pv_cov=None,
                                 tol)
     notes = _notes(table, head, M, alpha, kurtosis_threshold, nees_df, nees_out, nees_allow, T)
     if n_within:
-        notes = [_within_tol_note(table[table["unequal_within_tol"]], N, tol)] + notes
+        notes = [_within_tol_note(table[within], N, tol)] + notes
 
     return Comparison(
         table=table, nees=nees_df, checkpoints=summaries, failing=failing, verdict=verdict,
