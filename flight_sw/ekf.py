@@ -48,7 +48,8 @@ from numba import njit
 
 from flight_sw.navigation import imu_noise_density, nav_jacobian
 from flight_sw.starcam import starcam_derived, starcam_prediction
-from lunarnav.covariance import discretize, innovation_products, joseph_apply, markov_q, propagate
+from lunarnav.covariance import (cholesky_solve_rows, discretize, innovation_products,
+                                 joseph_apply, markov_q, propagate)
 from lunarnav.model_arrays import initial_nav_covariance
 from lunarnav.models.measurements import (altimeter_nav_rows, trn_angles_nav_rows,
                                           trn_position_nav_rows, velocimeter_nav_rows)
@@ -158,42 +159,6 @@ def apply_correction(x_nav_full, dx):
 
 
 @njit(cache=True)
-def _cholesky_solve_rows(s, b):
-    """Solve ``s X = b`` for a small SPD ``s`` (m, m) and ``b`` (m, n) by Cholesky.
-
-    Returns ``X`` (m, n), or an all-NaN array when ``s`` is not positive definite.
-    """
-    m = s.shape[0]
-    n = b.shape[1]
-    low = np.zeros((m, m))
-    x = np.empty((m, n))
-    for i in range(m):
-        for j in range(i + 1):
-            acc = s[i, j]
-            for k in range(j):
-                acc -= low[i, k] * low[j, k]
-            if i == j:
-                if not acc > 0.0:
-                    x[:, :] = np.nan
-                    return x
-                low[i, i] = np.sqrt(acc)
-            else:
-                low[i, j] = acc / low[j, j]
-    for c in range(n):
-        for i in range(m):  # forward: L y = b
-            acc = b[i, c]
-            for k in range(i):
-                acc -= low[i, k] * x[k, c]
-            x[i, c] = acc / low[i, i]
-        for i in range(m - 1, -1, -1):  # backward: L^T x = y
-            acc = x[i, c]
-            for k in range(i + 1, m):
-                acc -= low[k, i] * x[k, c]
-            x[i, c] = acc / low[i, i]
-    return x
-
-
-@njit(cache=True)
 def ekf_update_inplace(x_nav_full, p, resid, h, r_cov):
     """Kalman update (eqs. 56-62) of ``x_nav_full`` (82,) and ``p`` (81, 81) in place.
 
@@ -223,7 +188,7 @@ def ekf_update_inplace(x_nav_full, p, resid, h, r_cov):
         for j in range(n):
             rhs[a, j] = w[a, j]
         rhs[a, n] = resid[a]
-    sol = _cholesky_solve_rows(s, rhs)  # [K^T | S^-1 resid]
+    sol = cholesky_solve_rows(s, rhs)  # [K^T | S^-1 resid]
     if not np.isfinite(sol[0, n]):
         x_nav_full[:] = np.nan
         return np.nan

@@ -18,16 +18,21 @@ Only the blocks that are asked for are kept at the output times (position, veloc
 attitude and site-relative position; never the 165 x 165 history).
 
 Cost (high baseline: 2108 steps, 2289 updates): one Taylor pass per step discretizes the
-model and every noise group at once (:func:`lunarnav.covariance.discretize_multi`); the
-updates only touch the rows of the gain and the columns of ``H_aug``
-(:func:`lunarnav.covariance.joseph_update_inplace`). The models, discretizations and
-measurements of 256 intervals at a time are computed in batches
-(:meth:`lincov.model.LinearModel.steps`, :func:`discretize_intervals`,
-``measurement_stack``) and, without hooks, their propagations, updates and outputs run in
-one compiled loop (:func:`_run_intervals`) that calls the same kernels; it hands back to
-Python only for resets and for the rare changes of a budget's representation. No two
-intervals of a run share their model (the nominal moves, coast included), so nothing is
-reused within a run; a :class:`Reuse` shares them across runs. In a budget, sources of random
+model and every noise group at once (:func:`lunarnav.covariance.discretize_multi`), block
+by block of the dynamics (the 27 dynamic states fall into 5 to 10 independent blocks, the
+largest 6 to 21 states); the propagation skips the zeros of the block-diagonal transition
+and the updates only touch the rows of the gain and the columns of ``H_aug``
+(:func:`lunarnav.covariance.propagate`, :func:`lunarnav.covariance.joseph_update_inplace`).
+The models, discretizations and measurements of 256 intervals at a time are computed in
+batches (:meth:`lincov.model.LinearModel.steps`, :func:`discretize_intervals`,
+``measurement_stack``), the next chunk's on a second thread while this one propagates
+(:func:`overlap`), and their propagations, updates and outputs run in one compiled loop
+(:func:`_run_intervals`) that calls the same kernels; it hands back to Python only for
+resets and for the rare changes of a budget's representation. No two intervals of a run
+share their model (the nominal moves, coast included: no block repeats bit for bit from
+one step to the next but the trivial ones), so nothing is reused within a run; a
+:class:`Reuse` shares them across runs, and a :class:`Trial` runs in the same compiled
+loop. In a budget, sources of random
 constants only are carried as sensitivity matrices and the others as covariances on the
 states they can reach (:class:`_Budget`); results equal a dense textbook loop to
 round-off (``tests/test_lincov_fast.py`` keeps one as the reference).
@@ -35,9 +40,11 @@ round-off (``tests/test_lincov_fast.py`` keeps one as the reference).
 The loop (:func:`propagate_covariances`) has the hooks of the studies built on it: a
 start state and a stop tick, a :class:`Reuse` of discretized intervals and
 measurements across runs, a :class:`Trial` of other accuracies and a callback before
-each update.
+each update (which alone, with ``on_tick``, sends the loop to Python, one interval at a
+time).
 """
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 from types import SimpleNamespace
@@ -51,7 +58,7 @@ from numba import njit
 from flight_sw.schedule import SENSORS, build_schedule
 from lincov.model import NOISE_INPUTS, LinearModel
 from lunarnav.covariance import (csr_rows, density_stack, discretize_many, joseph_stack,
-                                 joseph_update_inplace, kalman_gain, markov_q, propagate,
+                                 joseph_update_inplace, kalman_update_inplace, markov_q, propagate,
                                  propagate_stack, select_blocks, select_sparse, select_stack)
 from lunarnav.covariance import psi_propagate, psi_update
 from lunarnav.states import TRUTH
@@ -578,7 +585,7 @@ def discretize_interval(model, schedule, a, b, budget=None):
     return Interval(*(x[0] for x in discretize_intervals(model, schedule, [a], [b], budget)))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _densities(b_w, s_w, group, n_groups):
     """:func:`lunarnav.covariance.density_stack` of every interval: (n, n_groups, nd, nd)."""
     n, nd = b_w.shape[0], b_w.shape[1]
@@ -600,6 +607,7 @@ class Reuse:
     def __init__(self):
         self.intervals = {}
         self.measurements = {}
+        self.rows = {}
 
     def interval(self, model, schedule, a, b, budget):
         key = (a, b, budget is None)
@@ -613,6 +621,61 @@ class Reuse:
         if hit is None:
             hit = self.measurements[(tick, sensor)] = model.measurement(tick, sensor)
         return hit
+
+    def interval_stack(self, model, schedule, a, b, budget):
+        """The :class:`Interval` of the ticks ``[a[k], b[k]]`` stacked, as
+        :func:`discretize_intervals`; those not kept yet are discretized together."""
+        flag = budget is None
+        keys = [(int(x), int(y), flag) for x, y in zip(a, b)]
+        miss = [k for k, key in enumerate(keys) if key not in self.intervals]
+        if miss:
+            new = discretize_intervals(model, schedule, np.asarray(a)[miss], np.asarray(b)[miss],
+                                       budget)
+            for r, k in enumerate(miss):
+                self.intervals[keys[k]] = Interval(*(x[r] for x in new))
+        return Interval(*(np.stack(f) for f in zip(*(self.intervals[key] for key in keys))))
+
+    def measurement_stack(self, model, schedule, ticks, sensors):
+        """:func:`_measurement_stack` of the events ``(ticks[e], sensors[e])``; those not
+        kept yet are linearized together."""
+        keys = [(int(t), int(s)) for t, s in zip(ticks, sensors)]
+        miss = [k for k, key in enumerate(keys) if key not in self.rows]
+        if miss:
+            rows, h_aug, h_nav, r_t, r_f = _measurement_stack(
+                model, schedule, np.asarray(ticks)[miss], np.asarray(sensors)[miss])
+            for r, k in enumerate(miss):
+                m = int(rows[r])
+                self.rows[keys[k]] = (m, h_aug[r, :m], h_nav[r, :m], r_t[r, :m, :m],
+                                      r_f[r, :m, :m])
+        items = [self.rows[key] for key in keys]
+        ne, mx = len(items), max([it[0] for it in items] or [1])
+        rows = np.array([it[0] for it in items], dtype=np.int64)
+        h_aug = np.zeros((ne, mx, model.n_aug))
+        h_nav = np.zeros((ne, mx, model.nav_in_struct.size))
+        r_t = np.zeros((ne, mx, mx))
+        r_f = np.zeros((ne, mx, mx))
+        for e, (m, ha, hn, rt, rf) in enumerate(items):
+            h_aug[e, :m], h_nav[e, :m], r_t[e, :m, :m], r_f[e, :m, :m] = ha, hn, rt, rf
+        return rows, h_aug, h_nav, r_t, r_f
+
+
+def _with_trial(iv, meas, sensors, trial):
+    """``(iv, meas)`` of :func:`_compiled_loop` with the :class:`Trial`'s Markov variances
+    and noise covariances (in copies; unchanged without a trial)."""
+    if trial is None:
+        return iv, meas
+    var_p, var_h = iv.var_p.copy(), iv.var_h.copy()
+    var_p[:, trial.markov] = trial.var_truth
+    var_h[:, trial.markov] = trial.var_filter
+    rows, h_aug, h_nav, r_t, r_f = meas
+    hit = np.flatnonzero(np.asarray(sensors) == trial.sensor)
+    if hit.size:
+        r_t, r_f = r_t.copy(), r_f.copy()
+        for e in hit:
+            m = int(rows[e])
+            r_t[e, :m, :m] = trial.r_truth
+            r_f[e, :m, :m] = trial.r_filter
+    return iv._replace(var_p=var_p, var_h=var_h), (rows, h_aug, h_nav, r_t, r_f)
 
 
 @dataclass(frozen=True)
@@ -669,8 +732,7 @@ def update(model, m, c, p_hat, budget, trial=None):
         r_truth, r_filter = trial.r_truth, trial.r_filter
     else:
         r_truth, r_filter = m.r_truth, m.r_filter
-    k_hat, _, _ = kalman_gain(p_hat, m.h_nav, r_filter)
-    joseph_update_inplace(p_hat, k_hat, m.h_nav, r_filter)
+    k_hat = kalman_update_inplace(p_hat, np.ascontiguousarray(m.h_nav), r_filter)
     k_aug = np.zeros((model.n_aug, k_hat.shape[1]))
     k_aug[model.nav_in_struct] = -k_hat          # L = [0; K_hat], Joseph gain -L
     joseph_update_inplace(c, k_aug, m.h_aug, r_truth)
@@ -782,8 +844,9 @@ def propagate_covariances(model, schedule, ticks, masks=None, check_consistency=
     meas_start = np.searchsorted(schedule.meas_tick, ticks, side="left")
     meas_stop = np.searchsorted(schedule.meas_tick, ticks, side="right")
     out.record(int(ticks[0]), step, c, p_hat, budget)
-    if reuse is None and trial is None and on_tick is None and on_update is None:
-        _compiled_loop(model, schedule, ticks, meas_start, meas_stop, c, p_hat, budget, out)
+    if on_tick is None and on_update is None:
+        _compiled_loop(model, schedule, ticks, meas_start, meas_stop, c, p_hat, budget, out,
+                       reuse, trial)
         n_steps = ticks.size - 1
         n_upd = int(np.sum(meas_stop[1:] - meas_start[1:]))
     else:
@@ -796,6 +859,14 @@ def propagate_covariances(model, schedule, ticks, masks=None, check_consistency=
 
 #: Intervals discretized at once (bounds the memory of the stacked matrices: ~50 kB each)
 _CHUNK = 256
+#: The first chunk of :func:`_compiled_loop`, shorter: the propagation starts sooner
+_FIRST_CHUNK = 32
+
+
+def _spans(n):
+    """``(j0, j1)`` of the chunks of intervals ``1 .. n-1`` of :func:`_compiled_loop`."""
+    cuts = [1] + list(range(1 + _FIRST_CHUNK, n, _CHUNK)) + [n]
+    return [(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
 
 
 def _chunks(ticks, reuse, model, schedule, budget):
@@ -883,12 +954,54 @@ class _NoBudget:
         self.psi_ranges = np.zeros((0, 2), dtype=np.int64)
 
 
-def _compiled_loop(model, schedule, ticks, meas_start, meas_stop, c, p_hat, budget, out):
+#: Threads that compute the next chunks' intervals and measurements of a run while it
+#: propagates (:func:`overlap`); 0: none.
+OVERLAP = 1
+
+
+def overlap():
+    """Threads on which :func:`_compiled_loop` computes the next chunks' inputs while this
+    one propagates the current chunk: :data:`OVERLAP` when this process may run on more
+    than one core and is not a worker of a parallel study
+    (:func:`lincov.parallel.in_worker`), whose workers already keep the cores busy; else
+    0. Results are the same either way, bit for bit."""
+    from lincov import parallel
+
+    return OVERLAP if not parallel.in_worker() and parallel.default_workers() > 1 else 0
+
+
+def _ahead(fn, args, threads):
+    """``fn(*a)`` for every ``a`` of ``args``, in order. With ``threads`` > 0, ``fn`` runs
+    on that many other threads, up to ``threads`` items ahead of the caller (the compiled
+    kernels release the GIL)."""
+    if threads < 1 or len(args) < 2:
+        for a in args:
+            yield fn(*a)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="lincov-ahead") as pool:
+        pending = [pool.submit(fn, *a) for a in args[:threads]]
+        try:
+            for k in range(len(args)):
+                if k + threads < len(args):
+                    pending.append(pool.submit(fn, *args[k + threads]))
+                yield pending.pop(0).result()
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+
+def _compiled_loop(model, schedule, ticks, meas_start, meas_stop, c, p_hat, budget, out,
+                   reuse=None, trial=None):
     """The loop of :func:`propagate_covariances` without hooks: the intervals of one chunk
     (discretized together) and their measurements run in :func:`_run_intervals`, which
     hands back to Python for the resets and for the rare steps that change the budget's
     representation (:class:`_Budget` methods): a sensitivity source that becomes a
-    covariance, an active set to widen."""
+    covariance, an active set to widen. The next chunk's intervals and measurements are
+    computed meanwhile on a second thread when :func:`overlap` allows it; with a
+    :class:`Reuse`, those computed before are taken from it, and a :class:`Trial` takes
+    its variances and noise in copies of them (:func:`_with_trial`)."""
     step = schedule.step
     n = ticks.size
     bud = _NoBudget(model) if budget is None else budget
@@ -899,52 +1012,64 @@ def _compiled_loop(model, schedule, ticks, meas_start, meas_stop, c, p_hat, budg
     me = out.me_csr if check else (np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0))
     cons = out.cons if check else np.zeros(1)
     nav_in_struct = model.nav_in_struct.astype(np.int64)
-    for j0 in range(1, n, _CHUNK):
-        j1 = min(n, j0 + _CHUNK)
-        iv = discretize_intervals(model, schedule, ticks[j0 - 1:j1 - 1], ticks[j0:j1], budget)
+
+    def inputs(j0, j1):    # neither depends on the covariances: computed ahead
+        a, b = ticks[j0 - 1:j1 - 1], ticks[j0:j1]
         e0, e1 = int(meas_start[j0]), int(meas_stop[j1 - 1])
-        rows, h_aug, h_nav, r_t, r_f = meas = _measurement_stack(
-            model, schedule, schedule.meas_tick[e0:e1], schedule.meas_sensor[e0:e1])
-        sensor = schedule.meas_sensor[e0:e1].astype(np.int64)
-        lo = (meas_start[j0:j1] - e0).astype(np.int64)
-        hi = (meas_stop[j0:j1] - e0).astype(np.int64)
-        k_out = np.zeros((model.n_aug, h_aug.shape[1]))
-        j, stage, e = 0, 0, 0
-        while True:
-            nf = bud.n_full
-            status, j, e = _run_intervals(
-                c, p_hat, model.nd, model.nd_nav, iv.phi_dd, iv.phi_dp, iv.phi_p, iv.q_dd,
-                iv.q_src, iv.var_p, iv.ph_dd, iv.ph_dp, iv.ph_p, iv.qh_dd, iv.var_h, j, stage, e,
-                has_reset[j0:j1], lo, hi, slot[j0:j1], *meas, sensor, nav_in_struct, *se, *sd,
-                *so, out.nav_err, out.disp, out.onb, *me, cons, check, bud.psi, bud.pmask_psi,
-                bud.cs[:nf], bud.idx[:nf], bud.na[:nf], bud.pos[:nf], bud.qsel[:nf],
-                bud.pmask[:nf], bud.sensors[:nf], bud.flags[:nf], out.se_cols, out.se_sel,
-                out.sd_cols, out.sd_sel, out.bud, out.bud_d, bud.full_order, bud.psi_order,
-                bud.psi_c0, bud.psi_ranges, k_out)
-            if status == 0:
-                break
-            if status == 4:      # a measurement update to widen
-                m = rows[e]
-                budget.update_full(budget.flags[:nf].astype(np.bool_),
-                                   np.ascontiguousarray(k_out[:, :m]), h_aug[e, :m],
-                                   np.ascontiguousarray(r_t[e, :m, :m]), int(sensor[e]))
-                stage, e = 2, e + 1
-                continue
-            q_p = markov_q(iv.phi_p[j], iv.var_p[j])
-            args = (iv.phi_dd[j], iv.phi_dp[j], iv.phi_p[j], iv.q_src[j], q_p)
-            if status == 1:      # a sensitivity source driven by noise
-                budget.propagate(*args)
-            elif status == 2:    # a propagation to widen
-                budget.propagate_full(budget.flags[:nf].astype(np.bool_), *args)
-            if has_reset[j0 + j]:
-                apply_resets(model.resets[int(ticks[j0 + j])], c, p_hat, budget)
-            stage, e = 2, int(lo[j])
+        m_ticks, m_sensors = schedule.meas_tick[e0:e1], schedule.meas_sensor[e0:e1]
+        if reuse is None:
+            iv = discretize_intervals(model, schedule, a, b, budget)
+            meas = _measurement_stack(model, schedule, m_ticks, m_sensors)
+        else:
+            iv = reuse.interval_stack(model, schedule, a, b, budget)
+            meas = reuse.measurement_stack(model, schedule, m_ticks, m_sensors)
+        return (j0, j1, e0) + _with_trial(iv, meas, m_sensors, trial)
+
+    spans = _spans(n)
+    with contextlib.closing(_ahead(inputs, spans, overlap())) as chunks:
+        for j0, j1, e0, iv, meas in chunks:
+            rows, h_aug, h_nav, r_t, r_f = meas
+            e1 = int(meas_stop[j1 - 1])
+            sensor = schedule.meas_sensor[e0:e1].astype(np.int64)
+            lo = (meas_start[j0:j1] - e0).astype(np.int64)
+            hi = (meas_stop[j0:j1] - e0).astype(np.int64)
+            k_out = np.zeros((model.n_aug, h_aug.shape[1]))
+            j, stage, e = 0, 0, 0
+            while True:
+                nf = bud.n_full
+                status, j, e = _run_intervals(
+                    c, p_hat, model.nd, model.nd_nav, iv.phi_dd, iv.phi_dp, iv.phi_p, iv.q_dd,
+                    iv.q_src, iv.var_p, iv.ph_dd, iv.ph_dp, iv.ph_p, iv.qh_dd, iv.var_h, j, stage, e,
+                    has_reset[j0:j1], lo, hi, slot[j0:j1], *meas, sensor, nav_in_struct, *se, *sd,
+                    *so, out.nav_err, out.disp, out.onb, *me, cons, check, bud.psi, bud.pmask_psi,
+                    bud.cs[:nf], bud.idx[:nf], bud.na[:nf], bud.pos[:nf], bud.qsel[:nf],
+                    bud.pmask[:nf], bud.sensors[:nf], bud.flags[:nf], out.se_cols, out.se_sel,
+                    out.sd_cols, out.sd_sel, out.bud, out.bud_d, bud.full_order, bud.psi_order,
+                    bud.psi_c0, bud.psi_ranges, k_out)
+                if status == 0:
+                    break
+                if status == 4:      # a measurement update to widen
+                    m = rows[e]
+                    budget.update_full(budget.flags[:nf].astype(np.bool_),
+                                       np.ascontiguousarray(k_out[:, :m]), h_aug[e, :m],
+                                       np.ascontiguousarray(r_t[e, :m, :m]), int(sensor[e]))
+                    stage, e = 2, e + 1
+                    continue
+                q_p = markov_q(iv.phi_p[j], iv.var_p[j])
+                args = (iv.phi_dd[j], iv.phi_dp[j], iv.phi_p[j], iv.q_src[j], q_p)
+                if status == 1:      # a sensitivity source driven by noise
+                    budget.propagate(*args)
+                elif status == 2:    # a propagation to widen
+                    budget.propagate_full(budget.flags[:nf].astype(np.bool_), *args)
+                if has_reset[j0 + j]:
+                    apply_resets(model.resets[int(ticks[j0 + j])], c, p_hat, budget)
+                stage, e = 2, int(lo[j])
     for t, i in zip(ticks[1:], slot[1:]):
         if i >= 0:
             out.lvlh[i] = model.lvlh_at(int(t) * step)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _run_intervals(c, p_hat, nd, nd_nav, phi_dd, phi_dp, phi_p, q_dd, q_src, var_p, ph_dd, ph_dp,
                    ph_p, qh_dd, var_h, j0, stage, e0, reset, lo, hi, slot, rows, h_aug, h_nav,
                    r_t, r_f, sensor, nav_in_struct, se_ptr, se_ind, se_val, sd_ptr, sd_ind,
@@ -1008,8 +1133,7 @@ def _run_intervals(c, p_hat, nd, nd_nav, phi_dd, phi_dp, phi_p, q_dd, q_src, var
             ha = np.ascontiguousarray(h_aug[e, :m])
             rf = np.ascontiguousarray(r_f[e, :m, :m])
             rt = np.ascontiguousarray(r_t[e, :m, :m])
-            k_hat, _, _ = kalman_gain(p_hat, hn, rf)
-            joseph_update_inplace(p_hat, k_hat, hn, rf)
+            k_hat = kalman_update_inplace(p_hat, hn, rf)
             k_aug = np.zeros((n_aug, m))      # L = [0; K_hat], Joseph gain -L
             for i in range(nav_in_struct.size):
                 for a in range(m):

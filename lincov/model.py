@@ -602,7 +602,7 @@ def _assemble_step(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, inv_tau_h, m
 
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _row_means(x, k0, k1):
     """``x[k0[j]:k1[j]].mean(axis=0)`` for every ``j`` (rows summed in order), (n, m)."""
     n, m = k0.size, x.shape[1]
@@ -617,7 +617,7 @@ def _row_means(x, k0, k1):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _distance_rates(d, r, v):
     """The terrain state's rate :func:`distance_rate` at the surface-relative speed of
     each nominal state (rows of ``r`` (m), ``v`` (m/s))."""
@@ -627,7 +627,7 @@ def _distance_rates(d, r, v):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _assemble_steps(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, inv_tau_h, model):
     """:func:`_assemble_step` of every interval (inputs and outputs stacked on axis 0)."""
     n = q.shape[0]
@@ -650,7 +650,7 @@ def _assemble_steps(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, inv_tau_h, 
     return f, fp, b, d_d, fh_dp, sh
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _starcam_stack(xt, xn, q_t, q_f):
     """Star-camera rows (:func:`lunarnav.models.measurements.starcam_truth_rows`,
     ``starcam_nav_rows``) of stacked full states: H truth (ne, 3, 84), H nav (ne, 3, 81)."""

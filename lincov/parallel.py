@@ -9,7 +9,7 @@ Workers are forked from the caller where the platform allows it: they inherit th
 modules, the compiled kernels and the nominal trajectories built so far, and ``func`` and
 ``items`` reach them without pickling (a closure is fine); only the results travel back,
 pickled. Elsewhere the ``spawn`` context is used, and ``func`` and ``items`` must pickle.
-Each worker ignores Ctrl-C: the caller receives it, stops the workers and re-raises
+Each worker ignores Ctrl-C (and knows it is one, :func:`in_worker`): the caller receives it, stops the workers and re-raises
 :class:`KeyboardInterrupt`. The first task that raises stops the others, and its exception
 is re-raised in the caller with a note naming the task (its remote traceback chained).
 """
@@ -21,6 +21,8 @@ import time
 
 #: ``(func, items)`` of the running :func:`map_ordered`, inherited by forked workers.
 _JOB = None
+#: True in a worker process of :func:`map_ordered`
+_IN_WORKER = False
 
 
 def default_workers():
@@ -41,8 +43,17 @@ def resolve_workers(workers, n_tasks):
     return max(1, min(int(workers), int(n_tasks)))
 
 
-def _ignore_sigint():
+def _init_worker():
+    global _IN_WORKER
+
+    _IN_WORKER = True
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def in_worker():
+    """Whether this process is a worker of :func:`map_ordered` (whose workers already
+    keep the cores busy)."""
+    return _IN_WORKER
 
 
 def _forked_task(index):
@@ -104,7 +115,7 @@ def map_ordered(func, items, workers=None):
     if forked:
         _JOB = (func, items)
     before = set(mp.active_children())
-    pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_ignore_sigint)
+    pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_init_worker)
     try:
         if forked:
             futures = [pool.submit(_forked_task, k) for k in range(len(items))]

@@ -213,19 +213,95 @@ def _doublings(phi, g, shift, q, h, k):
 
 
 @njit(cache=True)
+def _root(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@njit(cache=True)
+def _components(f, s_live):
+    """Connected components of the pattern of ``F + F^T`` and of every density in
+    ``s_live``: ``(label (nd,), count)``, labelled in the order of their first state.
+
+    ``F`` is block diagonal on them (after a permutation) and so is every density:
+    ``Phi``, ``Q`` and the coupling columns decouple, block by block.
+    """
+    nd = f.shape[0]
+    parent = np.arange(nd)
+    for i in range(nd):
+        for j in range(nd):
+            nonzero = f[i, j] != 0.0
+            for a in range(s_live.shape[0]):
+                if s_live[a, i, j] != 0.0:
+                    nonzero = True
+            if nonzero:
+                ri, rj = _root(parent, i), _root(parent, j)
+                if ri != rj:
+                    parent[max(ri, rj)] = min(ri, rj)
+    label = -np.ones(nd, dtype=np.int64)
+    count = 0
+    for i in range(nd):
+        r = _root(parent, i)
+        if label[r] < 0:
+            label[r] = count
+            count += 1
+        label[i] = label[r]
+    return label, count
+
+
+@njit(cache=True)
+def _discretize_block(f, t, lam_c, s_live, dt):
+    """Series and doublings of one block: ``Phi_dd`` (nd, nd), the coupling columns of
+    ``t`` (nd, nc) with rates ``lam_c`` (nc,) times ``exp(lam dt)``, and the symmetric
+    noise of every density of ``s_live`` (nl, nd, nd)."""
+    nd, nc = t.shape
+    nl = s_live.shape[0]
+    lmax = 0.0
+    for jj in range(nc):
+        if abs(lam_c[jj]) > lmax:
+            lmax = abs(lam_c[jj])
+    k, h = _halvings(f, lmax, dt)
+    ptr, ind, val = _csr(f)
+    val_h = val * h                            # a = F h in compressed rows
+    shift = np.empty((1, nc))
+    for jj in range(nc):
+        shift[0, jj] = lam_c[jj] * h
+    phi, g, qv = _doublings(_phi_series(ptr, ind, val_h, nd),
+                            _coupling_series(ptr, ind, val_h, t, shift, h), shift,
+                            _noise_series(ptr, ind, val, s_live, h), h, k)
+    for jj in range(nc):
+        e = np.exp(lam_c[jj] * dt)
+        for i in range(nd):
+            g[i, jj] *= e
+    q = np.empty((nl, nd, nd))
+    for a in range(nl):
+        for i in range(nd):
+            for j in range(nd):
+                q[a, i, j] = 0.5 * (qv[a * nd + i, j] + qv[a * nd + j, i])
+    return phi, g, q
+
+
+@njit(cache=True)
 def discretize_multi(f_dd, f_dp, lam, s_stack, dt):
     """:func:`discretize` for several noise densities sharing one model (one Taylor pass).
 
-    The series of ``Phi_dd`` on ``h = dt / 2^k`` (:func:`_phi_series`), the coupling
-    columns (:func:`_coupling_series`) and every
-    ``Q_dd[s] = int_0^h e^{Fu} S[s] e^{F^T u} du`` (:func:`_noise_series`) use products by
-    the sparse ``F h`` only; the ``k`` doublings reuse each ``Phi(h 2^i)`` for all of them
-    (:func:`_doublings`). The coupling column of a Markov state of rate ``lam_j`` is
-    ``exp(lam_j dt) Gamma(F - lam_j I) f_dp[:, j]``, evaluated as a vector series (shift
-    ``lam_j h`` per column) and doubled with
-    ``Gamma_j(2h) = Gamma_j(h) + exp(-lam_j h) Phi(h) Gamma_j(h)``; only the nonzero columns
-    of ``f_dp`` are computed. ``k`` makes ``(|F| + max |lam_j|) h <= 1/2`` so that every
-    shifted series converges as fast as the plain one (degree 14).
+    The dynamic states split into the connected components of the patterns of ``F_dd``
+    and of the densities (:func:`_components`); ``F_dd`` and every density are block
+    diagonal on them, so each block is discretized on its own (exactly the same
+    ``Phi``, ``Q`` and coupling columns, at a fraction of the cost: the high trajectory's
+    27 dynamic states fall into 5 to 10 blocks of at most 21). Per block, the series of
+    ``Phi_dd`` on ``h = dt / 2^k`` (:func:`_phi_series`), the coupling columns
+    (:func:`_coupling_series`) and every ``Q_dd[s] = int_0^h e^{Fu} S[s] e^{F^T u} du``
+    (:func:`_noise_series`) use products by the sparse ``F h`` only; the ``k`` doublings
+    reuse each ``Phi(h 2^i)`` for all of them (:func:`_doublings`). The coupling column
+    of a Markov state of rate ``lam_j`` is ``exp(lam_j dt) Gamma(F - lam_j I) f_dp[:, j]``,
+    evaluated as a vector series (shift ``lam_j h`` per column) and doubled with
+    ``Gamma_j(2h) = Gamma_j(h) + exp(-lam_j h) Phi(h) Gamma_j(h)``; only the columns of
+    ``f_dp`` nonzero on the block are computed. ``k`` makes
+    ``(|F| + max |lam_j|) h <= 1/2`` on the block so that every shifted series converges
+    as fast as the plain one (degree 14).
 
     Parameters
     ----------
@@ -244,20 +320,6 @@ def discretize_multi(f_dd, f_dp, lam, s_stack, dt):
     ns = s_stack.shape[0]
     f = np.ascontiguousarray(f_dd)
     fdp = np.ascontiguousarray(f_dp)
-    nz = nonzero_columns(fdp)
-    nc = nz.size
-    lmax = 0.0
-    for jj in range(nc):
-        if abs(lam[nz[jj]]) > lmax:
-            lmax = abs(lam[nz[jj]])
-    k, h = _halvings(f, lmax, dt)
-    ptr, ind, val = _csr(f)
-    val_h = val * h                            # a = F h in compressed rows
-    shift = np.empty((1, nc))
-    t = np.empty((nd, nc))
-    for jj in range(nc):
-        t[:, jj] = fdp[:, nz[jj]]
-        shift[0, jj] = lam[nz[jj]] * h
     # a zero density has zero noise: only the nonzero ones go through the series
     live = np.zeros(ns, dtype=np.int64)
     nl = 0
@@ -270,25 +332,64 @@ def discretize_multi(f_dd, f_dp, lam, s_stack, dt):
     s_live = np.empty((nl, nd, nd))
     for a in range(nl):
         s_live[a] = s_stack[live[a]]
-    phi, g, qv = _doublings(_phi_series(ptr, ind, val_h, nd),
-                            _coupling_series(ptr, ind, val_h, t, shift, h), shift,
-                            _noise_series(ptr, ind, val, s_live, h), h, k)
+    label, n_blocks = _components(f, s_live)
+    phi = np.zeros((nd, nd))
     phi_dp = np.zeros((nd, npar))
-    for jj in range(nc):
-        e = np.exp(lam[nz[jj]] * dt)
-        for i in range(nd):
-            phi_dp[i, nz[jj]] = g[i, jj] * e
-    phi_p = np.exp(lam * dt)
     q_stack = np.zeros((ns, nd, nd))
-    for a in range(nl):
-        s = live[a]
+    rows = np.empty(nd, dtype=np.int64)
+    cols = np.empty(npar, dtype=np.int64)
+    dens = np.empty(nl, dtype=np.int64)
+    for blk in range(n_blocks):
+        m = 0
         for i in range(nd):
-            for j in range(nd):
-                q_stack[s, i, j] = 0.5 * (qv[a * nd + i, j] + qv[a * nd + j, i])
+            if label[i] == blk:
+                rows[m] = i
+                m += 1
+        nc = 0
+        for j in range(npar):
+            for a in range(m):
+                if fdp[rows[a], j] != 0.0:
+                    cols[nc] = j
+                    nc += 1
+                    break
+        nb = 0
+        for a in range(nl):
+            for i in range(m):
+                for j in range(m):
+                    if s_live[a, rows[i], rows[j]] != 0.0 and (nb == 0 or dens[nb - 1] != a):
+                        dens[nb] = a
+                        nb += 1
+        fb = np.empty((m, m))
+        for i in range(m):
+            for j in range(m):
+                fb[i, j] = f[rows[i], rows[j]]
+        t = np.empty((m, nc))
+        lam_c = np.empty(nc)
+        for jj in range(nc):
+            lam_c[jj] = lam[cols[jj]]
+            for i in range(m):
+                t[i, jj] = fdp[rows[i], cols[jj]]
+        sb = np.empty((nb, m, m))
+        for b in range(nb):
+            for i in range(m):
+                for j in range(m):
+                    sb[b, i, j] = s_live[dens[b], rows[i], rows[j]]
+        pb, gb, qb = _discretize_block(fb, t, lam_c, sb, dt)
+        for i in range(m):
+            for j in range(m):
+                phi[rows[i], rows[j]] = pb[i, j]
+            for jj in range(nc):
+                phi_dp[rows[i], cols[jj]] = gb[i, jj]
+        for b in range(nb):
+            s = live[dens[b]]
+            for i in range(m):
+                for j in range(m):
+                    q_stack[s, rows[i], rows[j]] = qb[b, i, j]
+    phi_p = np.exp(lam * dt)
     return phi, phi_dp, phi_p, q_stack
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def discretize_many(f_dd, f_dp, lam, s_stack, dt):
     """:func:`discretize_multi` of ``n`` models at once (every input and output stacked
     on a leading axis of length ``n``; ``dt`` (n,) s)."""
@@ -346,52 +447,56 @@ def markov_q(phi_p, var_p):
 def propagate(p, nd, phi_dd, phi_dp, phi_p, q_dd, q_p):
     """``P <- Phi P Phi^T + Q`` for the ``[dynamic | Markov]`` structure (in place).
 
-    Cost ``O(nd n (nd + c))`` with ``c`` the nonzero columns of ``phi_dp``, instead of
-    ``O(n^3)``; ``Q = blockdiag(q_dd, diag(q_p))``.
+    With ``Phi = [[A, B], [0, diag(phi_p)]]`` the dynamic rows ``X = A P_d. + B P_p.``
+    (nd, n) take one pass over the nonzeros of ``A`` and ``B`` (the discretization leaves
+    ``A`` block diagonal and ``B`` nonzero on its blocks' rows only), then
+    ``P_dd <- X_d A^T + X_p B^T + q_dd``, ``P_dp <- X_p diag(phi_p)`` and
+    ``P_pp <- diag(phi_p) P_pp diag(phi_p) + diag(q_p)``. Cost ``O(n (nnz(A) + nnz(B)))``
+    instead of ``O(n^3)``; ``Q = blockdiag(q_dd, diag(q_p))``.
     """
     n = p.shape[0]
     npar = n - nd
-    nz = nonzero_columns(phi_dp)
-    nc = nz.size
-    pdd = np.ascontiguousarray(p[:nd, :nd])
-    pdp = np.ascontiguousarray(p[:nd, nd:])
-    phc = np.empty((nd, nc))
-    pdc = np.empty((nd, nc))
-    ppc = np.empty((nc, npar))
-    for jj in range(nc):
-        col = nz[jj]
-        for i in range(nd):
-            phc[i, jj] = phi_dp[i, col]
-            pdc[i, jj] = pdp[i, col]
-        for j in range(npar):
-            ppc[jj, j] = p[nd + col, nd + j]
-    # rows: A = Phi_dd P_d. + Phi_dp P_p.
-    a_dd = phi_dd @ pdd
-    a_dp = phi_dd @ pdp
-    if nc > 0:
-        a_dd += phc @ pdc.T
-        a_dp += phc @ ppc
-    new_dd = a_dd @ phi_dd.T + q_dd
-    if nc > 0:
-        adc = np.empty((nd, nc))
-        for jj in range(nc):
-            for i in range(nd):
-                adc[i, jj] = a_dp[i, nz[jj]]
-        new_dd += adc @ phc.T
-    for i in range(npar):
-        fi = phi_p[i]
-        for j in range(i, npar):
-            v = fi * p[nd + i, nd + j] * phi_p[j]
-            p[nd + i, nd + j] = v
-            p[nd + j, nd + i] = v
-        p[nd + i, nd + i] += q_p[i]
+    a_ptr, a_ind, a_val = _csr(phi_dd)
+    b_ptr, b_ind, b_val = _csr(phi_dp)
+    x = np.zeros((nd, n))
     for i in range(nd):
-        for j in range(nd):
-            p[i, j] = 0.5 * (new_dd[i, j] + new_dd[j, i])
+        xi = x[i]
+        for c in range(a_ptr[i], a_ptr[i + 1]):
+            v = a_val[c]
+            row = p[a_ind[c]]
+            for j in range(n):
+                xi[j] += v * row[j]
+        for c in range(b_ptr[i], b_ptr[i + 1]):
+            v = b_val[c]
+            row = p[nd + b_ind[c]]
+            for j in range(n):
+                xi[j] += v * row[j]
+    new_dd = np.empty((nd, nd))
+    for i in range(nd):
+        xi = x[i]
+        for j in range(i, nd):
+            acc = q_dd[i, j]
+            for c in range(a_ptr[j], a_ptr[j + 1]):
+                acc += xi[a_ind[c]] * a_val[c]
+            for c in range(b_ptr[j], b_ptr[j + 1]):
+                acc += xi[nd + b_ind[c]] * b_val[c]
+            new_dd[i, j] = acc
+    for i in range(npar):                  # (fi fj) p_ij: exactly symmetric
+        fi = phi_p[i]
+        row = p[nd + i]
         for j in range(npar):
-            v = a_dp[i, j] * phi_p[j]
-            p[i, nd + j] = v
-            p[nd + j, i] = v
+            row[nd + j] *= fi * phi_p[j]
+        row[nd + i] += q_p[i]
+        for j in range(nd):
+            row[j] = x[j, nd + i] * fi
+    for i in range(nd):
+        row = p[i]
+        for j in range(i, nd):
+            v = new_dd[i, j]
+            row[j] = v
+            p[j, i] = v
+        for j in range(npar):
+            row[nd + j] = x[i, nd + j] * phi_p[j]
 
 
 @njit(cache=True)
@@ -500,6 +605,59 @@ def joseph_update_inplace(p, k, h, r):
     """
     w, hw = innovation_products(p, h, r)
     joseph_apply(p, k, w, hw)
+
+
+@njit(cache=True)
+def cholesky_solve_rows(s, b):
+    """Solve ``s X = b`` for a small SPD ``s`` (m, m) and ``b`` (m, n) by Cholesky.
+
+    Returns ``X`` (m, n), or an all-NaN array when ``s`` is not positive definite.
+    """
+    m = s.shape[0]
+    n = b.shape[1]
+    low = np.zeros((m, m))
+    x = np.empty((m, n))
+    for i in range(m):
+        for j in range(i + 1):
+            acc = s[i, j]
+            for k in range(j):
+                acc -= low[i, k] * low[j, k]
+            if i == j:
+                if not acc > 0.0:
+                    x[:, :] = np.nan
+                    return x
+                low[i, i] = np.sqrt(acc)
+            else:
+                low[i, j] = acc / low[j, j]
+    for c in range(n):
+        for i in range(m):  # forward: L y = b
+            acc = b[i, c]
+            for k in range(i):
+                acc -= low[i, k] * x[k, c]
+            x[i, c] = acc / low[i, i]
+        for i in range(m - 1, -1, -1):  # backward: L^T x = y
+            acc = x[i, c]
+            for k in range(i + 1, m):
+                acc -= low[k, i] * x[k, c]
+            x[i, c] = acc / low[i, i]
+    return x
+
+
+@njit(cache=True)
+def kalman_update_inplace(p, h, r):
+    """The filter's measurement update of ``p`` in place; returns the gain ``K`` (n, m).
+
+    ``W = H P`` and ``S = H P H^T + R`` from the nonzero columns of ``H``
+    (:func:`innovation_products`), ``K = W^T S^-1`` by Cholesky
+    (:func:`cholesky_solve_rows`) and the Joseph form (:func:`joseph_apply`): the
+    onboard filter's own steps (:func:`flight_sw.ekf.ekf_update_inplace`), without the
+    state. An ``S`` that is not positive definite gives an all-NaN gain.
+    """
+    w, hw = innovation_products(p, h, r)
+    s = 0.5 * (hw + hw.T)
+    k = np.ascontiguousarray(cholesky_solve_rows(s, w).T)
+    joseph_apply(p, k, w, hw)
+    return k
 
 
 @njit(cache=True)

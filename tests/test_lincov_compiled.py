@@ -9,8 +9,9 @@
   :meth:`~lincov.model.LinearModel.measurement`.
 * The outputs of a full high run with the budget against values stored before the loop
   was compiled (``tests/data/lincov_reference_high.npz``, recorded from commit bf797e3 by
-  :func:`_record`): round-off only (1e-12 of each history's largest value, the tolerance
-  of ``benchmarks/structure_guard.py``).
+  :func:`_record`): round-off only, :data:`TOL` of the largest value of each total
+  history (a source's contribution is measured on its total's scale: the actuators'
+  share of the navigation error is zero but for round-off, 1e-7 m^2 of 8e6).
 """
 
 import math
@@ -20,7 +21,11 @@ import numpy as np
 import pytest
 
 from flight_sw.schedule import STARCAM
-from lincov.engine import SOURCES, prepare, propagate_covariances, run_lincov, source_masks
+from lincov import engine
+from lincov.engine import (SOURCES, Reuse, Trial, prepare, propagate_covariances, run_lincov,
+                           source_masks)
+from lincov.parallel import default_workers
+from lunarnav.states import TRUTH
 from lincov.model import N_PARAM, _assemble_step
 from lunarnav.constants import OMEGA_MOON
 from lunarnav.frames import relative_speed
@@ -29,7 +34,9 @@ from lunarnav.scenario import load_scenario
 from trajectory.design import build_nominal
 
 _REF = os.path.join(os.path.dirname(__file__), "data", "lincov_reference_high.npz")
-TOL = 1e-12
+#: Round-off since bf797e3: the kernels sum in other orders and the discretization scales
+#: each block of the dynamics on its own (measured 2.1e-12 on the plain navigation error)
+TOL = 1e-11
 
 
 @pytest.fixture(scope="module")
@@ -119,6 +126,43 @@ def test_compiled_loop_stops_and_restarts(high_setup):
     np.testing.assert_array_equal(rest["state"][2], whole["state"][2])
 
 
+def test_reuse_and_trial_run_in_the_compiled_loop(high_setup):
+    """A trial's variances and noise, with intervals and measurements kept in a Reuse (the
+    studies' trials), give the bits of the interval-at-a-time loop, first and second time."""
+    _, sched, model, ticks = high_setup
+    stop = int(sched.events["pdi"]) + 300
+    k = TRUTH.index("starcam") - TRUTH["params"].start
+    r = model.measurement(int(sched.meas_tick[0]), int(sched.meas_sensor[0])).r_truth
+    trial = Trial(sensor=STARCAM, markov=k, var_truth=np.full(k.size, 4e-10),
+                  var_filter=np.full(k.size, 9e-10), r_truth=4.0 * r, r_filter=3.0 * r)
+    assert int(sched.meas_sensor[0]) == STARCAM
+    reuse = Reuse()
+    first = propagate_covariances(model, sched, ticks, reuse=reuse, trial=trial, stop_tick=stop)
+    n_kept = len(reuse.intervals)
+    again = propagate_covariances(model, sched, ticks, reuse=reuse, trial=trial, stop_tick=stop)
+    slow = propagate_covariances(model, sched, ticks, trial=trial, stop_tick=stop, on_tick=_hook)
+    _assert_same(first, slow)
+    _assert_same(again, slow)
+    assert n_kept == first["n_steps"] == len(reuse.intervals)
+    plain = propagate_covariances(model, sched, ticks, reuse=reuse, stop_tick=stop)
+    assert not np.array_equal(plain["nav_error"], first["nav_error"])
+
+
+def test_overlapped_inputs_change_no_bit(high_setup, monkeypatch):
+    """The next chunks' inputs computed on another thread (engine.overlap) or in line give
+    the same run, with and without the budget; a parallel study's workers do not overlap."""
+    assert engine.overlap() == (engine.OVERLAP if default_workers() > 1 else 0)
+    _, sched, model, ticks = high_setup
+    masks = source_masks(model, ("initial_state", "nongrav", "map", "starcam_noise"))
+    runs = {}
+    for threads in (0, 1):
+        monkeypatch.setattr(engine, "OVERLAP", threads)
+        runs[threads] = propagate_covariances(model, sched, ticks, masks)
+    _assert_same(runs[0], runs[1])
+    for b in masks:
+        np.testing.assert_array_equal(runs[0]["budget"][b], runs[1]["budget"][b], err_msg=b)
+
+
 def test_batched_steps_equal_interval_inputs(high_setup):
     """``steps`` of many intervals = :func:`_assemble_step` on the per-interval inputs."""
     _, sched, model, ticks = high_setup
@@ -188,7 +232,9 @@ def test_full_run_equals_stored_reference():
     now = _values(run_lincov(sc), run_lincov(sc, budget=True), ref["index"])
     assert sorted(now) == sorted(ref.files)
     for k in ref.files:
-        scale = max(float(np.max(np.abs(ref[k]))), 1e-300)
+        total = ("budget_dispersion" if k.startswith("source_dispersion_") else
+                 "budget_nav_error" if k.startswith("source_") else k)
+        scale = max(float(np.max(np.abs(ref[total]))), 1e-300)
         diff = float(np.max(np.abs(now[k] - ref[k]))) / scale
         assert diff <= TOL, f"{k}: relative difference {diff:.2e}"
 

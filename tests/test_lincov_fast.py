@@ -229,17 +229,23 @@ def _model(rng, nd=9, npar=14, scale=0.4):
     return fdd, fdp, lam, g @ g.T * 0.01
 
 
+def _assert_matches_reference(fdd, fdp, lam, s, dt, got):
+    """``got = (phi, phi_dp, phi_p, q)`` of the densities ``s`` against
+    :func:`_discretize_ref` of each, to 1e-12 of each quantity's largest value."""
+    phi, phi_dp, phi_p, q = got
+    for k in range(s.shape[0]):
+        ref = _discretize_ref(fdd, fdp, lam, s[k], dt)
+        for x, exp in zip((phi, phi_dp, phi_p, q[k]), ref):
+            np.testing.assert_allclose(x, exp, rtol=0, atol=1e-12 * max(np.abs(exp).max(), 1e-300))
+
+
 @pytest.mark.parametrize("dt", [0.3, 2.0, 9.0])
 def test_discretize_multi_matches_reference(dt):
     rng = np.random.default_rng(11)
     fdd, fdp, lam, sdd = _model(rng)
     s2 = np.array([sdd, np.diag(rng.uniform(0, 1, fdd.shape[0])), 0.3 * sdd])
     phi, phi_dp, phi_p, q = cv.discretize_multi(fdd, fdp, lam, s2, dt)
-    for k in range(3):
-        ref = _discretize_ref(fdd, fdp, lam, s2[k], dt)
-        for got, exp in zip((phi, phi_dp, phi_p, q[k]), ref):
-            np.testing.assert_allclose(got, exp, rtol=0,
-                                       atol=1e-12 * max(np.abs(exp).max(), 1e-300))
+    _assert_matches_reference(fdd, fdp, lam, s2, dt, (phi, phi_dp, phi_p, q))
     # linear in the densities, exactly symmetric
     np.testing.assert_allclose(q[2], 0.3 * q[0], rtol=1e-13, atol=1e-13 * np.abs(q[0]).max())
     assert np.array_equal(q, np.transpose(q, (0, 2, 1)))
@@ -249,6 +255,69 @@ def test_discretize_multi_matches_reference(dt):
     py = cv.discretize_multi.py_func(fdd, fdp, lam, s2, dt)
     for got, exp in zip(py, (phi, phi_dp, phi_p, q)):
         np.testing.assert_allclose(got, exp, rtol=0, atol=1e-12)
+
+
+def _block_model(rng):
+    """A model whose dynamic states split into blocks {0, 5}, {1, 3, 6}, {2, 4, 7, 8} and
+    {9} (interleaved), a density that joins the first two blocks and one on the third,
+    coupling columns into two of them only."""
+    nd, npar = 10, 6
+    blocks = ([0, 5], [1, 3, 6], [2, 4, 7, 8], [9])
+    fdd = np.zeros((nd, nd))
+    for b in blocks:
+        fdd[np.ix_(b, b)] = rng.normal(size=(len(b), len(b))) * 0.6
+    fdd[9, 9] = 0.0                                         # a lone state without dynamics
+    fdp = np.zeros((nd, npar))
+    fdp[[1, 3], 0] = rng.normal(size=2)
+    fdp[[2, 8], 2] = rng.normal(size=2)
+    fdp[[0, 2, 7], 4] = rng.normal(size=3)                 # one column on two blocks
+    lam = np.array([0.0, -0.1, -2.0, 0.0, -0.05, -1.0])
+    s = np.zeros((3, nd, nd))
+    g = rng.normal(size=(5, 2))
+    s[0][np.ix_([0, 5, 3], [0, 5, 3])] = (g[:3] @ g[:3].T) * 0.01   # joins blocks 1 and 2
+    s[1][np.ix_([4, 8], [4, 8])] = (g[3:] @ g[3:].T) * 0.01
+    return blocks, fdd, fdp, lam, s
+
+
+@pytest.mark.parametrize("dt", [0.3, 4.0])
+def test_discretize_multi_splits_block_diagonal_models(dt):
+    """Blocks of the patterns of F and the densities are discretized one by one: the same
+    Phi, coupling and noise as the whole-matrix reference, exact zeros between blocks."""
+    rng = np.random.default_rng(21)
+    blocks, fdd, fdp, lam, s = _block_model(rng)
+    label, count = cv._components(fdd, s[:2])
+    assert count == 3                                      # {0,5,1,3,6}, {2,4,7,8}, {9}
+    assert len({label[i] for i in (0, 5, 1, 3, 6)}) == 1 and label[2] == label[8] != label[0]
+    phi, phi_dp, phi_p, q = cv.discretize_multi(fdd, fdp, lam, s, dt)
+    _assert_matches_reference(fdd, fdp, lam, s, dt, (phi, phi_dp, phi_p, q))
+    apart = label[:, None] != label[None, :]
+    assert not np.any(phi[apart]) and not np.any(q[:, apart]) and not np.any(q[2])
+    assert phi[9, 9] == 1.0 and not np.any(phi_dp[9])
+    assert np.array_equal(q, np.transpose(q, (0, 2, 1)))
+    py = cv.discretize_multi.py_func(fdd, fdp, lam, s, dt)
+    for got, exp in zip(py, (phi, phi_dp, phi_p, q)):
+        np.testing.assert_allclose(got, exp, rtol=0, atol=1e-13 * max(np.abs(exp).max(), 1.0))
+
+
+def test_kalman_update_inplace_matches_dense():
+    rng = np.random.default_rng(22)
+    n, m = 24, 3
+    a = rng.normal(size=(n, n))
+    p = a @ a.T
+    h = np.zeros((m, n))
+    h[:, [2, 7, 11, 19]] = rng.normal(size=(m, 4))
+    r = np.diag(rng.uniform(0.5, 2.0, m))
+    k_ref = p @ h.T @ np.linalg.inv(h @ p @ h.T + r)
+    got = p.copy()
+    k = cv.kalman_update_inplace(got, h, r)
+    np.testing.assert_allclose(k, k_ref, rtol=0, atol=1e-12 * np.abs(k_ref).max())
+    ref = _joseph_ref(p, k_ref, h, r)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    assert np.array_equal(got, got.T)
+    k_py = cv.kalman_update_inplace.py_func(p.copy(), h, r)
+    np.testing.assert_allclose(k_py, k, rtol=0, atol=1e-13 * np.abs(k).max())
+    bad = p.copy()
+    assert np.all(np.isnan(cv.kalman_update_inplace(bad, h, -10.0 * np.abs(r) - 1e9)))
 
 
 def test_propagate_sparse_columns_match_dense():
@@ -269,6 +338,27 @@ def test_propagate_sparse_columns_match_dense():
     got_py = p.copy()
     cv.propagate.py_func(got_py, nd, phi_dd, phi_dp, phi_p, q_dd, q_p)
     np.testing.assert_allclose(got_py, got, rtol=0, atol=1e-12 * np.abs(ref).max())
+
+
+def test_propagate_block_diagonal_transition_on_a_view():
+    """The zeros of a block-diagonal Phi are skipped; a covariance that is a view into a
+    larger array (a budget source's active set) is updated in place alike."""
+    rng = np.random.default_rng(23)
+    _, fdd, fdp, lam, s = _block_model(rng)
+    phi_dd, phi_dp, phi_p, q = cv.discretize_multi(fdd, fdp, lam, s, 2.0)
+    nd, npar = fdp.shape
+    q_p = rng.uniform(0, 1, npar)
+    a = rng.normal(size=(nd + npar,) * 2)
+    p = a @ a.T
+    ref = p.copy()
+    _propagate_ref(ref, nd, phi_dd, phi_dp, phi_p, q[0], q_p)
+    store = np.zeros((2, 20, 20))
+    store[1, :nd + npar, :nd + npar] = p
+    view = store[1, :nd + npar, :nd + npar]
+    cv.propagate(view, nd, phi_dd, phi_dp, phi_p, q[0], q_p)
+    np.testing.assert_allclose(view, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    assert np.array_equal(view, view.T) and not np.any(store[0])
+    assert not np.any(store[1, nd + npar:]) and not np.any(store[1, :, nd + npar:])
 
 
 def test_joseph_update_inplace_matches_dense():

@@ -132,6 +132,20 @@ def test_map_ordered_keeps_the_order_and_uses_processes():
     assert os.getpid() not in {p for _, p in out}
 
 
+def _worker_view(_):
+    from lincov import engine
+
+    return parallel.in_worker(), engine.overlap()
+
+
+def test_workers_know_they_are_workers():
+    """A study's workers keep the cores busy: in them a LinCov run computes no chunk ahead
+    on another thread (engine.overlap() is 0); here it may."""
+    assert not parallel.in_worker()
+    assert parallel.map_ordered(_worker_view, [0, 1], workers=2) == [(True, 0), (True, 0)]
+    assert not parallel.in_worker()
+
+
 def test_map_ordered_one_worker_runs_here():
     out = parallel.map_ordered(lambda x: (x, os.getpid()), [1, 2], workers=1)
     assert out == [(1, os.getpid()), (2, os.getpid())]
