@@ -66,7 +66,8 @@ def plot_budget(frame, result, window=None, ax=None):
     the Figure (``ax``: draw into these axes)."""
     from matplotlib.figure import Figure
 
-    if ax is None:
+    own = ax is None
+    if own:
         ax = Figure(figsize=(8, 5)).add_subplot()
     fig = ax.figure
     x = np.maximum(frame["altitude_m"].to_numpy(), 10.0) / 1e3     # clip at 10 m (log axis)
@@ -92,18 +93,29 @@ def plot_budget(frame, result, window=None, ax=None):
                  f"sigma = {result.required_sigma:.3g} {result.unit}", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
+    if own:   # fixed margins: one axes needs no layout engine (tight_layout took ~0.5 s)
+        fig.subplots_adjust(left=0.1, right=0.97, bottom=0.11, top=0.93)
     return fig
 
 
-def write_outputs(study, out_dir, plots=True):
-    """Write the grids (CSV, Markdown, PNG), the cells (CSV, JSON) and the budgets.
+def _png(job):
+    """PNG bytes of ``plot(*args)`` for ``job = (plot, args)``."""
+    from lunarnav.io import figure_png
+
+    plot, args = job
+    return figure_png(plot(*args))
+
+
+def write_outputs(study, out_dir, plots=True, workers=None):
+    """Write the grids (CSV, Markdown, PNG), the cells (CSV, JSON) and the budgets; the
+    figures are drawn on ``workers`` processes (:func:`lincov.parallel.map_ordered`).
 
     Returns the list of written paths.
     """
     import pandas as pd
 
-    from lunarnav.io import atomic_write_json, atomic_write_text, save_figure, write_csv
+    from lincov.parallel import map_ordered
+    from lunarnav.io import atomic_write_bytes, atomic_write_json, atomic_write_text, write_csv
 
     os.makedirs(out_dir, exist_ok=True)
     paths = []
@@ -130,16 +142,16 @@ def write_outputs(study, out_dir, plots=True):
         rows.append(rec)
     paths.append(write_csv(pd.DataFrame(rows), os.path.join(out_dir, "trn_cells.csv")))
     paths.append(atomic_write_json(os.path.join(out_dir, "trn_cells.json"), study.to_json()))
-    if plots:
-        paths.append(save_figure(plot_grids(study), os.path.join(out_dir, "trn_requirements.png")))
+    figures = [(os.path.join(out_dir, "trn_requirements.png"), (plot_grids, (study,)))]
     for (tr, typ, reg), frame in study.budgets.items():
         stem = f"budget_{tr}_{typ}_{reg}_10s"
         paths.append(write_csv(frame, os.path.join(out_dir, stem + ".csv")))
-        if plots:
-            res = study.cell(tr, typ, reg, "10s")
-            alt = frame["altitude_m"].to_numpy()
-            inside = frame["trn_window"].to_numpy(dtype=bool)
-            window = (alt[inside].min(), alt[inside].max()) if inside.any() else None
-            paths.append(save_figure(plot_budget(frame, res, window),
-                                     os.path.join(out_dir, stem + ".png")))
+        res = study.cell(tr, typ, reg, "10s")
+        alt = frame["altitude_m"].to_numpy()
+        inside = frame["trn_window"].to_numpy(dtype=bool)
+        window = (alt[inside].min(), alt[inside].max()) if inside.any() else None
+        figures.append((os.path.join(out_dir, stem + ".png"), (plot_budget, (frame, res, window))))
+    if plots:
+        pngs = map_ordered(_png, [job for _, job in figures], workers=workers)
+        paths.extend(atomic_write_bytes(path, png) for (path, _), png in zip(figures, pngs))
     return [str(p) for p in paths]

@@ -204,7 +204,7 @@ def run_trn_requirements(args):
         regions=pick(args.regions, ts.REGIONS), schedules=pick(args.schedules, ts.SCHEDULES),
         requirement_m=ts.REQUIREMENT_M if args.requirement_m is None else args.requirement_m,
         rtol=ts.RTOL if args.rtol is None else args.rtol, budgets=True, workers=workers)
-    ts.write_outputs(study, out, plots=not args.no_plots)
+    ts.write_outputs(study, out, plots=not args.no_plots, workers=workers)
     if args.json:
         print(json.dumps(study.to_json(), indent=2))
     else:

@@ -143,8 +143,16 @@ def plot_key(frame, key, keys, title):
     for ax in axes[-3:-1]:
         ax.set_xlabel(key, fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
+    # fixed margins: the 4 x 2 grid needs no layout engine (tight_layout took ~0.9 s)
+    fig.subplots_adjust(left=0.08, right=0.97, bottom=0.05, top=0.93, hspace=0.35, wspace=0.25)
     return fig
+
+
+def _plot_png(job):
+    """PNG bytes of :func:`plot_key` of ``job = (frame, key, keys, title)``."""
+    from lunarnav.io import figure_png
+
+    return figure_png(plot_key(*job))
 
 
 def _stored(frame, keys):
@@ -161,8 +169,8 @@ def run(args):
     import math
 
     from lincov import studies
-    from lincov.parallel import resolve_workers
-    from lunarnav.io import atomic_write_bytes, save_figure, write_csv
+    from lincov.parallel import map_ordered, resolve_workers
+    from lunarnav.io import atomic_write_bytes, write_csv
 
     variations = parse_varies(args.vary)
     workers = workers_of(args)
@@ -176,12 +184,10 @@ def run(args):
     buf = io.BytesIO()
     stored.to_parquet(buf, index=False)
     atomic_write_bytes(os.path.join(out, "sweep.parquet"), buf.getvalue())
-    pngs = []
-    for k in keys:
-        name = f"sweep_{k}.png"
-        save_figure(plot_key(frame, k, keys, f"{sc.name}: 3-sigma navigation error against {k}"),
-                    os.path.join(out, name))
-        pngs.append(name)
+    pngs = [f"sweep_{k}.png" for k in keys]
+    jobs = [(frame, k, keys, f"{sc.name}: 3-sigma navigation error against {k}") for k in keys]
+    for name, png in zip(pngs, map_ordered(_plot_png, jobs, workers=n)):  # one plot per core
+        atomic_write_bytes(os.path.join(out, name), png)
     if args.json:
         print(json.dumps({"scenario": sc.name, "scenario_hash": sc.content_hash,
                           "varied": keys, "workers": n,
