@@ -26,7 +26,8 @@ and the updates only touch the rows of the gain and the columns of ``H_aug``
 The models, discretizations and measurements of 256 intervals at a time are computed in
 batches (:meth:`lincov.model.LinearModel.steps`, :func:`discretize_intervals`,
 ``measurement_stack``), the next chunk's on a second thread while this one propagates
-(:func:`overlap`), and their propagations, updates and outputs run in one compiled loop
+(:func:`overlap`; a budget's sources on a third, a chunk behind, with the run's gains), and
+their propagations, updates and outputs run in one compiled loop
 (:func:`_run_intervals`) that calls the same kernels; it hands back to Python only for
 resets and for the rare changes of a budget's representation. No two intervals of a run
 share their model (the nominal moves, coast included: no block repeats bit for bit from
@@ -959,6 +960,11 @@ class _NoBudget:
 OVERLAP = 1
 
 
+#: Whether a budget's sources propagate on their own thread, a chunk behind the run
+#: (:func:`_compiled_loop`), when :func:`overlap` allows a second thread.
+SPLIT_BUDGET = True
+
+
 def overlap():
     """Threads on which :func:`_compiled_loop` computes the next chunks' inputs while this
     one propagates the current chunk: :data:`OVERLAP` when this process may run on more
@@ -1025,45 +1031,77 @@ def _compiled_loop(model, schedule, ticks, meas_start, meas_stop, c, p_hat, budg
             meas = reuse.measurement_stack(model, schedule, m_ticks, m_sensors)
         return (j0, j1, e0) + _with_trial(iv, meas, m_sensors, trial)
 
-    spans = _spans(n)
-    with contextlib.closing(_ahead(inputs, spans, overlap())) as chunks:
+    none = bud if budget is None else _NoBudget(model)
+
+    def run(mode, j0, j1, e0, iv, meas, k_log):
+        """The intervals ``j0:j1`` in :func:`_run_intervals` (``mode`` as there), the
+        budget's representation changes and the resets in Python."""
+        b = none if mode == 1 else bud
+        rows, h_aug, h_nav, r_t, r_f = meas
+        sensor = schedule.meas_sensor[e0:e0 + rows.size].astype(np.int64)
+        lo = (meas_start[j0:j1] - e0).astype(np.int64)
+        hi = (meas_stop[j0:j1] - e0).astype(np.int64)
+        k_out = np.zeros((model.n_aug, h_aug.shape[1]))
+        j, stage, e = 0, 0, 0
+        while True:
+            nf = b.n_full
+            status, j, e = _run_intervals(
+                c, p_hat, model.nd, model.nd_nav, iv.phi_dd, iv.phi_dp, iv.phi_p, iv.q_dd,
+                iv.q_src, iv.var_p, iv.ph_dd, iv.ph_dp, iv.ph_p, iv.qh_dd, iv.var_h, j, stage, e,
+                has_reset[j0:j1], lo, hi, slot[j0:j1], *meas, sensor, nav_in_struct, *se, *sd,
+                *so, out.nav_err, out.disp, out.onb, *me, cons, check, b.psi, b.pmask_psi,
+                b.cs[:nf], b.idx[:nf], b.na[:nf], b.pos[:nf], b.qsel[:nf], b.pmask[:nf],
+                b.sensors[:nf], b.flags[:nf], out.se_cols, out.se_sel, out.sd_cols, out.sd_sel,
+                out.bud, out.bud_d, b.full_order, b.psi_order, b.psi_c0, b.psi_ranges, k_out,
+                mode, k_log)
+            if status == 0:
+                return
+            if status == 4:      # a measurement update to widen
+                m = rows[e]
+                budget.update_full(budget.flags[:nf].astype(np.bool_),
+                                   np.ascontiguousarray(k_out[:, :m]), h_aug[e, :m],
+                                   np.ascontiguousarray(r_t[e, :m, :m]), int(sensor[e]))
+                stage, e = 2, e + 1
+                continue
+            q_p = markov_q(iv.phi_p[j], iv.var_p[j])
+            args = (iv.phi_dd[j], iv.phi_dp[j], iv.phi_p[j], iv.q_src[j], q_p)
+            if status == 1:      # a sensitivity source driven by noise
+                budget.propagate(*args)
+            elif status == 2:    # a propagation to widen
+                budget.propagate_full(budget.flags[:nf].astype(np.bool_), *args)
+            if has_reset[j0 + j]:
+                resets = model.resets[int(ticks[j0 + j])]
+                if mode == 2:
+                    for rs in resets:
+                        budget.reset(rs)
+                else:
+                    apply_resets(resets, c, p_hat, budget if mode == 0 else None)
+            stage, e = 2, int(lo[j])
+
+    # With a budget and a second core, the budget of a chunk runs on its own thread with
+    # the gains of the chunk's run (mode 2) while the next chunk's C and P_hat propagate
+    # (mode 1); the budget depends on them through the gains alone.
+    split = SPLIT_BUDGET and budget is not None and overlap() > 0
+    no_log = np.zeros((0, 0, 0))
+    with contextlib.ExitStack() as stack:
+        chunks = stack.enter_context(contextlib.closing(_ahead(inputs, _spans(n), overlap())))
+        if split:
+            from concurrent.futures import ThreadPoolExecutor
+
+            pool = stack.enter_context(ThreadPoolExecutor(1, thread_name_prefix="lincov-budget"))
+        pending = None
         for j0, j1, e0, iv, meas in chunks:
-            rows, h_aug, h_nav, r_t, r_f = meas
-            e1 = int(meas_stop[j1 - 1])
-            sensor = schedule.meas_sensor[e0:e1].astype(np.int64)
-            lo = (meas_start[j0:j1] - e0).astype(np.int64)
-            hi = (meas_stop[j0:j1] - e0).astype(np.int64)
-            k_out = np.zeros((model.n_aug, h_aug.shape[1]))
-            j, stage, e = 0, 0, 0
-            while True:
-                nf = bud.n_full
-                status, j, e = _run_intervals(
-                    c, p_hat, model.nd, model.nd_nav, iv.phi_dd, iv.phi_dp, iv.phi_p, iv.q_dd,
-                    iv.q_src, iv.var_p, iv.ph_dd, iv.ph_dp, iv.ph_p, iv.qh_dd, iv.var_h, j, stage, e,
-                    has_reset[j0:j1], lo, hi, slot[j0:j1], *meas, sensor, nav_in_struct, *se, *sd,
-                    *so, out.nav_err, out.disp, out.onb, *me, cons, check, bud.psi, bud.pmask_psi,
-                    bud.cs[:nf], bud.idx[:nf], bud.na[:nf], bud.pos[:nf], bud.qsel[:nf],
-                    bud.pmask[:nf], bud.sensors[:nf], bud.flags[:nf], out.se_cols, out.se_sel,
-                    out.sd_cols, out.sd_sel, out.bud, out.bud_d, bud.full_order, bud.psi_order,
-                    bud.psi_c0, bud.psi_ranges, k_out)
-                if status == 0:
-                    break
-                if status == 4:      # a measurement update to widen
-                    m = rows[e]
-                    budget.update_full(budget.flags[:nf].astype(np.bool_),
-                                       np.ascontiguousarray(k_out[:, :m]), h_aug[e, :m],
-                                       np.ascontiguousarray(r_t[e, :m, :m]), int(sensor[e]))
-                    stage, e = 2, e + 1
-                    continue
-                q_p = markov_q(iv.phi_p[j], iv.var_p[j])
-                args = (iv.phi_dd[j], iv.phi_dp[j], iv.phi_p[j], iv.q_src[j], q_p)
-                if status == 1:      # a sensitivity source driven by noise
-                    budget.propagate(*args)
-                elif status == 2:    # a propagation to widen
-                    budget.propagate_full(budget.flags[:nf].astype(np.bool_), *args)
-                if has_reset[j0 + j]:
-                    apply_resets(model.resets[int(ticks[j0 + j])], c, p_hat, budget)
-                stage, e = 2, int(lo[j])
+            if not split:
+                run(0, j0, j1, e0, iv, meas, no_log)
+                continue
+            rows, h_aug = meas[0], meas[1]
+            k_log = np.zeros((rows.size, nav_in_struct.size, h_aug.shape[1]))
+            run(1, j0, j1, e0, iv, meas, k_log)
+            if pending is not None:
+                pending.result()         # at most one chunk of budget behind
+            pending = pool.submit(run, 2, j0, j1, e0, iv, meas, k_log)
+        if pending is not None:
+            pending.result()
     for t, i in zip(ticks[1:], slot[1:]):
         if i >= 0:
             out.lvlh[i] = model.lvlh_at(int(t) * step)
@@ -1076,8 +1114,12 @@ def _run_intervals(c, p_hat, nd, nd_nav, phi_dd, phi_dp, phi_p, q_dd, q_src, var
                    sd_val, so_ptr, so_ind, so_val, nav_err, disp, onb, me_ptr, me_ind, me_val,
                    cons, check, psi, pmask_psi, cs, idx, na, pos, qsel, pmask, sensors, flags,
                    se_cols, se_sel, sd_cols, sd_sel, bud, bud_d, full_order, psi_order, psi_c0,
-                   psi_ranges, k_out):
+                   psi_ranges, k_out, mode, k_log):
     """:func:`propagate_interval`, :func:`update` and the outputs of consecutive intervals.
+
+    ``mode`` 0 does all of it; 1 only ``C``, ``P_hat`` and their outputs, keeping each
+    measurement's onboard gain in ``k_log[e]`` (pass an empty budget); 2 only the budget,
+    with the gains of ``k_log`` (the budget needs nothing else of ``C`` or ``P_hat``).
 
     Interval ``j`` (stacked :class:`Interval` fields) propagates ``C``, ``P_hat`` and the
     budget (the arrays of :class:`_Budget`, empty without one), takes the measurements
@@ -1103,9 +1145,10 @@ def _run_intervals(c, p_hat, nd, nd_nav, phi_dd, phi_dp, phi_p, q_dd, q_src, var
     npar = phi_p.shape[1]
     todo = np.ones(nf, dtype=np.bool_)
     r_on = np.empty(nf, dtype=np.bool_)
+    main = mode != 2
     for j in range(j0, n):
         st = stage if j == j0 else 0
-        if st == 0:
+        if st == 0 and main:
             propagate(c, nd, phi_dd[j], phi_dp[j], phi_p[j], q_dd[j],
                       markov_q(phi_p[j], var_p[j]))
             propagate(p_hat, nd_nav, ph_dd[j], ph_dp[j], ph_p[j], qh_dd[j],
@@ -1133,12 +1176,18 @@ def _run_intervals(c, p_hat, nd, nd_nav, phi_dd, phi_dp, phi_p, q_dd, q_src, var
             ha = np.ascontiguousarray(h_aug[e, :m])
             rf = np.ascontiguousarray(r_f[e, :m, :m])
             rt = np.ascontiguousarray(r_t[e, :m, :m])
-            k_hat = kalman_update_inplace(p_hat, hn, rf)
+            if main:
+                k_hat = kalman_update_inplace(p_hat, hn, rf)
+                if mode == 1:
+                    k_log[e, :, :m] = k_hat
+            else:
+                k_hat = np.ascontiguousarray(k_log[e, :, :m])
             k_aug = np.zeros((n_aug, m))      # L = [0; K_hat], Joseph gain -L
             for i in range(nav_in_struct.size):
                 for a in range(m):
                     k_aug[nav_in_struct[i], a] = -k_hat[i, a]
-            joseph_update_inplace(c, k_aug, ha, rt)
+            if main:
+                joseph_update_inplace(c, k_aug, ha, rt)
             if kc > 0:
                 psi_update(psi, k_aug, ha)
             if nf > 0:
@@ -1151,12 +1200,13 @@ def _run_intervals(c, p_hat, nd, nd_nav, phi_dd, phi_dp, phi_p, q_dd, q_src, var
                         k_out[:, :m] = k_aug
                         return 4, j, e
         i = slot[j]
-        if i >= 0:
+        if i >= 0 and main:
             nav_err[i] = select_sparse(c, se_ptr, se_ind, se_val)
             disp[i] = select_sparse(c, sd_ptr, sd_ind, sd_val)
             onb[i] = select_sparse(p_hat, so_ptr, so_ind, so_val)
             if check:
                 cons[i] = _consistency(c, p_hat, me_ptr, me_ind, me_val)
+        if i >= 0:
             if nf > 0:
                 x = select_stack(cs, pos, se_cols, se_sel)
                 y = select_stack(cs, pos, sd_cols, sd_sel)
