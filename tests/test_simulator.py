@@ -469,3 +469,59 @@ def test_the_kernel_sees_one_type_of_nominal_arrays(high):
              for n in (nom, writable)}
     assert len(types) == 1, types
     assert "readonly" in types.pop()
+
+
+def _trn_setup(scenario, type_, region, schedule, sigma):
+    from lincov.trn_cells import trn_overrides
+
+    return sim.prepare(scenario.with_overrides(trn_overrides(type_, region, schedule, sigma)))
+
+
+def test_a_continued_run_equals_the_run_flown_in_one_go(high):
+    """A run stopped before a region's first TRN fix and continued with another TRN
+    accuracy (or the same) equals the run flown from deorbit with that accuracy, bit for
+    bit: table, counts, status. Chained through two regions' starts as the Monte Carlo
+    requirement study flies them. The TRN accuracy does change the landing."""
+    a = _trn_setup(high, "angles", "III", "10s", 2e-4)
+    b = _trn_setup(high, "angles", "III", "10s", 7e-4)
+    t0 = a.sch.trn_start_tick
+    assert t0 == b.sch.trn_start_tick > 0
+    sim.check_continuation(a, b, t0)
+    point = sim.simulate_to(a, 5, 9, t0)
+    assert point.ok and point.state.counters[3] == t0
+    for setup in (a, b):
+        full = sim.simulate_run(setup, 5, 9)
+        cont = sim.fly_from(setup, point)
+        assert full.ok and cont.ok
+        np.testing.assert_array_equal(cont.table, full.table)
+        np.testing.assert_array_equal(cont.counts, full.counts)
+        assert full.counts[4, 0] > 0           # angles fixes processed
+    land = COL["err_rel_dr"]
+    assert not np.array_equal(sim.simulate_run(a, 5, 9).table[-1, land:land + 3],
+                              sim.simulate_run(b, 5, 9).table[-1, land:land + 3])
+    # chained: to region V's start, on to region IV's, then region IV's cell
+    v = _trn_setup(high, "position", "V", "start", 30.0)
+    iv = _trn_setup(high, "position", "IV", "30s", 12.0)
+    tv, tiv = v.sch.trn_start_tick, iv.sch.trn_start_tick
+    assert 0 < tv < tiv
+    sim.check_continuation(v, iv, tv)
+    p_v = sim.simulate_to(v, 3, 4, tv)
+    p_iv = sim.fly_from(iv, p_v, tiv)
+    np.testing.assert_array_equal(sim.fly_from(iv, p_iv).table, sim.simulate_run(iv, 3, 4).table)
+    assert point.state.counters[3] == t0        # a point is left unchanged by continuing
+
+
+def test_a_continuation_is_refused_where_the_inputs_differ(high):
+    """check_continuation names what differs: another region's first fix inside the
+    shared part, or an input the shared part read (a sensor's noise)."""
+    a = _trn_setup(high, "position", "I", "start", 20.0)
+    t0 = a.sch.trn_start_tick
+    earlier = _trn_setup(high, "position", "III", "start", 20.0)
+    with pytest.raises(ValueError, match="trn_start_tick"):
+        sim.check_continuation(a, earlier, t0)
+    noisy = _trn_setup(high.with_overrides({"sensors.star_camera.noise_arcsec": 7.0}),
+                       "position", "I", "start", 20.0)
+    with pytest.raises(ValueError, match="sc_sig"):
+        sim.check_continuation(a, noisy, t0)
+    with pytest.raises(ValueError, match="tick must lie"):
+        sim.simulate_to(a, 0, 0, a.n_run + 1)

@@ -82,6 +82,11 @@ _P_GYR = param_offset("gyro_f")
 _P_VEL = param_offset("vel_f")
 _P_TRNPOS = param_offset("trnpos_f")
 _P_TRNANG = param_offset("trnang_eps")
+#: The TRN instruments' error parameters (trnpos f, eps, b; trnang eps): one contiguous
+#: range of the 63 parameters, carried by the truth at unit sigma (see :func:`prepare`).
+_P_TRN0, _P_TRN1 = _P_TRNPOS, _P_TRNANG + 3
+assert param_offset("trnpos_b") + 3 == _P_TRNANG and _P_TRN1 - _P_TRN0 == 12
+_E_P = NAV["params"].start
 _P_SC = param_offset("starcam_eps")
 _P_ALT_F = param_offset("alt_f")
 _P_ALT_B = param_offset("alt_b")
@@ -157,14 +162,15 @@ assert len(OUTPUT_UNITS) == N_OUTPUT_COLUMNS
 #: Nominal arrays on the tick grid (n+1 rows): state, ZOH thrust, attitude, feed-forward.
 NominalArrays = namedtuple("NominalArrays", "r v a q w_prev tff site")
 #: Schedule arrays: per-interval flags (n,), events, outputs, covariance epochs (n+1,).
+#: ``trn_start_tick``: the tick before the first TRN measurement (-1 without one).
 ScheduleArrays = namedtuple("ScheduleArrays",
                             "accel_on thrusting meas_tick meas_sensor out_tick cov_epoch "
-                            "map_near_tick terrain_near_tick")
+                            "map_near_tick terrain_near_tick trn_start_tick")
 #: Truth models: Markov steps, noise densities, inertia, measurement noise, true mounts.
 TruthArrays = namedtuple("TruthArrays",
                          "p_phi p_sq terrain_d terrain_far terrain_near env_sigma env_d "
                          "map_near psd inertia inertia_inv sc_sig vel_sig trnpos_sig trnang_sig "
-                         "alt_edges alt_sig q_l_sc T_l_vel T_l_trnpos T_l_trnang")
+                         "alt_edges alt_sig q_l_sc T_l_vel T_l_trnpos T_l_trnang trn_scale")
 #: Order of the truth's white-noise densities in ``TruthArrays.psd``.
 PSD_ORDER = ("nongrav", "angular", "accel", "gyro", "thrust", "torque")
 #: Flight-software models: rates, Markov variances, densities, measurement variances.
@@ -175,6 +181,14 @@ FilterArrays = namedtuple("FilterArrays",
 GeometryArrays = namedtuple("GeometryArrays",
                             "q_l_sc T_l_vel T_l_trnpos T_l_trnang K_r K_v K_th K_w site_lat "
                             "site_lon moon_step dt n_sub")
+#: The state a run carries from one tick to the next (:func:`initial_state`), changed in
+#: place by the kernel: truth ``x``, estimate ``xh``, covariance ``p``, the filter's Markov
+#: rates and variances as the tiers change them, the covariance segment (start estimate,
+#: summed IMU increments), the last compensated gyro rate, the truth's map sigmas,
+#: ``terrain`` (1,) its terrain sigma, ``counters`` (4,) int64: segment start tick, next
+#: measurement, next output, next tick to fly.
+RunState = namedtuple("RunState", "x xh p inv_tau var_m seg_x acc_dv acc_dth w_meas map_sig_t "
+                                  "terrain counters")
 
 
 # ---------------------------------------------------------------- kernel helpers
@@ -303,21 +317,24 @@ def _check(xh, x, p):
 # equations it evaluates are each one shared function (docs/architecture.md); what stays
 # inline is the loop that calls them, in the order of the paper's Fig. 1.
 @njit(cache=True)
-def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
-    """Fly one closed-loop run over ticks ``0 .. n_run``; returns ``(status, tick)``.
+def _run_kernel(nom, sch, tru, flt, geo, st, rng, n_run, out, counts):
+    """Fly one closed-loop run from the state ``st`` (a :class:`RunState`, changed in
+    place) up to tick ``n_run``; returns ``(status, tick)``.
 
     ``out`` (n_out, 81) receives the OUTPUT_COLUMNS rows at ``sch.out_tick``;
-    ``counts`` (5, 2) the processed / skipped updates per sensor.
+    ``counts`` (5, 2) the processed / skipped updates per sensor (added to).
+    At the start of tick ``sch.trn_start_tick`` the TRN parameters of the filter are set
+    to their steady state (:func:`prepare`).
     """
     dt = geo.dt
     n_sub = geo.n_sub
     h = dt / n_sub
     mu, j2, r_ref, om, rho = GM_MOON, J2_MOON, R_J2_MOON, OMEGA_MOON, RHO_MOON
-    x = x0.copy()
-    xh = xh0.copy()
-    p = p0.copy()
-    inv_tau = flt.inv_tau.copy()
-    var_m = flt.var_m.copy()
+    x = st.x
+    xh = st.xh
+    p = st.p
+    inv_tau = st.inv_tau
+    var_m = st.var_m
     work = np.zeros((10, 4))
     q_t = np.empty(4)
     q0 = np.empty(4)
@@ -348,23 +365,33 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
     sq_gyr = np.sqrt(psd[3] / dt)
     sq_thr = np.sqrt(psd[4] / dt)
     sq_trq = np.sqrt(psd[5] / dt)
-    terrain_sig = tru.terrain_far
-    map_sig_t = tru.env_sigma[0:3].copy()
-    w_meas = nom.w_prev[0].copy()
-    seg_x = xh.copy()
-    seg_start = 0
-    acc_dv = np.zeros(3)
-    acc_dth = np.zeros(3)
+    terrain_sig = st.terrain[0]
+    map_sig_t = st.map_sig_t
+    w_meas = st.w_meas
+    seg_x = st.seg_x
+    acc_dv = st.acc_dv
+    acc_dth = st.acc_dth
+    seg_start, imeas, iout, k0 = st.counters[0], st.counters[1], st.counters[2], st.counters[3]
     n_meas = sch.meas_tick.shape[0]
     n_out = sch.out_tick.shape[0]
-    imeas = 0
-    iout = 0
-    while imeas < n_meas and sch.meas_tick[imeas] < 1:
-        imeas += 1
-    if n_out > 0 and sch.out_tick[0] == 0:
-        _record(out[0], 0.0, x, xh, p, nom.r[0], nom.v[0], nom.q[0])
-        iout = 1
-    for k in range(n_run):
+    trn_b = np.empty(_P_TRN1 - _P_TRN0)
+    if k0 == 0:
+        while imeas < n_meas and sch.meas_tick[imeas] < 1:
+            imeas += 1
+        if iout == 0 and n_out > 0 and sch.out_tick[0] == 0:
+            _record(out[0], 0.0, x, xh, p, nom.r[0], nom.v[0], nom.q[0])
+            iout = 1
+    for k in range(k0, n_run):
+        # ------------------------------------------------ TRN parameters before the first fix
+        if k == sch.trn_start_tick:
+            for jj in range(_P_TRN0, _P_TRN1):
+                e = _E_P + jj
+                var_m[jj] = flt.var_m[jj]
+                xh[_N_P + jj] = 0.0
+                for j in range(p.shape[0]):
+                    p[e, j] = 0.0
+                    p[j, e] = 0.0
+                p[e, e] = flt.var_m[jj]
         thr = sch.thrusting[k]
         ua = sch.accel_on[k]
         # ------------------------------------------------ flight software: control
@@ -469,6 +496,9 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
             code = sch.meas_sensor[imeas]
             imeas += 1
             pt = x[_T_P:_T_P + N_PARAM]
+            if code == TRN_POSITION or code == TRN_ANGLES:
+                for i in range(_P_TRN1 - _P_TRN0):     # the TRN errors at their sigmas
+                    trn_b[i] = pt[_P_TRN0 + i] * tru.trn_scale[i]
             nis = 0.0
             if code == STARCAM:
                 nu = tru.sc_sig * _normals(rng, 3)
@@ -500,9 +530,8 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
                                     geo.T_l_trnpos, LANDMARK_BELOW, rho)
                 z = trn_position(x[_T_R:_T_R + 3].copy(), x[_T_RO:_T_RO + 3].copy(), dr_l, T_s_i,
                                  x[_T_MAP:_T_MAP + 3].copy(), x[_T_Q:_T_Q + 4].copy(),
-                                 tru.T_l_trnpos, pt[_P_TRNPOS:_P_TRNPOS + 3].copy(),
-                                 pt[_P_TRNPOS + 3:_P_TRNPOS + 6].copy(),
-                                 pt[_P_TRNPOS + 6:_P_TRNPOS + 9].copy()) + tru.trnpos_sig * zn
+                                 tru.T_l_trnpos, trn_b[0:3].copy(), trn_b[3:6].copy(),
+                                 trn_b[6:9].copy()) + tru.trnpos_sig * zn
                 nis = trn_position_update_inplace(xh, p, z, dr_l, T_s_i, geo.T_l_trnpos,
                                                   flt.trnpos_var)
             elif code == TRN_ANGLES:
@@ -513,7 +542,7 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
                 if np.all(np.isfinite(dr_l)):
                     z = trn_angles(x[_T_R:_T_R + 3].copy(), x[_T_RO:_T_RO + 3].copy(), dr_l,
                                    T_s_i, x[_T_MAP:_T_MAP + 3].copy(), x[_T_Q:_T_Q + 4].copy(),
-                                   tru.T_l_trnang, pt[_P_TRNANG:_P_TRNANG + 3].copy()) \
+                                   tru.T_l_trnang, trn_b[9:12].copy()) \
                         + tru.trnang_sig * zn
                     nis = trn_angles_update_inplace(xh, p, z, dr_l, T_s_i, geo.T_l_trnang,
                                                     flt.trnang_var)
@@ -528,10 +557,22 @@ def _run_kernel(nom, sch, tru, flt, geo, x0, xh0, p0, rng, n_run, out, counts):
         if iout < n_out and sch.out_tick[iout] == kk:
             _record(out[iout], t, x, xh, p, nom.r[kk], nom.v[kk], nom.q[kk])
             iout += 1
-            st = _check(xh, x, p)
-            if st != STATUS_OK:
-                return st, kk
+            status = _check(xh, x, p)
+            if status != STATUS_OK:
+                _store(st, terrain_sig, seg_start, imeas, iout, kk)
+                return status, kk
+    _store(st, terrain_sig, seg_start, imeas, iout, n_run)
     return STATUS_OK, n_run
+
+
+@njit(cache=True)
+def _store(st, terrain_sig, seg_start, imeas, iout, k_next):
+    """The scalars of a run's state back into ``st`` (the arrays change in place)."""
+    st.terrain[0] = terrain_sig
+    st.counters[0] = seg_start
+    st.counters[1] = imeas
+    st.counters[2] = iout
+    st.counters[3] = k_next
 
 
 # ================================================================ Python layer
@@ -628,16 +669,25 @@ def prepare(scenario, t_end=None, coast_ticks=20, burn_ticks=10, nominal=None):
         out_ticks = np.append(out_ticks, n_run)
         cov_epoch[n_run] = True
     keep = schedule.meas_tick <= n_run
+    trn = schedule.meas_tick[(schedule.meas_sensor == TRN_POSITION)
+                             | (schedule.meas_sensor == TRN_ANGLES)]
     sch = ScheduleArrays(
         accel_on=np.asarray(schedule.accel_on, dtype=np.bool_),
         thrusting=np.asarray(schedule.thrusting, dtype=np.bool_),
         meas_tick=np.ascontiguousarray(schedule.meas_tick[keep], dtype=np.int64),
         meas_sensor=np.ascontiguousarray(schedule.meas_sensor[keep], dtype=np.int64),
         out_tick=out_ticks, cov_epoch=cov_epoch,
-        map_near_tick=int(schedule.map_near_tick), terrain_near_tick=int(schedule.terrain_near_tick))
+        map_near_tick=int(schedule.map_near_tick), terrain_near_tick=int(schedule.terrain_near_tick),
+        trn_start_tick=int(trn.min()) - 1 if trn.size else -1)
 
     tr, fl = arrays.truth, arrays.filter
-    phi, qd = markov_phi_q(tr.sigma, tr.tau, dt)
+    # The truth carries the TRN errors at unit sigma and scales them where a TRN
+    # measurement reads them: before the first fix nothing else depends on the TRN
+    # accuracy (the filter's TRN states are set to their steady state at
+    # ``trn_start_tick``), so runs that differ only in it share that part bit for bit.
+    sig_unit = np.array(tr.sigma, dtype=float)
+    sig_unit[_P_TRN0:_P_TRN1] = 1.0
+    phi, qd = markov_phi_q(sig_unit, tr.tau, dt)
     tru = TruthArrays(
         p_phi=phi, p_sq=np.sqrt(qd), terrain_d=tr.terrain_d, terrain_far=tr.terrain_far,
         terrain_near=tr.terrain_near, env_sigma=tr.env_sigma, env_d=tr.env_d,
@@ -647,7 +697,8 @@ def prepare(scenario, t_end=None, coast_ticks=20, burn_ticks=10, nominal=None):
         trnpos_sig=tr.meas_sigma["trn_position"], trnang_sig=tr.meas_sigma["trn_angles"],
         alt_edges=tr.alt_edges, alt_sig=tr.alt_sigma, q_l_sc=tr.q_l_sc,
         T_l_vel=tr.mounts["velocimeter"], T_l_trnpos=tr.mounts["trn_position"],
-        T_l_trnang=tr.mounts["trn_angles"])
+        T_l_trnang=tr.mounts["trn_angles"],
+        trn_scale=np.ascontiguousarray(tr.sigma[_P_TRN0:_P_TRN1], dtype=float))
     flt = FilterArrays(
         inv_tau=fl.rate, inv_d=fl.env_rate, var_m=fl.var, terrain_d=fl.terrain_d,
         terrain_near_var=fl.terrain_near ** 2, map_near_var=fl.map_near ** 2,
@@ -667,7 +718,7 @@ def prepare(scenario, t_end=None, coast_ticks=20, burn_ticks=10, nominal=None):
                      ("L_site", ("r_o",))):
         idx = np.concatenate([TRUTH.index(b) for b in blk])
         init[key] = _cov_sqrt(c0[np.ix_(idx, idx)])
-    init["sig_p"], init["sig_e"] = tr.sigma, tr.env_sigma
+    init["sig_p"], init["sig_e"] = sig_unit, tr.env_sigma
     return SimulationSetup(scenario=scenario, nominal=nominal, schedule=schedule, n_run=n_run,
                            output_ticks=out_ticks, arrays=arrays, nom=nom, sch=sch, tru=tru,
                            flt=flt, geo=geo, init=init)
@@ -737,26 +788,174 @@ class RunResult:
         return df
 
 
+def initial_state(setup, x0):
+    """The :class:`RunState` at deorbit of a run whose initial truth is ``x0``."""
+    xh = np.array(setup.init["xh0"], dtype=float)
+    return RunState(x=np.array(x0, dtype=float), xh=xh, p=np.array(setup.init["p0"], dtype=float),
+                    inv_tau=setup.flt.inv_tau.copy(), var_m=setup.flt.var_m.copy(),
+                    seg_x=xh.copy(), acc_dv=np.zeros(3), acc_dth=np.zeros(3),
+                    w_meas=setup.nom.w_prev[0].copy(),
+                    map_sig_t=setup.tru.env_sigma[0:3].copy(),
+                    terrain=np.array([setup.tru.terrain_far], dtype=float),
+                    counters=np.zeros(4, dtype=np.int64))
+
+
+def copy_state(state):
+    """A deep copy of a :class:`RunState`."""
+    return RunState(*(a.copy() for a in state))
+
+
+@dataclass(eq=False)
+class RunPoint:
+    """A run stopped at a tick, to be continued (:func:`fly_from`): its state, its
+    generator's state, the output rows recorded so far and the update counts."""
+
+    index: int
+    root_seed: int
+    status: int
+    tick: int
+    error: str
+    state: RunState
+    rng_state: dict
+    table: np.ndarray
+    counts: np.ndarray
+
+    @property
+    def ok(self):
+        return self.status == STATUS_OK
+
+
+def fly_state(setup, state, rng, n_stop, out, counts):
+    """Fly the kernel of ``setup`` from ``state`` (a :class:`RunState`, changed in place)
+    with the generator ``rng`` up to tick ``n_stop``, recording into ``out`` and adding
+    to ``counts``; returns ``(status, tick, error text)``, never raises."""
+    try:
+        status, tick = _run_kernel(setup.nom, setup.sch, setup.tru, setup.flt, setup.geo, state,
+                                   rng, int(n_stop), out, counts)
+        error = "" if status == STATUS_OK else f"{STATUS_TEXT[status]} at t = {tick * setup.geo.dt:.1f} s"
+    except Exception as exc:  # a failed run is recorded, the campaign goes on
+        status, tick, error = STATUS_EXCEPTION, -1, f"{type(exc).__name__}: {exc}"
+    return int(status), int(tick), error
+
+
 def simulate_run(setup, run_index, root_seed):
     """Fly run ``run_index`` of the campaign with root seed ``root_seed``.
 
     Returns a :class:`RunResult`; a NaN, a divergence or an exception inside is
     reported through ``status`` / ``error``, never raised.
     """
+    point = simulate_to(setup, run_index, root_seed, setup.n_run)
+    return RunResult(index=point.index, root_seed=point.root_seed, status=point.status,
+                     tick=point.tick, error=point.error, table=point.table, counts=point.counts)
+
+
+def simulate_to(setup, run_index, root_seed, tick):
+    """Fly run ``run_index`` from deorbit up to ``tick`` (<= ``setup.n_run``) and return
+    the :class:`RunPoint` there; :func:`fly_from` continues it."""
+    tick = int(tick)
+    if not 0 <= tick <= setup.n_run:
+        raise ValueError(f"tick must lie in [0, {setup.n_run}], got {tick}")
     rng = run_generator(root_seed, run_index)
-    n_out = setup.output_ticks.shape[0]
-    out = np.full((n_out, N_OUTPUT_COLUMNS), np.nan)
+    out = np.full((setup.output_ticks.shape[0], N_OUTPUT_COLUMNS), np.nan)
     counts = np.zeros((5, 2), dtype=np.int64)
     try:
-        x0 = initial_truth(setup, rng)
-        status, tick = _run_kernel(setup.nom, setup.sch, setup.tru, setup.flt, setup.geo, x0,
-                                   setup.init["xh0"], setup.init["p0"], rng, setup.n_run, out,
-                                   counts)
-        error = "" if status == STATUS_OK else f"{STATUS_TEXT[status]} at t = {tick * setup.geo.dt:.1f} s"
-    except Exception as exc:  # a failed run is recorded, the campaign goes on
-        status, tick, error = STATUS_EXCEPTION, -1, f"{type(exc).__name__}: {exc}"
-    return RunResult(index=int(run_index), root_seed=int(root_seed), status=int(status),
-                     tick=int(tick), error=error, table=out, counts=counts)
+        state = initial_state(setup, initial_truth(setup, rng))
+    except Exception as exc:  # noqa: BLE001 - recorded like a failure inside the kernel
+        return RunPoint(int(run_index), int(root_seed), STATUS_EXCEPTION, -1,
+                        f"{type(exc).__name__}: {exc}", None, None, out, counts)
+    status, t_end, error = fly_state(setup, state, rng, tick, out, counts)
+    return RunPoint(int(run_index), int(root_seed), status, t_end, error, state,
+                    rng.bit_generator.state, out, counts)
+
+
+def fly_from(setup, point, tick=None):
+    """Continue the run stopped at ``point`` (a :class:`RunPoint`, left unchanged) with
+    the kernel inputs of ``setup`` up to ``tick`` (default ``setup.n_run``).
+
+    ``setup`` may differ from the one ``point`` was flown with only where the run has not
+    yet read it: a continued run then equals the run flown in one go with ``setup``, bit
+    for bit (the TRN accuracy before the first fix: :func:`prepare`). Returns a
+    :class:`RunPoint` whose table holds the rows of both parts.
+    """
+    tick = setup.n_run if tick is None else int(tick)
+    if not point.ok:
+        return point
+    if not point.state.counters[3] <= tick <= setup.n_run:
+        raise ValueError(f"tick must lie in [{point.state.counters[3]}, {setup.n_run}], got {tick}")
+    state = copy_state(point.state)
+    rng = np.random.Generator(np.random.PCG64())
+    rng.bit_generator.state = point.rng_state
+    out = (np.full((setup.output_ticks.shape[0], N_OUTPUT_COLUMNS), np.nan)
+           if point.table is None else point.table.copy())
+    counts = point.counts.copy()
+    status, t_end, error = fly_state(setup, state, rng, tick, out, counts)
+    return RunPoint(point.index, point.root_seed, status, t_end, error, state,
+                    rng.bit_generator.state, out, counts)
+
+
+#: Kernel inputs that may differ between runs sharing a prefix: the TRN accuracy, which
+#: the kernel reads only at and after ``sch.trn_start_tick`` (:func:`prepare`).
+_TRN_FIELDS = {"tru": ("trn_scale", "trnpos_sig", "trnang_sig"),
+               "flt": ("trnpos_var", "trnang_var")}
+
+
+def _differs(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape != b.shape or not np.array_equal(a, b)
+
+
+def check_continuation(a, b, tick, since=0):
+    """Raise ValueError unless a run flown with setup ``a`` over ticks ``since .. tick``
+    may be continued with setup ``b`` as if ``b`` had flown it: every kernel input the
+    run reads there is equal in both, except the TRN accuracy (the TRN errors' sigmas,
+    noises and filter variances), which the kernel reads from ``sch.trn_start_tick`` on;
+    neither setup's ``trn_start_tick`` may fall inside ``[since, tick)``, and ``b``'s
+    initial state must equal ``a``'s when ``since`` is 0.
+    """
+    tick, since = int(tick), int(since)
+    bad = []
+    for name in ("nom", "geo"):
+        for f, x in getattr(a, name)._asdict().items():
+            if _differs(x, getattr(getattr(b, name), f)):
+                bad.append(f"{name}.{f}")
+    for name in ("tru", "flt"):
+        for f, x in getattr(a, name)._asdict().items():
+            if f in _TRN_FIELDS.get(name, ()):
+                continue
+            y = getattr(getattr(b, name), f)
+            if f == "var_m" and np.size(x) == np.size(y):    # but the TRN variances
+                keep = np.ones(np.size(x), dtype=bool)
+                keep[_P_TRN0:_P_TRN1] = False
+                x, y = np.asarray(x)[keep], np.asarray(y)[keep]
+            if _differs(x, y):
+                bad.append(f"{name}.{f}")
+    sa, sb = a.sch, b.sch
+    for f in ("accel_on", "thrusting", "map_near_tick", "terrain_near_tick"):
+        if _differs(getattr(sa, f), getattr(sb, f)):
+            bad.append(f"sch.{f}")
+    if _differs(sa.cov_epoch[:tick + 1], sb.cov_epoch[:tick + 1]):
+        bad.append("sch.cov_epoch")
+    ma, mb = sa.meas_tick <= tick, sb.meas_tick <= tick
+    if _differs(sa.meas_tick[ma], sb.meas_tick[mb]) or \
+            _differs(sa.meas_sensor[ma], sb.meas_sensor[mb]):
+        bad.append("sch.meas_tick/meas_sensor")
+    if _differs(sa.out_tick[sa.out_tick <= tick], sb.out_tick[sb.out_tick <= tick]):
+        bad.append("sch.out_tick")
+    for who, s in (("a", sa), ("b", sb)):
+        if since <= s.trn_start_tick < tick:
+            bad.append(f"sch.trn_start_tick of {who} ({s.trn_start_tick}) inside "
+                       f"[{since}, {tick})")
+    if since == 0:
+        for k in ("xh0", "L_rv", "L_att", "L_rate", "L_site", "sig_p", "sig_e"):
+            if _differs(a.init[k], b.init[k]):
+                bad.append(f"init.{k}")
+        keep = np.ones(a.init["p0"].shape[0], dtype=bool)
+        keep[_E_P + _P_TRN0:_E_P + _P_TRN1] = False
+        if _differs(a.init["p0"][np.ix_(keep, keep)], b.init["p0"][np.ix_(keep, keep)]):
+            bad.append("init.p0")
+    if bad:
+        raise ValueError(f"the run cannot continue from tick {tick} with the other inputs: "
+                         f"they differ in {', '.join(bad)}")
 
 
 def warm_up(scenario="high"):
