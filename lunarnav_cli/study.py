@@ -58,7 +58,9 @@ def _add_trn_parser(sub):
         "budgets of the feasible every-10-s cells. --set and --nominal apply to every trajectory.",
         ["lunarnav study trn-requirements --out out/trn",
          "lunarnav study trn-requirements --trajectories high --types position --regions II "
-         "--set sensors.altimeter.max_altitude_km=2"])
+         "--set sensors.altimeter.max_altitude_km=2",
+         "lunarnav study trn-requirements --monte-carlo --trajectories high --types angles "
+         "--regions III --schedules 10s --runs 500 --seed 3 --out out/trn-mc"])
     add_set_arg(p)
     p.add_argument("--out", default=None, help="output directory (default: out/study-trn)")
     p.add_argument("--json", action="store_true", help="print the cells as JSON on stdout")
@@ -73,9 +75,28 @@ def _add_trn_parser(sub):
     p.add_argument("--requirement-m", type=float, default=None,
                    help="landing relative navigation error requirement, m 3-sigma (default 100)")
     p.add_argument("--rtol", type=float, default=None,
-                   help="relative convergence of the root finding (default 0.005)")
-    add_workers_arg(p, "trajectories")
+                   help="relative convergence of the root finding (default 0.005; with "
+                        "--monte-carlo, of the Monte Carlo's: default 0.01)")
+    add_workers_arg(p, "trajectories (with --monte-carlo: the runs)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG files")
+    mc = p.add_argument_group(
+        "Monte Carlo", "--monte-carlo solves each LinCov-feasible cell with the nonlinear "
+        "closed loop: the accuracy at which the Monte Carlo 3-sigma landing relative "
+        "navigation error meets the requirement, with a confidence interval, LinCov's, their "
+        "ratio and a verdict (validation.trn_mc). Resumable: rerun the same command.")
+    mc.add_argument("--monte-carlo", dest="monte_carlo", action="store_true",
+                    help="solve the cells with the Monte Carlo (see above)")
+    mc.add_argument("--runs", default=None, help="Monte Carlo runs per trial (default 1000)")
+    mc.add_argument("--seed", default=None, help="root seed (default 0)")
+    mc.add_argument("--max-trials", dest="max_trials", default=None,
+                    help="root-finding trials per cell, at most (default 8)")
+    mc.add_argument("--force", action="store_true",
+                    help="replace a Monte Carlo study of other inputs in --out")
+    mc.add_argument("--no-progress", action="store_true", help="no progress lines")
+    add_max_failed_arg(mc)
+    from validation.dask_executor import add_cli_options
+
+    add_cli_options(mc)
     p.set_defaults(func=run_trn_requirements)
     return p
 
@@ -195,10 +216,18 @@ def run_trn_requirements(args):
                                                   if x.strip())
 
     workers = workers_of(args)
-    out = args.out or os.path.join("out", "study-trn")
+    mc_only = [o for o, v in (("--runs", args.runs), ("--seed", args.seed),
+                              ("--max-trials", args.max_trials), ("--force", args.force),
+                              ("--scheduler", args.scheduler), ("--dask-local", args.dask_local))
+               if v not in (None, False)]
+    if mc_only and not args.monte_carlo:
+        raise InputError(f"{', '.join(mc_only)}: only with --monte-carlo")
+    out = args.out or os.path.join("out", "study-trn-mc" if args.monte_carlo else "study-trn")
     trajectories = pick(args.trajectories, ts.TRAJECTORIES)
     if args.set or args.nominal:
         trajectories = tuple(load_from_args(args, name=t) for t in trajectories)
+    if args.monte_carlo:
+        return _run_trn_mc(args, trajectories, pick, workers, out)
     study = ts.run_study(
         trajectories=trajectories, types=pick(args.types, ts.TRN_TYPES),
         regions=pick(args.regions, ts.REGIONS), schedules=pick(args.schedules, ts.SCHEDULES),
@@ -218,6 +247,48 @@ def run_trn_requirements(args):
                     print(ts.grid_markdown(study, tr, typ))
         print(f"{len(study.results)} cells in {study.wall_s:.1f} s; written to {out}/")
     return 0
+
+
+def _run_trn_mc(args, trajectories, pick, workers, out):
+    from lincov import trn_study as ts
+    from validation import trn_mc
+    from validation.dask_executor import executor_from_options
+    from validation.executors import limit_threads
+
+    runs = nonneg_int(args.runs or "1000", "--runs")
+    if runs < 10:
+        raise InputError(f"--runs must be >= 10 for a Monte Carlo requirement, got {runs}")
+    seed = nonneg_int(args.seed or "0", "--seed")
+    max_trials = nonneg_int(args.max_trials or "8", "--max-trials")
+    if max_trials < 2:
+        raise InputError(f"--max-trials must be >= 2, got {max_trials}")
+    rtol = trn_mc.RTOL if args.rtol is None else args.rtol
+    if not 0.0 < rtol < 0.5:
+        raise InputError(f"--rtol: expected a relative tolerance in (0, 0.5), got {rtol}")
+    max_failed = max_failed_of(args)
+    req = ts.REQUIREMENT_M if args.requirement_m is None else args.requirement_m
+    types = ts._as_tuple(pick(args.types, ts.TRN_TYPES), ts.TRN_TYPES, "--types")
+    regions = ts._as_tuple(pick(args.regions, ts.REGIONS), ts.REGIONS, "--regions")
+    schedules = ts._as_tuple(pick(args.schedules, ts.SCHEDULES), ts.SCHEDULES, "--schedules")
+    if args.scheduler is not None and not args.shared_fs:
+        raise InputError("--scheduler: the Monte Carlo requirement's workers read the runs' "
+                         "states from --out; pass --shared-fs (a file system they share)")
+    limit_threads()
+    with executor_from_options(args, workers or (os.cpu_count() or 1)) as ex:
+        ex.start()
+        res = trn_mc.run_mc_study(trajectories, types, regions, schedules, runs=runs, seed=seed,
+                                  out_dir=out, executor=ex, requirement_m=req, rtol=rtol,
+                                  max_trials=max_trials, force=args.force,
+                                  progress=not args.no_progress)
+    trn_mc.write_outputs(res, out, plots=not args.no_plots)
+    if args.json:
+        print(json.dumps({"cells": res["cells"]}, indent=2))
+    else:
+        print(trn_mc.markdown(res))
+        print(f"{len(res['cells'])} cells in {res['wall_s']:.1f} s; written to {out}/")
+    failed = sum(c.get("runs_failed", 0) for c in res["cells"])
+    total = sum(c.get("runs", 0) for c in res["cells"])
+    return runs_failed_code("study trn-requirements", failed, total, max_failed) or 0
 
 
 def _bar_plot(frame, path, title, label_cols, value_cols, ylabel):

@@ -1,0 +1,582 @@
+"""The TRN requirement solved with the Monte Carlo (``study trn-requirements --monte-carlo``).
+
+:mod:`lincov.trn_study` finds, per cell (trajectory, TRN type, region, schedule), the TRN
+instrument accuracy at which LinCov's landing relative navigation error is 100 m
+3-sigma. Where the closed loop is not linear (coarse angles fixes, single fixes), the
+Monte Carlo lands worse than that (``study trn-check``). This module finds the accuracy
+``sigma_MC`` at which the *Monte Carlo's* 3-sigma landing relative navigation error (the
+root-sum-square of the three LVLH component sigmas about zero, the harness's convention)
+equals the requirement.
+
+Method
+------
+* **Common random numbers.** Every trial accuracy flies the same N runs (same run seeds):
+  only the TRN accuracy changes, so the per-run landing errors at two accuracies are
+  paired and the response is smooth in sigma.
+* **Shared prefix.** Before a region's first fix nothing depends on the TRN accuracy: the
+  truth carries the TRN errors at unit sigma and scales them where a measurement reads
+  them, and the filter's TRN states, which couple to nothing before the first fix, are set
+  to their steady state at the tick before it (:func:`truth_sim.simulator.prepare`). So
+  each run is flown once from deorbit to every region's start (one chained pass:
+  regions V, IV, ... I), its state kept on disk (truth, estimate, covariance, generator
+  state); every trial of every cell of the region continues from it to landing. A
+  continued run equals the run flown in one go, bit for bit (tested), and the parent
+  checks before each trial that the trial's kernel inputs equal the prefix's wherever the
+  prefix read them (:func:`truth_sim.simulator.check_continuation`).
+* **Root finding and interval** (:mod:`validation.trn_mc_solve`): secant steps on
+  ``ln L`` against ``ln sigma`` from the LinCov solution, with LinCov's slope; the
+  interval is a paired bootstrap over runs. The verdict (LinCov holds / optimistic /
+  conservative / inconclusive) compares the Monte Carlo's landing error at LinCov's
+  accuracy with the requirement and its 10 % band, as ``trn-check`` does.
+* **Resumable.** The prefix states (``prefix/``) and every trial's per-run landing errors
+  (``trials/``) are written atomically as they finish; a rerun with the same inputs and
+  flight code (:func:`flight_code_hash`) reuses them (the root finding is deterministic,
+  so it asks for the same trials; a trial is keyed by its exact accuracy).
+
+The tasks (:class:`PrefixTask`, :class:`TrialTask`) run on any
+:class:`validation.executors.Executor`; with Dask the workers must see ``out_dir`` (a
+LocalCluster, or a cluster on a shared file system).
+"""
+
+import glob
+import json
+import math
+import os
+import pickle
+import sys
+import time
+
+import numpy as np
+
+from lunarnav.errors import InputError
+from lunarnav.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+
+#: Runs per task (a prefix chunk file holds this many runs' states per region).
+CHUNK = 25
+MANIFEST = "manifest.json"
+RESULT_FILE = "trn_mc.json"
+#: Default relative convergence of the Monte Carlo root finding (of L against the
+#: requirement). The sampling error of a 3-sigma at 1000 runs is about 2 %.
+RTOL = 0.01
+_LANDING = ("err_rel_dr", "err_rel_cr", "err_rel_alt")
+
+
+class TrnMcError(InputError):
+    """A Monte Carlo TRN-requirement request is invalid or its folder is inconsistent."""
+
+
+# ===================================================================== worker side
+
+_SETUPS = {}
+
+
+def _setup(scenario):
+    """The simulator's setup of ``scenario`` (kept per worker, a few at a time)."""
+    from truth_sim.simulator import prepare
+
+    key = scenario.content_hash
+    s = _SETUPS.get(key)
+    if s is None:
+        if len(_SETUPS) >= 6:
+            _SETUPS.clear()
+        s = _SETUPS[key] = prepare(scenario)
+    return s
+
+
+def _chunk_runs(k, runs, chunk):
+    return range(k * chunk, min((k + 1) * chunk, runs))
+
+
+def chunk_path(folder, k):
+    return os.path.join(folder, f"chunk_{k:05d}.pkl")
+
+
+class PrefixTask:
+    """Flies the runs of one chunk from deorbit to each region's start tick (``legs``:
+    ``(region, scenario, tick)`` in time order; leg ``i`` is flown with its scenario from
+    the tick of leg ``i-1``) and writes their states to ``chunk_path(folder, k)``."""
+
+    def __init__(self, legs, root_seed, runs, chunk, folder):
+        self.legs = tuple(legs)
+        self.root_seed = int(root_seed)
+        self.runs = int(runs)
+        self.chunk = int(chunk)
+        self.folder = folder
+
+    def __call__(self, k):
+        from truth_sim.simulator import (N_OUTPUT_COLUMNS, STATUS_EXCEPTION, STATUS_OK,
+                                         RunPoint, copy_state, fly_state, initial_state,
+                                         initial_truth, run_generator)
+
+        setups = [(region, _setup(sc), int(tick)) for region, sc, tick in self.legs]
+        first = setups[0][1]
+        out = np.empty((first.output_ticks.shape[0], N_OUTPUT_COLUMNS))
+        points = {region: [] for region, _, _ in setups}
+        for run in _chunk_runs(k, self.runs, self.chunk):
+            rng = run_generator(self.root_seed, run)
+            counts = np.zeros((5, 2), dtype=np.int64)
+            try:
+                state = initial_state(first, initial_truth(first, rng))
+                status, tick, error = STATUS_OK, 0, ""
+            except Exception as exc:  # noqa: BLE001 - recorded as a failed run
+                state, status, tick, error = None, STATUS_EXCEPTION, -1, f"{type(exc).__name__}: {exc}"
+            for region, setup, t0 in setups:
+                if status == STATUS_OK:
+                    status, tick, error = fly_state(setup, state, rng, t0, out, counts)
+                ok = status == STATUS_OK
+                points[region].append(RunPoint(
+                    run, self.root_seed, status, tick, error, copy_state(state) if ok else None,
+                    rng.bit_generator.state if ok else None, None, counts.copy()))
+        atomic_write_bytes(chunk_path(self.folder, k),
+                           pickle.dumps({"runs": list(_chunk_runs(k, self.runs, self.chunk)),
+                                         "points": points}, protocol=pickle.HIGHEST_PROTOCOL))
+        return k
+
+
+class TrialTask:
+    """Continues the runs of one chunk from ``region``'s start to landing with the
+    kernel inputs of ``scenario`` (a cell at one trial accuracy); returns ``(errors
+    (n, 3) m, status (n,))``, the landing relative navigation error in LVLH (NaN for a
+    failed run)."""
+
+    def __init__(self, scenario, region, runs, chunk, folder):
+        self.scenario = scenario
+        self.region = region
+        self.runs = int(runs)
+        self.chunk = int(chunk)
+        self.folder = folder
+
+    def __call__(self, k):
+        from truth_sim.simulator import (N_OUTPUT_COLUMNS, OUTPUT_COLUMNS, STATUS_OK,
+                                         copy_state, fly_state)
+
+        setup = _setup(self.scenario)
+        with open(chunk_path(self.folder, k), "rb") as fh:
+            points = pickle.load(fh)["points"][self.region]
+        cols = [OUTPUT_COLUMNS.index(c) for c in _LANDING]
+        out = np.empty((setup.output_ticks.shape[0], N_OUTPUT_COLUMNS))
+        err = np.full((len(points), 3), np.nan)
+        status = np.empty(len(points), dtype=np.int64)
+        for i, pt in enumerate(points):
+            if not pt.ok:
+                status[i] = pt.status
+                continue
+            rng = np.random.Generator(np.random.PCG64())
+            rng.bit_generator.state = pt.rng_state
+            out[-1] = np.nan
+            status[i], _, _ = fly_state(setup, copy_state(pt.state), rng, setup.n_run, out,
+                                        pt.counts.copy())
+            if status[i] == STATUS_OK:
+                err[i] = out[-1, cols]
+        return err, status
+
+
+# ===================================================================== parent side
+
+
+def _tag(scenario):
+    return f"{scenario.name}-{scenario.content_hash[:12]}"
+
+
+#: The packages the flown runs depend on (with this module's tasks): the simulator, the
+#: flight software, the models and the trajectory. A change elsewhere (LinCov, the
+#: solver, the reports) keeps a folder's prefix states and trials, which are keyed by
+#: their exact accuracy; a change here makes the folder one of other inputs.
+FLIGHT_PACKAGES = ("lunarnav", "truth_sim", "flight_sw", "trajectory")
+
+
+def flight_code_hash():
+    """sha256 (hex) of the sources of :data:`FLIGHT_PACKAGES` and of the tasks that fly
+    the runs here (:class:`PrefixTask`, :class:`TrialTask` and their helpers)."""
+    import hashlib
+    import inspect
+
+    from lunarnav.provenance import hash_sources, package_roots
+
+    roots = {k: v for k, v in package_roots().items() if k in FLIGHT_PACKAGES}
+    h = hashlib.sha256(hash_sources(roots).encode())
+    for obj in (_setup, _chunk_runs, chunk_path, PrefixTask, TrialTask):
+        h.update(inspect.getsource(obj).encode())
+    h.update(repr(_LANDING).encode())
+    return h.hexdigest()
+
+
+def _manifest(runs, seed, chunk, requirement_m):
+    return {"runs": int(runs), "root_seed": int(seed), "chunk": int(chunk),
+            "requirement_m": float(requirement_m), "flight_code_hash": flight_code_hash()}
+
+
+def _check_folder(out_dir, manifest, force):
+    path = os.path.join(out_dir, MANIFEST)
+    if os.path.exists(path):
+        with open(path) as fh:
+            old = json.load(fh)
+        diff = [k for k in manifest if old.get(k) != manifest[k]]
+        if diff and not force:
+            raise TrnMcError(f"--out {out_dir} holds a Monte Carlo TRN study of other inputs "
+                             f"({', '.join(diff)} differ); use another --out or --force")
+        if diff:
+            import shutil
+
+            for name in ("prefix", "trials"):
+                shutil.rmtree(os.path.join(out_dir, name), ignore_errors=True)
+    os.makedirs(out_dir, exist_ok=True)
+    atomic_write_json(os.path.join(out_dir, MANIFEST), manifest)
+
+
+def _readable(path, regions):
+    """Whether the prefix chunk at ``path`` loads and holds every one of ``regions``."""
+    try:
+        with open(path, "rb") as fh:
+            data = pickle.load(fh)
+        return isinstance(data, dict) and set(regions) <= set(data["points"])
+    except Exception:  # noqa: BLE001 - a truncated or corrupted chunk is flown again
+        return False
+
+
+def _log(progress, text):
+    if progress:
+        print(text, file=sys.stderr, flush=True)
+
+
+class _Trajectory:
+    """One trajectory of the study: LinCov cells, the prefix, the trials."""
+
+    def __init__(self, scenario, regions, out_dir, runs, seed, chunk, executor, progress):
+        from lincov import trn_study as ts
+
+        self.lin = ts.TrajectoryStudy(scenario, regions=regions, budget=False)
+        self.name = self.lin.name
+        self.tag = _tag(self.lin.base)
+        self.folder = os.path.join(out_dir, "prefix", self.tag)
+        self.trials_dir = os.path.join(out_dir, "trials", self.tag)
+        self.runs, self.seed, self.chunk = runs, seed, chunk
+        self.executor = executor
+        self.progress = progress
+        self.n_chunks = -(-runs // chunk)
+        self._legs = None
+        self.prefix_s = 0.0
+
+    def scenario(self, type_, region, schedule, sigma):
+        return self.lin.scenario_for(type_, region, schedule, sigma)
+
+    def legs(self, regions):
+        """``(region, scenario, start tick)`` of ``regions`` in time order."""
+        from truth_sim.simulator import prepare
+
+        if self._legs is None:
+            legs = []
+            for reg in regions:
+                sc = self.scenario("position", reg, "start", self.lin.working_sigma["position"])
+                setup = prepare(sc, nominal=self.lin.nominal)
+                legs.append((reg, sc, int(setup.sch.trn_start_tick), setup))
+            legs.sort(key=lambda x: x[2])
+            self._legs = legs
+        return self._legs
+
+    def prefix(self, regions):
+        """Fly (or find on disk) every run's state at each region's start."""
+        from truth_sim.simulator import check_continuation
+
+        t0 = time.perf_counter()
+        legs = self.legs(regions)
+        for (_, _, ta, sa), (_, _, _, sb) in zip(legs, legs[1:]):
+            check_continuation(sa, sb, ta)       # leg b continues leg a's state
+        os.makedirs(self.folder, exist_ok=True)
+        names = [r for r, *_ in legs]
+        todo = [k for k in range(self.n_chunks)
+                if not _readable(chunk_path(self.folder, k), names)]
+        if todo:
+            _log(self.progress, f"{self.name}: flying {self.runs} runs to the starts of regions "
+                 f"{', '.join(r for r, *_ in legs)} ({len(todo)} of {self.n_chunks} chunks)")
+            task = PrefixTask([(r, sc, t) for r, sc, t, _ in legs], self.seed, self.runs,
+                              self.chunk, self.folder)
+            for _ in self.executor.map_runs(task, todo):
+                pass
+        self.prefix_s += time.perf_counter() - t0
+
+    def evaluate(self, type_, region, schedule):
+        """``f(sigma) -> (N, 3)`` landing errors of a cell (trials kept on disk)."""
+        from truth_sim.simulator import STATUS_OK, check_continuation, prepare
+
+        legs = {r: (t, s) for r, _, t, s in self._legs}
+        order = [r for r, *_ in self._legs]
+        cell_dir = os.path.join(self.trials_dir, f"{type_}_{region}_{schedule}")
+
+        def f(sigma):
+            path = os.path.join(cell_dir, f"sigma_{float(sigma).hex()}.npz")
+            if os.path.exists(path):
+                try:
+                    with np.load(path) as z:
+                        if z["errors"].shape == (self.runs, 3):
+                            return z["errors"]
+                except Exception:  # noqa: BLE001 - a damaged trial is flown again
+                    pass
+            sc = self.scenario(type_, region, schedule, sigma)
+            setup = prepare(sc, nominal=self.lin.nominal)
+            # the trial equals its prefix legs wherever they ran
+            t_prev = 0
+            for r in order[:order.index(region) + 1]:
+                t, s_leg = legs[r]
+                check_continuation(s_leg, setup, t, since=t_prev)
+                t_prev = t
+            if setup.sch.trn_start_tick != legs[region][0]:
+                raise RuntimeError(f"{type_}/{region}/{schedule}: the first fix is not at the "
+                                   "region's start")
+            t0 = time.perf_counter()
+            err = np.full((self.runs, 3), np.nan)
+            status = np.zeros(self.runs, dtype=np.int64)
+            task = TrialTask(sc, region, self.runs, self.chunk, self.folder)
+            for k, (e, st) in self.executor.map_runs(task, range(self.n_chunks)):
+                sl = slice(k * self.chunk, k * self.chunk + e.shape[0])
+                err[sl], status[sl] = e, st
+            os.makedirs(cell_dir, exist_ok=True)
+            import io
+
+            buf = io.BytesIO()
+            np.savez(buf, errors=err, status=status, sigma=np.float64(sigma))
+            atomic_write_bytes(path, buf.getvalue())
+            _log(self.progress, f"  {self.name} {type_}/{region}/{schedule}: sigma {sigma:.4g}, "
+                 f"{int(np.count_nonzero(status != STATUS_OK))} failed, "
+                 f"{time.perf_counter() - t0:.1f} s")
+            return err
+
+        return f
+
+
+def run_mc_study(trajectories=("high", "low"), types=("position", "angles"),
+                 regions=("I", "II", "III", "IV", "V"), schedules=("start", "30s", "10s"),
+                 runs=1000, seed=0, out_dir="out/study-trn-mc", executor=None,
+                 requirement_m=100.0, rtol=RTOL, max_trials=8, confidence=0.95,
+                 bootstrap=2000, chunk=CHUNK, force=False, progress=True):
+    """Solve the TRN requirement with the Monte Carlo for every LinCov-feasible cell.
+
+    Parameters
+    ----------
+    trajectories : scenario names, paths or Scenario objects
+    types, regions, schedules : subsets of the LinCov study's choices
+    runs, seed : Monte Carlo runs per trial (>= 10) and root seed (the same run seeds at
+        every trial and cell: common random numbers)
+    out_dir : folder of the prefix states, the trials, the manifest and the outputs
+    executor : a :class:`validation.executors.Executor` (default: serial)
+    requirement_m, rtol, max_trials, confidence, bootstrap : of
+        :func:`validation.trn_mc_solve.solve_requirement`
+    chunk : runs per task
+    force : replace a folder that holds a study of other inputs
+
+    Returns
+    -------
+    dict ``{"cells": [...], ...}``: per cell the LinCov fields
+    (:meth:`lincov.trn_cells.CellResult.to_json`) and those of
+    :meth:`validation.trn_mc_solve.McSolution.to_json` (``sigma_mc``,
+    ``sigma_mc_interval``, ``sigma_lincov``, ``ratio``, ``trials``, ``verdict``, ...).
+    Cells LinCov finds infeasible, or met by any accuracy, are listed without a Monte
+    Carlo solution (``verdict`` ``"not solved (LinCov: ...)"``).
+    """
+    from lincov import trn_study as ts
+    from validation.executors import SerialExecutor
+    from validation.trn_mc_solve import solve_requirement
+
+    t_start = time.perf_counter()
+    runs = int(runs)
+    if runs < 10:
+        raise TrnMcError(f"runs: at least 10 runs are needed, got {runs}")
+    if int(seed) < 0:
+        raise TrnMcError(f"seed: expected an integer >= 0, got {seed}")
+    if int(chunk) < 1:
+        raise TrnMcError(f"chunk: expected >= 1 run per task, got {chunk}")
+    req = float(requirement_m)
+    if not math.isfinite(req) or req <= 0.0:
+        raise TrnMcError(f"requirement_m: expected a positive number of metres, got "
+                         f"{requirement_m!r}")
+    types = ts._as_tuple(types, ts.TRN_TYPES, "type")
+    regions = ts._as_tuple(regions, ts.REGIONS, "region")
+    schedules = ts._as_tuple(schedules, ts.SCHEDULES, "schedule")
+    trajectories = ts._as_tuple(trajectories, None, "trajectories")
+    _check_folder(out_dir, _manifest(runs, seed, chunk, req), force)
+    executor = executor or SerialExecutor()
+    cells = []
+    prefix_s = 0.0
+    for traj in trajectories:
+        tr = _Trajectory(traj, regions, out_dir, runs, int(seed), int(chunk), executor, progress)
+        lin_cells = []
+        for typ in types:
+            for reg in regions:
+                for sch in schedules:
+                    lin_cells.append(tr.lin.solve(typ, reg, sch, requirement_m=req))
+        todo = [r for r in lin_cells if r.feasible and math.isfinite(r.required_sigma)]
+        solved = {id(r) for r in todo}
+        if todo:
+            tr.prefix(sorted({r.cell.region for r in todo}, key=ts.REGIONS.index))
+        for res in lin_cells:
+            rec = res.to_json()
+            rec["sigma_lincov"] = rec["required_sigma"]
+            if id(res) not in solved:
+                why = "cannot meet" if not res.feasible else "any accuracy"
+                rec.update(sigma_mc=None, sigma_mc_interval=None, ratio=None, trials=0,
+                           verdict=f"not solved (LinCov: {why})")
+                cells.append(rec)
+                continue
+            c = res.cell
+            sig = res.required_sigma
+            l_hi = tr.lin.landing_error(c.type, c.region, c.schedule, sig * 1.05)
+            slope = max(math.log(l_hi / res.landing_error_m) / math.log(1.05), 0.05)
+            t0 = time.perf_counter()
+            sol = solve_requirement(tr.evaluate(c.type, c.region, c.schedule), sig,
+                                    requirement_m=req, rtol=rtol, max_trials=max_trials,
+                                    slope=slope, confidence=confidence, bootstrap=bootstrap,
+                                    seed=int(seed))
+            rec.update(sol.to_json())
+            rec["lincov_slope"] = slope
+            rec["solve_s"] = time.perf_counter() - t0
+            cells.append(rec)
+            _log(progress, f"{c.trajectory} {c.type}/{c.region}/{c.schedule}: sigma_MC "
+                 f"{_fmt(rec['sigma_mc'])} vs LinCov {sig:.4g} ({rec['verdict']})")
+        prefix_s += tr.prefix_s
+    out = {"cells": cells, "runs": runs, "root_seed": int(seed), "requirement_m": req,
+           "method": _METHOD, "wall_s": time.perf_counter() - t_start, "prefix_s": prefix_s}
+    atomic_write_json(os.path.join(out_dir, RESULT_FILE), out)
+    return out
+
+
+_METHOD = ("sigma_MC: secant root of ln L(sigma) = ln(requirement) in ln sigma over trials "
+           "flown with common random numbers from a shared prefix; interval: paired "
+           "bootstrap over runs of the root of the trials' piecewise-linear ln L - ln sigma "
+           "curve (validation.trn_mc_solve)")
+
+
+def _fmt(x):
+    return "-" if x is None else f"{x:.4g}"
+
+
+# ===================================================================== outputs
+
+
+def cells_frame(result):
+    """One row per cell: the cell, LinCov's and the Monte Carlo's accuracy, interval,
+    ratio, trials and verdict (pandas DataFrame)."""
+    import pandas as pd
+
+    rows = []
+    for c in result["cells"]:
+        lo, hi = c.get("sigma_mc_interval") or (None, None)
+        rows.append({"trajectory": c["trajectory"], "type": c["type"], "region": c["region"],
+                     "schedule": c["schedule"], "sigma_lincov": c["sigma_lincov"],
+                     "sigma_mc": c["sigma_mc"], "sigma_mc_low": lo, "sigma_mc_high": hi,
+                     "ratio": c["ratio"], "trials": c["trials"], "verdict": c["verdict"],
+                     "status": c.get("status", "not solved"),
+                     "lincov_landing_mc_m": c.get("lincov_landing_mc_m"),
+                     "smallest_landing_mc_m": min(c["trial_landing_3sigma_m"])
+                     if c.get("trial_landing_3sigma_m") else None})
+    return pd.DataFrame(rows)
+
+
+def markdown(result):
+    """The Monte Carlo requirement table (Markdown), one table per trajectory and type."""
+    from lincov.trn_cells import SCHEDULE_LABELS
+
+    frame = cells_frame(result)
+    lines = [f"Monte Carlo: {result['runs']} runs per trial (root seed {result['root_seed']}), "
+             f"requirement {result['requirement_m']:g} m 3-sigma; {result['method']}.", ""]
+
+    def val(x, typ):
+        if x is None or (isinstance(x, float) and not math.isfinite(x)):
+            return "-"
+        return f"{x:.3g} m" if typ == "position" else f"{x:.3g} rad"
+
+    for (traj, typ), g in frame.groupby(["trajectory", "type"], sort=False):
+        lines += [f"### {traj}, {typ} TRN", "",
+                  "| region | schedule | LinCov | Monte Carlo [95 % interval] | MC / LinCov "
+                  "| MC 3-sigma at LinCov's (m) | verdict |",
+                  "| --- | --- | --- | --- | --- | --- | --- |"]
+        for _, r in g.iterrows():
+            mc = val(r.sigma_mc, typ)
+            if r.status == "cannot meet":
+                mc = f"cannot meet ({r.smallest_landing_mc_m:.0f} m at best)"
+            elif r.status == "any accuracy":
+                mc = "any accuracy"
+            if r.sigma_mc_low is not None and not (isinstance(r.sigma_mc_low, float)
+                                                   and math.isnan(r.sigma_mc_low)):
+                mc += f" [{val(r.sigma_mc_low, typ)}, {val(r.sigma_mc_high, typ)}]"
+            ratio = "-" if r.ratio is None or (isinstance(r.ratio, float) and math.isnan(r.ratio)) \
+                else f"{r.ratio:.2f}"
+            lmc = r.lincov_landing_mc_m
+            lmc = "-" if lmc is None or (isinstance(lmc, float) and math.isnan(lmc)) else f"{lmc:.0f}"
+            lines.append(f"| {r.region} | {SCHEDULE_LABELS[r.schedule]} | "
+                         f"{val(r.sigma_lincov, typ)} | {mc} | {ratio} | {lmc} | {r.verdict} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def plot_grids(result):
+    """Figure: per trajectory (rows) and TRN type (columns), the grid of sigma_MC /
+    sigma_LinCov (colour, log scale), the cells where LinCov is optimistic outlined."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    from lincov.trn_cells import REGIONS, SCHEDULE_LABELS, SCHEDULES
+
+    frame = cells_frame(result)
+    trajs = list(dict.fromkeys(frame.trajectory))
+    types = list(dict.fromkeys(frame.type))
+    fig, axes = plt.subplots(len(trajs), len(types), figsize=(5.2 * len(types),
+                                                             2.9 * len(trajs)), squeeze=False)
+    norm = LogNorm(vmin=0.25, vmax=4.0)
+    im = None
+    for a, traj in enumerate(trajs):
+        for b, typ in enumerate(types):
+            ax = axes[a][b]
+            g = frame[(frame.trajectory == traj) & (frame.type == typ)]
+            regs = [r for r in REGIONS if r in set(g.region)]
+            schs = [s for s in SCHEDULES if s in set(g.schedule)]
+            grid = np.full((len(schs), len(regs)), np.nan)
+            for _, r in g.iterrows():
+                if r.ratio is not None and not (isinstance(r.ratio, float) and math.isnan(r.ratio)):
+                    grid[schs.index(r.schedule), regs.index(r.region)] = r.ratio
+            im = ax.imshow(grid, cmap="RdBu", norm=norm, aspect="auto")
+            for _, r in g.iterrows():
+                i, j = schs.index(r.schedule), regs.index(r.region)
+                if r.verdict.startswith("not solved"):
+                    text, colour = "LinCov:\n" + r.verdict.split(": ", 1)[1].rstrip(")"), "0.5"
+                elif r.status == "cannot meet":
+                    text, colour = "MC:\ncannot meet", "black"
+                else:
+                    text, colour = f"{grid[i, j]:.2f}", "black"
+                if r.verdict == "LinCov optimistic":
+                    ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, lw=2.5,
+                                               ec="black"))
+                    text += "\noptimistic"
+                ax.text(j, i, text, ha="center", va="center", fontsize=7, color=colour)
+            ax.set_xticks(range(len(regs)), regs)
+            ax.set_yticks(range(len(schs)), [SCHEDULE_LABELS[s] for s in schs], fontsize=8)
+            ax.set_xlabel("region", fontsize=8)
+            ax.set_title(f"{traj}, {typ} TRN", fontsize=9)
+    fig.subplots_adjust(left=0.1, right=0.86, bottom=0.08, top=0.9, wspace=0.35, hspace=0.45)
+    if im is not None:
+        cax = fig.add_axes([0.89, 0.15, 0.02, 0.7])
+        fig.colorbar(im, cax=cax, label="sigma_MC / sigma_LinCov")
+    fig.suptitle("TRN accuracy meeting the requirement: Monte Carlo against LinCov "
+                 "(outlined: LinCov optimistic)", fontsize=10)
+    return fig
+
+
+def write_outputs(result, out_dir, plots=True):
+    """``trn_mc.csv``, ``trn_mc.md`` and (with ``plots``) ``trn_mc_grids.png`` in
+    ``out_dir``; returns the paths."""
+    from lunarnav.io import save_figure, write_csv
+
+    paths = [os.path.join(out_dir, "trn_mc.csv"), os.path.join(out_dir, "trn_mc.md")]
+    write_csv(cells_frame(result), paths[0])
+    atomic_write_text(paths[1], markdown(result))
+    if plots:
+        paths.append(os.path.join(out_dir, "trn_mc_grids.png"))
+        save_figure(plot_grids(result), paths[-1])
+    return paths
+
+
+def stored_trials(out_dir):
+    """Paths of the trial files kept in ``out_dir`` (for reports and tests)."""
+    return sorted(glob.glob(os.path.join(out_dir, "trials", "*", "*", "sigma_*.npz")))
