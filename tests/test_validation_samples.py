@@ -6,6 +6,12 @@ comparisons.csv), NEES series and per-run NEES, bit for bit, as building the (N,
 in memory.
 """
 
+import os
+import shutil
+import subprocess
+import sys
+import time
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -121,3 +127,33 @@ def test_blocks_narrow_as_the_runs_grow():
         b = samples.block_size(n)
         assert 8 <= b <= samples.BLOCK and (b == 8 or n * b * 8 <= samples.BLOCK_BYTES)
     assert samples.ArraySamples({"x": np.zeros((10_000, 3))}).block_size == 52
+
+
+def test_a_killed_comparisons_scratch_is_removed_by_the_next(campaign):
+    """A comparison killed midway leaves its scratch folder (gigabytes at 10,000 runs) in
+    the campaign folder; the next comparison of that campaign removes it, and keeps a
+    live comparison's."""
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    made = {}
+    for name, pid, age in (("dead", dead.pid, 0.0), ("live", os.getppid(), 0.0),
+                           ("anon_old", None, 3600.0), ("anon_new", None, 0.0)):
+        path = os.path.join(campaign, samples.SCRATCH_PREFIX + name)
+        os.makedirs(path)
+        with open(os.path.join(path, "x.f8"), "wb") as fh:
+            fh.write(b"\0" * 64)
+        if pid is not None:
+            with open(os.path.join(path, samples.OWNER_FILE), "w") as fh:
+                fh.write(str(pid))
+        if age:
+            os.utime(path, (time.time() - age,) * 2)
+        made[name] = path
+    times = np.unique(cp.load_results(campaign, columns=["t"])["t"].to_numpy())
+    with samples.CampaignSamples(campaign, ["err_dr"], times) as s:
+        own = s._dir
+        assert os.path.isdir(own)
+        left = {n for n, p in made.items() if os.path.isdir(p)}
+    assert left == {"live", "anon_new"}
+    assert not os.path.exists(own)
+    for n in left:
+        shutil.rmtree(made[n])

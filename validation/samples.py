@@ -20,6 +20,7 @@ which one it reads (tested).
 import os
 import shutil
 import tempfile
+import time
 
 import numpy as np
 
@@ -27,6 +28,52 @@ import numpy as np
 BLOCK = 256
 #: bytes of one column's block, at most: blocks narrow as N grows (:func:`block_size`)
 BLOCK_BYTES = 4 * 2**20
+
+
+#: scratch folders of :class:`CampaignSamples`: ``<prefix>XXXX`` in the campaign folder,
+#: holding the PID of the process that writes them in :data:`OWNER_FILE`
+SCRATCH_PREFIX = ".samples-"
+OWNER_FILE = "owner.pid"
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:      # another user's live process
+        return True
+    return True
+
+
+def remove_stale_scratch(folder):
+    """Delete the scratch folders in ``folder`` left by a comparison that was killed:
+    its owner process is gone, or it has no owner file and is over a minute old. Those
+    of a live comparison are kept. Returns the paths removed."""
+    removed = []
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    for name in names:
+        path = os.path.join(folder, name)
+        if not name.startswith(SCRATCH_PREFIX) or not os.path.isdir(path):
+            continue
+        try:
+            with open(os.path.join(path, OWNER_FILE)) as fh:
+                pid = int(fh.read().strip())
+        except (OSError, ValueError):
+            pid = None
+            try:                     # being created this very moment?
+                if time.time() - os.path.getmtime(path) < 60.0:
+                    continue
+            except OSError:
+                continue
+        if pid is not None and (pid == os.getpid() or _alive(pid)):
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+        removed.append(path)
+    return removed
 
 
 def block_size(runs):
@@ -121,7 +168,11 @@ class CampaignSamples(ArraySamples):
         n_blocks = -(-T // self._block)
         width = n_blocks * self._block  # the last block padded
         group = max(1, self.BUFFER_BYTES // (8 * width * max(1, len(source))))
-        self._dir = tempfile.mkdtemp(prefix=".samples-", dir=scratch_dir or mc_dir)
+        scratch = scratch_dir or mc_dir
+        remove_stale_scratch(scratch)
+        self._dir = tempfile.mkdtemp(prefix=SCRATCH_PREFIX, dir=scratch)
+        with open(os.path.join(self._dir, OWNER_FILE), "w") as fh:
+            fh.write(str(os.getpid()))
         files = {n: open(self._path(n), "wb") for n in self._names}
         buf = {n: np.zeros((group, width)) for n in self._names}
         read = sorted(set(source.values()) | {"run", "t"})
