@@ -976,26 +976,84 @@ def overlap():
     return OVERLAP if not parallel.in_worker() and parallel.default_workers() > 1 else 0
 
 
-def _ahead(fn, args, threads):
-    """``fn(*a)`` for every ``a`` of ``args``, in order. With ``threads`` > 0, ``fn`` runs
-    on that many other threads, up to ``threads`` items ahead of the caller (the compiled
-    kernels release the GIL)."""
-    if threads < 1 or len(args) < 2:
+def _ahead(fn, args, threads, window=2):
+    """``fn(*a)`` for every ``a`` of ``args``, in order. With ``threads`` > 0, that many
+    other threads compute the items up to ``window`` ahead of the one the caller waits
+    for (the compiled kernels release the GIL), and the caller, when the item it needs is
+    still being computed, computes a later one no thread has started instead of waiting:
+    the work shares itself between the caller's propagation and the inputs. Each item is
+    computed once, by one thread, so the results do not depend on who computed it."""
+    n = len(args)
+    if threads < 1 or n < 2:
         for a in args:
             yield fn(*a)
         return
-    from concurrent.futures import ThreadPoolExecutor
+    import threading
 
-    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="lincov-ahead") as pool:
-        pending = [pool.submit(fn, *a) for a in args[:threads]]
+    state = [0] * n             # 0 not started, 1 being computed, 2 done
+    results = [None] * n
+    errors = [None] * n
+    cond = threading.Condition()
+    cursor = [0, False]         # the item the caller waits for; stop
+
+    def claim(lo, hi):
+        for i in range(lo, min(hi, n)):
+            if state[i] == 0:
+                state[i] = 1
+                return i
+        return -1
+
+    def compute(i):
         try:
-            for k in range(len(args)):
-                if k + threads < len(args):
-                    pending.append(pool.submit(fn, *args[k + threads]))
-                yield pending.pop(0).result()
-        finally:
-            for fut in pending:
-                fut.cancel()
+            r, e = fn(*args[i]), None
+        except BaseException as exc:  # re-raised in the caller, in order
+            r, e = None, exc
+        with cond:
+            results[i], errors[i], state[i] = r, e, 2
+            cond.notify_all()
+
+    def worker():
+        while True:
+            with cond:
+                i = claim(cursor[0], cursor[0] + window + 1)
+                while i < 0 and not cursor[1]:
+                    cond.wait()
+                    i = claim(cursor[0], cursor[0] + window + 1)
+                if cursor[1]:
+                    if i >= 0:
+                        state[i] = 0
+                    return
+            compute(i)
+
+    pool = [threading.Thread(target=worker, name="lincov-ahead", daemon=True)
+            for _ in range(threads)]
+    for t in pool:
+        t.start()
+    try:
+        for k in range(n):
+            while True:
+                with cond:
+                    if cursor[0] != k:
+                        cursor[0] = k
+                        cond.notify_all()
+                    if state[k] == 2:
+                        break
+                    i = claim(k, k + 1) if state[k] == 0 else claim(k + 1, k + window + 1)
+                    if i < 0:
+                        cond.wait()
+                        continue
+                compute(i)
+            r, e = results[k], errors[k]
+            results[k] = None
+            if e is not None:
+                raise e
+            yield r
+    finally:
+        with cond:
+            cursor[1] = True
+            cond.notify_all()
+        for t in pool:
+            t.join()
 
 
 def _compiled_loop(model, schedule, ticks, meas_start, meas_stop, c, p_hat, budget, out,

@@ -500,16 +500,6 @@ def propagate(p, nd, phi_dd, phi_dp, phi_p, q_dd, q_p):
 
 
 @njit(cache=True)
-def kalman_gain(p, h, r):
-    """Gain ``K = P H^T (H P H^T + R)^-1`` by a linear solve (eq. 62). Returns (K, PH^T, S)."""
-    pht = p @ h.T
-    s = h @ pht + r
-    s = 0.5 * (s + s.T)
-    k = np.linalg.solve(s, pht.T).T
-    return k, pht, s
-
-
-@njit(cache=True)
 def innovation_products(p, h, r):
     """``W = H P`` and ``H P H^T + R`` from the nonzero columns of ``H`` only.
 

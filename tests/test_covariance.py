@@ -71,7 +71,7 @@ def test_joseph_update_general_and_optimal_gain():
     p = a @ a.T
     h = rng.normal(size=(m, n))
     r = np.diag(rng.uniform(0.5, 2.0, m))
-    k_opt, _, _ = cv.kalman_gain(p, h, r)
+    k_opt = np.linalg.solve(h @ p @ h.T + r, h @ p).T      # the optimal gain (eq. 62)
     ident = np.eye(n)
     # optimal gain: Joseph equals (I - K H) P
     got = cv.joseph_update(p, k_opt, h, r)

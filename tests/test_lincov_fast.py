@@ -648,3 +648,43 @@ def test_toy_budget_sums_to_total():
                                atol=1e-12 * np.abs(out["nav_error"]).max())
     assert np.all(out["budget"]["noise"][:3] == 0.0)          # before the first fix
     assert np.all(np.diagonal(out["budget"]["noise"][-1]) > 0.0)
+
+
+def test_inputs_ahead_share_the_work_and_keep_the_order():
+    """The look-ahead of the compiled loop (lincov.engine._ahead): every item once and in
+    order, whoever computes it; the caller computes items itself while it would wait (so
+    inputs and propagation balance on two cores); an error reaches the caller at its item."""
+    import threading
+    import time
+
+    from lincov.engine import _ahead
+
+    who = {}
+
+    def fn(i):
+        who[i] = threading.current_thread().name
+        time.sleep(0.01)
+        return i * i
+
+    n = 12
+    assert list(_ahead(fn, [(i,) for i in range(n)], 1)) == [i * i for i in range(n)]
+    assert sorted(who) == list(range(n))
+    callers = {i for i, name in who.items() if name == threading.current_thread().name}
+    assert callers and len(callers) < n            # both threads computed items
+    assert list(_ahead(fn, [(i,) for i in range(n)], 0)) == [i * i for i in range(n)]
+
+    def bad(i):
+        if i == 5:
+            raise ValueError("item 5")
+        return i
+
+    got = []
+    with pytest.raises(ValueError, match="item 5"):
+        for r in _ahead(bad, [(i,) for i in range(n)], 1):
+            got.append(r)
+    assert got == [0, 1, 2, 3, 4]
+    # a consumer that stops early ends the threads
+    gen = _ahead(fn, [(i,) for i in range(n)], 1)
+    assert next(gen) == 0
+    gen.close()
+    assert not [t for t in threading.enumerate() if t.name == "lincov-ahead"]
