@@ -79,8 +79,14 @@ def main(argv=None):
         rest = wall - res["prefix_s"]
         print(f"  shared prefix {res['prefix_s']:.1f} s; {n} trials and LinCov {rest:.1f} s "
               f"({rest / n:.1f} s a trial)")
-        print(f"  sigma_MC {cell['sigma_mc']:.4g} {cell['sigma_mc_interval']}, sigma_LinCov "
-              f"{cell['sigma_lincov']:.4g}, ratio {cell['ratio']:.3f}, verdict {cell['verdict']}")
+        if cell["sigma_mc"] is None:
+            print(f"  Monte Carlo: {cell['status']}; sigma_LinCov {cell['sigma_lincov']:.4g}, "
+                  f"verdict {cell['verdict']}")
+        else:
+            lo, hi = cell["sigma_mc_interval"]
+            print(f"  sigma_MC {cell['sigma_mc']:.4g} [{lo:.4g}, {hi:.4g}], sigma_LinCov "
+                  f"{cell['sigma_lincov']:.4g}, ratio {cell['ratio']:.3f}, verdict "
+                  f"{cell['verdict']}")
     else:
         print(f"  not solved: {cell['verdict']}")
     return 0
