@@ -379,20 +379,20 @@ def test_bad_trials_for_the_interval_are_input_errors():
         bootstrap_root_interval(one + trials_at(ev, (2.0,)), -5.0)
 
 
+def _shaped(seed, n, level):
+    """``evaluate(sigma)``: n seeded runs scaled so that L(sigma) = level(sigma, ln sigma)."""
+    b = np.random.default_rng(seed).normal(size=(n, 3))
+    unit = 3.0 * np.sqrt(np.mean(np.sum(b * b, axis=1)))
+    return lambda sigma: b * (level(sigma, math.log(sigma)) / unit)
+
+
 def test_a_floor_just_above_the_requirement_is_cannot_meet_not_an_extrapolation():
     """The Monte Carlo response of a single angles fix: a floor of 103 m that the sampling
     makes slightly non-monotone at small sigma (L grows a little as sigma falls). No trial
     brackets 100 m, and the end segment extrapolates to a root far above the trials; that
     root is refused and the trial at the search limit decides: cannot meet."""
-    rng = np.random.default_rng(8)
-    b = rng.normal(size=(200, 3))
-    unit = 3.0 * np.sqrt(np.mean(np.sum(b * b, axis=1)))
-
-    def evaluate(sigma):
-        x = math.log(sigma)
-        level = 103.0 + 20.0 * sigma + (0.05 * (-x - 2.3) if x < -2.3 else 0.0)
-        return b * (level / unit)
-
+    evaluate = _shaped(8, 200, lambda s, x: 103.0 + 20.0 * s
+                       + (0.05 * (-x - 2.3) if x < -2.3 else 0.0))
     sol = solve_requirement(evaluate, 1.0, bootstrap=200)
     assert sol.status == "cannot meet", [t.landing_3sigma_m for t in sol.trials]
     assert sol.sigma_mc is None and sol.ratio is None
@@ -404,15 +404,7 @@ def test_a_floor_whose_minimum_is_inside_the_trials_steps_beyond_them():
     and, below that, rises a little with the sampling. The trial nearest the requirement
     is then inside the tried range and a plain step from it lands on a tried sigma; the
     search must go on below the smallest trial to the limit: cannot meet."""
-    rng = np.random.default_rng(3)
-    b = rng.normal(size=(300, 3))
-    unit = 3.0 * np.sqrt(np.mean(np.sum(b * b, axis=1)))
-
-    def evaluate(sigma):
-        x = math.log(sigma)
-        level = 103.0 + 18.0 * sigma + 0.02 * max(0.0, -x - 1.5) ** 2
-        return b * (level / unit)
-
+    evaluate = _shaped(3, 300, lambda s, x: 103.0 + 18.0 * s + 0.02 * max(0.0, -x - 1.5) ** 2)
     sol = solve_requirement(evaluate, 1.0, slope=0.9, bootstrap=200)
     assert sol.status == "cannot meet", [(t.sigma, t.landing_3sigma_m) for t in sol.trials]
     assert sol.sigma_mc is None
