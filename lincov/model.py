@@ -27,6 +27,7 @@ The onboard covariance ``P_hat`` (81, navigation layout, already ``[12 | 69]``) 
 propagated with the filter's own copy of the models (``which="filter"``).
 """
 
+import dataclasses
 from collections import namedtuple
 from dataclasses import dataclass
 
@@ -40,7 +41,7 @@ from flight_sw.schedule import (ALTIMETER, STARCAM, TRN_ANGLES, TRN_POSITION, VE
                                 SENSORS)
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import lvlh_dcm, relative_speed, site_dcm
-from lunarnav.linalg import add_block, set_block
+from lunarnav.linalg import add_block, mm, set_block
 from lunarnav.model_arrays import initial_truth_covariance, scenario_arrays
 from lunarnav.models import measurements as meas
 from lunarnav.models.gravity import gravity_gradient
@@ -231,23 +232,46 @@ class LinearModel:
 
     def lvlh_at(self, t):
         """LVLH DCM ``T_i^lvlh`` of the nominal at ``t`` (s)."""
+        k = getattr(self, "_row_of", {}).get(float(t))
+        if k is not None:
+            return lvlh_dcm(self._rows.r_i[k], self._rows.v_i[k])
         st = self.nominal_at(t)
         return lvlh_dcm(st.r_i, st.v_i)
 
     # ------------------------------------------------------------ nominal states
     def precompute(self, times):
-        """Interpolate the nominal once at every time the run will ask for (vectorized)."""
-        times = np.unique(np.asarray(times, dtype=float))
-        st = self.nominal.state_at(times)
-        fields = ("t", "r_i", "v_i", "a_thrust_i", "q_i_l", "omega_l", "mass", "throttle",
-                  "r_site_i")
-        arrays = {f: getattr(st, f) for f in fields}
-        self._cache = {float(t): type(st)(**{f: arrays[f][k] for f in fields})
-                       for k, t in enumerate(times)}
+        """Interpolate the nominal once at every time the run will ask for (vectorized);
+        :meth:`nominal_at` and :meth:`nominal_rows` then take their rows."""
+        self._times = np.unique(np.asarray(times, dtype=float))
+        self._rows = self.nominal.state_at(self._times)
+        self._row_of = dict(zip(self._times.tolist(), range(self._times.size)))
+        self._fields = tuple(f.name for f in dataclasses.fields(self._rows))
+
+    def nominal_rows(self, times):
+        """The nominal at many times (s): a state whose fields have a leading axis of
+        ``times``; the precomputed rows where there are some, the others interpolated."""
+        times = np.asarray(times, dtype=float)
+        cached = getattr(self, "_times", None)
+        if cached is None or not cached.size or not times.size:
+            return self.nominal.state_at(times)
+        k = np.minimum(np.searchsorted(cached, times), cached.size - 1)
+        hit = cached[k] == times
+        st = self._rows
+        fields = self._fields
+        out = {f: getattr(st, f)[k] for f in fields}
+        if not hit.all():
+            miss = self.nominal.state_at(times[~hit])
+            for f in fields:
+                out[f][~hit] = getattr(miss, f)
+        return type(st)(**out)
 
     def nominal_at(self, t):
-        hit = getattr(self, "_cache", {}).get(float(t))
-        return hit if hit is not None else self.nominal.state_at(float(t))
+        """The nominal at ``t`` (s): the precomputed row when there is one."""
+        k = getattr(self, "_row_of", {}).get(float(t))
+        if k is None:
+            return self.nominal.state_at(float(t))
+        st = self._rows
+        return type(st)(**{f: getattr(st, f)[k] for f in self._fields})
 
     def _truth_full(self, st):
         x = np.zeros(N_TRUTH_FULL)
@@ -301,12 +325,12 @@ class LinearModel:
         thrusting = np.asarray(thrusting, dtype=np.bool_)
         accel_on = np.asarray(accel_on, dtype=np.bool_)
         n = t0.size
-        sts = [self.nominal_at(t) for t in 0.5 * (t0 + t1)]
-        q = np.array([st.q_i_l for st in sts], dtype=float).reshape(n, 4)
-        r = np.array([st.r_i for st in sts], dtype=float).reshape(n, 3)
-        v = np.array([st.v_i for st in sts], dtype=float).reshape(n, 3)
-        w = np.array([st.omega_l for st in sts], dtype=float).reshape(n, 3)
-        r_site = np.array([st.r_site_i for st in sts], dtype=float).reshape(n, 3)
+        sts = self.nominal_rows(0.5 * (t0 + t1))
+        q = np.asarray(sts.q_i_l, dtype=float).reshape(n, 4)
+        r = np.asarray(sts.r_i, dtype=float).reshape(n, 3)
+        v = np.asarray(sts.v_i, dtype=float).reshape(n, 3)
+        w = np.asarray(sts.omega_l, dtype=float).reshape(n, 3)
+        r_site = np.asarray(sts.r_site_i, dtype=float).reshape(n, 3)
         xn = np.zeros((n, N_NAV_FULL))
         xn[:, NAV_FULL["r_o"]] = r_site
         xn[:, NAV_FULL["r"]] = r
@@ -329,9 +353,14 @@ class LinearModel:
             np.ascontiguousarray(-lam_h[:, :N_PARAM]), self.step_model)
         var_t = np.empty((n, NP_T))
         var_h = np.empty((n, NP_N))
-        for k in range(n):   # few distinct tiers: cached arrays
-            var_t[k] = self.tier_variances("truth", t0[k])
-            var_h[k] = self.tier_variances("filter", t0[k])
+        # few distinct sets of active tiers: one tier_variances per set
+        ts = np.array([x[0] for x in self._tiers], dtype=float).reshape(-1)
+        sets, first, which = np.unique(t0[:, None] >= ts[None, :] - 1e-9, axis=0,
+                                       return_index=True, return_inverse=True)
+        which = which.reshape(-1)
+        for u, k in enumerate(first):
+            var_t[which == u] = self.tier_variances("truth", t0[k])
+            var_h[which == u] = self.tier_variances("filter", t0[k])
         var_p = np.concatenate([var_t, np.zeros((n, NP_N))], axis=1)
         return Step(f_dd=f, f_dp=fp, lam=np.concatenate([lam_t, lam_h], axis=1), b_w=b,
                     s_w=self.s_w, var_p=var_p, fh_dd=d_d, fh_dp=fh_dp, lam_h=lam_h, sh_dd=sh,
@@ -385,9 +414,7 @@ class LinearModel:
         else:
             raise ValueError(f"unknown sensor code {sensor}")
         if sensor == ALTIMETER:
-            alt = float(np.linalg.norm(st.r_i) - RHO_MOON)
-            r_t = np.diag(sc.measurement_noise(name, "truth", altitude=alt) ** 2)
-            r_f = np.diag(sc.measurement_noise(name, "filter", altitude=alt) ** 2)
+            r_t, r_f = self._altimeter_noise(st.r_i)
         else:
             r_t, r_f = self._meas_noise(sensor)
         m = ht.shape[0]
@@ -401,9 +428,9 @@ class LinearModel:
         """:meth:`measurement` of many events, stacked and zero-padded to 3 rows.
 
         Returns ``rows`` (ne,) int, ``h_aug`` (ne, 3, 165), ``h_nav`` (ne, 3, 81),
-        ``r_truth`` and ``r_filter`` (ne, 3, 3). The star-camera events (most of them) take
-        their rows from one compiled loop over the same model functions; the others one
-        :meth:`measurement` each.
+        ``r_truth`` and ``r_filter`` (ne, 3, 3). The star-camera, altimeter and velocimeter
+        events (nearly all of them) take their rows from one compiled loop over the same
+        model functions (:func:`_rows_stack`); the TRN events one :meth:`measurement` each.
         """
         ticks = np.asarray(ticks, dtype=np.int64)
         sensors = np.asarray(sensors, dtype=np.int64)
@@ -413,22 +440,29 @@ class LinearModel:
         h_nav = np.zeros((ne, 3, NAV.size))
         r_t = np.zeros((ne, 3, 3))
         r_f = np.zeros((ne, 3, 3))
-        sc = np.flatnonzero(sensors == STARCAM)
-        if sc.size:
-            sts = [self.nominal_at(t) for t in ticks[sc] * self.schedule.step]
-            xt = np.zeros((sc.size, N_TRUTH_FULL))
-            xn = np.zeros((sc.size, N_NAV_FULL))
+        batch = np.flatnonzero(np.isin(sensors, _BATCHED))
+        if batch.size:
+            sts = self.nominal_rows(ticks[batch] * self.schedule.step)
+            nb = batch.size
+            xt = np.zeros((nb, N_TRUTH_FULL))
+            xn = np.zeros((nb, N_NAV_FULL))
             for x, lay in ((xt, TRUTH_FULL), (xn, NAV_FULL)):
                 for blk, f in (("r_o", "r_site_i"), ("r", "r_i"), ("v", "v_i"), ("q", "q_i_l")):
-                    x[:, lay[blk]] = np.array([getattr(st, f) for st in sts]).reshape(sc.size, -1)
-            xt[:, TRUTH_FULL["omega"]] = np.array([st.omega_l for st in sts]).reshape(sc.size, 3)
-            ht, hn = _starcam_stack(xt, xn, self.arrays.truth.q_l_sc, self.arrays.filter.q_l_sc)
-            rows[sc] = 3
-            h_aug[sc[:, None], :, TRUTH_IN_STRUCT[None, :]] = np.transpose(ht, (0, 2, 1))
-            h_aug[sc[:, None], :, NAV_IN_STRUCT[None, :]] = -np.transpose(hn, (0, 2, 1))
-            h_nav[sc] = hn
-            r_t[sc], r_f[sc] = self._meas_noise(STARCAM)
-        for e in np.flatnonzero(sensors != STARCAM):
+                    x[:, lay[blk]] = np.asarray(getattr(sts, f)).reshape(nb, -1)
+            xt[:, TRUTH_FULL["omega"]] = np.asarray(sts.omega_l).reshape(nb, 3)
+            tr, fl = self.arrays.truth, self.arrays.filter
+            code = sensors[batch]
+            m, ht, hn = _rows_stack(code, xt, xn, tr.q_l_sc, fl.q_l_sc, tr.mounts["velocimeter"],
+                                    fl.mounts["velocimeter"])
+            rows[batch] = m
+            h_aug[batch[:, None], :, TRUTH_IN_STRUCT[None, :]] = np.transpose(ht, (0, 2, 1))
+            h_aug[batch[:, None], :, NAV_IN_STRUCT[None, :]] = -np.transpose(hn, (0, 2, 1))
+            h_nav[batch] = hn
+            for s in (STARCAM, VELOCIMETER):
+                r_t[batch[code == s]], r_f[batch[code == s]] = self._meas_noise(s)
+            for e, r in zip(batch[code == ALTIMETER], sts.r_i[code == ALTIMETER]):
+                r_t[e, :1, :1], r_f[e, :1, :1] = self._altimeter_noise(r)
+        for e in np.flatnonzero(~np.isin(sensors, _BATCHED)):
             m = self.measurement(int(ticks[e]), int(sensors[e]))
             k = rows[e] = m.h_aug.shape[0]
             h_aug[e, :k] = m.h_aug
@@ -436,6 +470,13 @@ class LinearModel:
             r_t[e, :k, :k] = m.r_truth
             r_f[e, :k, :k] = m.r_filter
         return rows, h_aug, h_nav, r_t, r_f
+
+    def _altimeter_noise(self, r_i):
+        """(R_truth, R_filter) (1, 1) of the altimeter at the position ``r_i`` (m): its noise
+        depends on the altitude."""
+        alt = float(np.linalg.norm(r_i) - RHO_MOON)
+        return tuple(np.diag(self.scenario.measurement_noise("altimeter", w, altitude=alt) ** 2)
+                     for w in ("truth", "filter"))
 
     def _meas_noise(self, sensor):
         """(R_truth, R_filter) of a sensor whose noise does not depend on the state."""
@@ -525,9 +566,9 @@ def _assemble_step(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, inv_tau_h, m
         d_th, d_acom, d_f, d_eps, d_b = thrust_accel_partials(q, a_l, z3, z3, z3, z3)
         c_r, c_v, c_th = translational_command_partials(r, v, a_i, r, v, q, K_r, K_v, True)
         _add3(f, _T_V, _T_TH, d_th)
-        _add3(f, _T_V, _N_R, d_acom @ c_r)
-        _add3(f, _T_V, _N_V, d_acom @ c_v)
-        _add3(f, _T_V, _N_TH, d_acom @ c_th)
+        _add3(f, _T_V, _N_R, mm(d_acom, c_r))
+        _add3(f, _T_V, _N_V, mm(d_acom, c_v))
+        _add3(f, _T_V, _N_TH, mm(d_acom, c_th))
         _add3(fp, _T_V, c_tf, d_f)
         _add3(fp, _T_V, c_te, d_eps)
         _add3(fp, _T_V, c_tb, d_b)
@@ -539,25 +580,25 @@ def _assemble_step(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, inv_tau_h, m
     _add3(f, _T_W, _T_W, w_w)
     set_block(b, _T_W, ni_ang, w_alpha)
     q_tc, q_tf, q_te, q_tb = torque_partials(t_nom, z3, z3, z3, z3)
-    m_t = w_t @ q_tc
+    m_t = mm(w_t, q_tc)
     k_th, k_om = attitude_command_partials(q, w, q, w, K_theta, K_omega)
     y_w, y_f, y_e, y_b = gyro_output_partials(w, z3, z3, z3, z3)
     g_m, g_f, g_e, g_b = compensate_gyro_partials(w, z3, z3, z3)
-    mk = m_t @ k_om
-    mkg = mk @ g_m
-    _add3(f, _T_W, _N_TH, m_t @ k_th)
-    _add3(f, _T_W, _T_W, mkg @ y_w)
-    _add3(fp, _T_W, c_gf, mkg @ y_f)
-    _add3(fp, _T_W, c_ge, mkg @ y_e)
-    _add3(fp, _T_W, c_gb, mkg @ y_b)
-    _add3(fp, _T_W, c_ngf, mk @ g_f)
-    _add3(fp, _T_W, c_nge, mk @ g_e)
-    _add3(fp, _T_W, c_ngb, mk @ g_b)
-    _add3(fp, _T_W, c_qf, w_t @ q_tf)
-    _add3(fp, _T_W, c_qe, w_t @ q_te)
-    _add3(fp, _T_W, c_qb, w_t @ q_tb)
-    set_block(b, _T_W, ni_tor, w_t @ q_tb)
-    set_block(b, _T_W, ni_gyr, mkg @ y_b)
+    mk = mm(m_t, k_om)
+    mkg = mm(mk, g_m)
+    _add3(f, _T_W, _N_TH, mm(m_t, k_th))
+    _add3(f, _T_W, _T_W, mm(mkg, y_w))
+    _add3(fp, _T_W, c_gf, mm(mkg, y_f))
+    _add3(fp, _T_W, c_ge, mm(mkg, y_e))
+    _add3(fp, _T_W, c_gb, mm(mkg, y_b))
+    _add3(fp, _T_W, c_ngf, mm(mk, g_f))
+    _add3(fp, _T_W, c_nge, mm(mk, g_e))
+    _add3(fp, _T_W, c_ngb, mm(mk, g_b))
+    _add3(fp, _T_W, c_qf, mm(w_t, q_tf))
+    _add3(fp, _T_W, c_qe, mm(w_t, q_te))
+    _add3(fp, _T_W, c_qb, mm(w_t, q_tb))
+    set_block(b, _T_W, ni_tor, mm(w_t, q_tb))
+    set_block(b, _T_W, ni_gyr, mm(mkg, y_b))
     # ---- navigation (the filter's own models)
     d_d, d_p, d_e, _, _, _ = nav_jacobian(xn, a_l, w, inv_tau_h, inv_d_h, GM_MOON, J2_MOON,
                                           R_J2_MOON, OMEGA_MOON, accel_on)
@@ -570,25 +611,25 @@ def _assemble_step(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, inv_tau_h, m
     # IMU output dispersions
     x_th, x_a, x_f, x_e, x_b = accel_output_partials(q, a_i, z3, z3, z3, z3)
     if accel_on:
-        na_xa = n_a @ x_a
-        nad = na_xa @ d_acom
-        add_block(f, _N_RO, _T_TH, n_a @ x_th + na_xa @ d_th)
-        add_block(f, _N_RO, _N_R, nad @ c_r)
-        add_block(f, _N_RO, _N_V, nad @ c_v)
-        add_block(f, _N_RO, _N_TH, nad @ c_th)
-        add_block(fp, _N_RO, c_tf, na_xa @ d_f)
-        add_block(fp, _N_RO, c_te, na_xa @ d_eps)
-        add_block(fp, _N_RO, c_tb, na_xa @ d_b)
-        add_block(fp, _N_RO, c_af, n_a @ x_f)
-        add_block(fp, _N_RO, c_ae, n_a @ x_e)
-        add_block(fp, _N_RO, c_ab, n_a @ x_b)
+        na_xa = mm(n_a, x_a)
+        nad = mm(na_xa, d_acom)
+        add_block(f, _N_RO, _T_TH, mm(n_a, x_th) + mm(na_xa, d_th))
+        add_block(f, _N_RO, _N_R, mm(nad, c_r))
+        add_block(f, _N_RO, _N_V, mm(nad, c_v))
+        add_block(f, _N_RO, _N_TH, mm(nad, c_th))
+        add_block(fp, _N_RO, c_tf, mm(na_xa, d_f))
+        add_block(fp, _N_RO, c_te, mm(na_xa, d_eps))
+        add_block(fp, _N_RO, c_tb, mm(na_xa, d_b))
+        add_block(fp, _N_RO, c_af, mm(n_a, x_f))
+        add_block(fp, _N_RO, c_ae, mm(n_a, x_e))
+        add_block(fp, _N_RO, c_ab, mm(n_a, x_b))
         set_block(b, _N_RO, ni_ng, na_xa)
-        set_block(b, _N_RO, ni_thr, na_xa @ d_b)
+        set_block(b, _N_RO, ni_thr, mm(na_xa, d_b))
         set_block(b, _N_RO, ni_acc, n_a)
-    add_block(f, _N_RO, _T_W, n_w @ y_w)
-    add_block(fp, _N_RO, c_gf, n_w @ y_f)
-    add_block(fp, _N_RO, c_ge, n_w @ y_e)
-    add_block(fp, _N_RO, c_gb, n_w @ y_b)
+    add_block(f, _N_RO, _T_W, mm(n_w, y_w))
+    add_block(fp, _N_RO, c_gf, mm(n_w, y_f))
+    add_block(fp, _N_RO, c_ge, mm(n_w, y_e))
+    add_block(fp, _N_RO, c_gb, mm(n_w, y_b))
     set_block(b, _N_RO, ni_gyr, n_w)
     # ---- onboard model (navigation layout)
     fh_dp = np.empty((d_p.shape[0], d_p.shape[1] + d_e.shape[1]))
@@ -650,16 +691,31 @@ def _assemble_steps(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, inv_tau_h, 
     return f, fp, b, d_d, fh_dp, sh
 
 
+#: Sensors whose rows :meth:`LinearModel.measurement_stack` takes from :func:`_rows_stack`
+_BATCHED = np.array([STARCAM, ALTIMETER, VELOCIMETER], dtype=np.int64)
+
+
 @njit(cache=True, nogil=True)
-def _starcam_stack(xt, xn, q_t, q_f):
-    """Star-camera rows (:func:`lunarnav.models.measurements.starcam_truth_rows`,
-    ``starcam_nav_rows``) of stacked full states: H truth (ne, 3, 84), H nav (ne, 3, 81)."""
+def _rows_stack(code, xt, xn, q_t, q_f, vel_t, vel_f):
+    """Rows of the star-camera, altimeter and velocimeter events ``code`` (ne,) at stacked
+    full states (:mod:`lunarnav.models.measurements`, as :meth:`LinearModel.measurement`):
+    rows ``m`` (ne,), H truth (ne, 3, 84) and H nav (ne, 3, 81), zero-padded."""
     ne = xt.shape[0]
-    ht = np.empty((ne, 3, _N_TRUTH))
-    hn = np.empty((ne, 3, _N_NAV))
+    m = np.zeros(ne, dtype=np.int64)
+    ht = np.zeros((ne, 3, _N_TRUTH))
+    hn = np.zeros((ne, 3, _N_NAV))
     for k in range(ne):
-        _, a = meas.starcam_truth_rows(xt[k], q_t)
-        _, b = meas.starcam_nav_rows(xn[k], q_f)
-        ht[k] = a
-        hn[k] = b
-    return ht, hn
+        if code[k] == STARCAM:
+            _, a = meas.starcam_truth_rows(xt[k], q_t)
+            _, b = meas.starcam_nav_rows(xn[k], q_f)
+        elif code[k] == ALTIMETER:
+            _, a = meas.altimeter_truth_rows(xt[k], 0.0, RHO_MOON)
+            _, b = meas.altimeter_nav_rows(xn[k], 0.0, RHO_MOON)
+        else:
+            _, a = meas.velocimeter_truth_rows(xt[k], vel_t, OMEGA_MOON)
+            _, b = meas.velocimeter_nav_rows(xn[k], vel_f, OMEGA_MOON)
+        r = a.shape[0]
+        m[k] = r
+        ht[k, :r] = a
+        hn[k, :r] = b
+    return m, ht, hn

@@ -20,6 +20,8 @@ Every structure-aware kernel is here, sharing the ``[dynamic | Markov]`` convent
 the private sparse helpers; the budget stack kernels call the single-covariance ones.
 """
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -51,23 +53,16 @@ def nonzero_columns(f_dp):
     return nz[:c]
 
 
-@njit(cache=True)
-def _sym_blocks(x, nd, ns):
-    """Symmetric parts of the ``ns`` stacked (nd, nd) blocks of ``x`` (ns * nd, nd)."""
-    out = np.empty_like(x)
-    for s in range(ns):
-        o = s * nd
-        for i in range(nd):
-            for j in range(nd):
-                out[o + i, j] = 0.5 * (x[o + i, j] + x[o + j, i])
-    return out
-
-
-#: Scaling threshold and Taylor degree of :func:`discretize_multi`: the series run on
-#: ``h = dt / 2^k`` with ``(|F| + max |lam|) h <= _THETA``; the truncation error is below
-#: ``_THETA^(N+1) / (N+1)! ~ 2e-17`` relative.
+#: Scaling threshold and largest Taylor degree of :func:`discretize_multi`: the series run
+#: on ``h = dt / 2^k`` with ``theta = (|F| + max |lam|) h <= _THETA``. Each block takes the
+#: lowest degree ``N <= _N_TAYLOR`` whose truncation bounds at its own ``theta`` are within
+#: those of ``_N_TAYLOR`` at ``_THETA`` (:func:`_degree`): ``theta^(N+1) / (N+1)! <=
+#: _TOL_PHI ~ 2e-17`` for ``Phi`` and the coupling columns and, with noise (its series grows
+#: as ``(2 F h)^n``), ``(2 theta)^(N+1) / (N+1)! <= _TOL_Q``.
 _THETA = 0.5
 _N_TAYLOR = 14
+_TOL_PHI = _THETA ** (_N_TAYLOR + 1) / math.factorial(_N_TAYLOR + 1)
+_TOL_Q = (2.0 * _THETA) ** (_N_TAYLOR + 1) / math.factorial(_N_TAYLOR + 1)
 
 
 @njit(cache=True)
@@ -115,12 +110,26 @@ def _halvings(f, lam_max, dt):
 
 
 @njit(cache=True)
-def _phi_series(ptr, ind, val_h, nd):
-    """``Phi(h) = sum_n a^n / n!`` with ``a = F h`` in compressed rows."""
+def _degree(theta, noise):
+    """The lowest Taylor degree ``N <= _N_TAYLOR`` with ``theta^(N+1) / (N+1)! <= _TOL_PHI``
+    and, if ``noise``, ``(2 theta)^(N+1) / (N+1)! <= _TOL_Q``."""
+    n = 1
+    a = theta * theta / 2.0                      # theta^(n+1) / (n+1)!
+    b = 4.0 * a                                  # (2 theta)^(n+1) / (n+1)!
+    while n < _N_TAYLOR and (a > _TOL_PHI or (noise and b > _TOL_Q)):
+        n += 1
+        a *= theta / (n + 1)
+        b *= 2.0 * theta / (n + 1)
+    return n
+
+
+@njit(cache=True)
+def _phi_series(ptr, ind, val_h, nd, deg):
+    """``Phi(h) = sum_{n <= deg} a^n / n!`` with ``a = F h`` in compressed rows."""
     phi = np.eye(nd)
     term = np.eye(nd)
     tmp = np.empty((nd, nd))
-    for n in range(1, _N_TAYLOR + 1):
+    for n in range(1, deg + 1):
         inv_n = 1.0 / n
         _csr_left(ptr, ind, val_h, term, tmp)  # a^n / n! = a (a^(n-1) / (n-1)!) / n
         for i in range(nd):
@@ -132,28 +141,28 @@ def _phi_series(ptr, ind, val_h, nd):
 
 
 @njit(cache=True)
-def _coupling_series(ptr, ind, val_h, t, shift, h):
+def _coupling_series(ptr, ind, val_h, t, shift, h, deg):
     """Coupling columns ``g_j = Gamma(F - lam_j I)(h) f_j``: the vector series of ``t``
-    (nd, nc) = the nonzero columns ``f_j`` with the shifts ``lam_j h`` (1, nc)."""
+    (nd, nc) = the columns ``f_j`` with the shifts ``lam_j h`` (nc,)."""
     nd, nc = t.shape
     t = t.copy()
     g = t * h
     at = np.empty((nd, nc))
-    for n in range(1, _N_TAYLOR + 1):
+    for n in range(1, deg + 1):
         inv_n = 1.0 / n
         _csr_left(ptr, ind, val_h, t, at)
         w = h / (n + 1)
         for i in range(nd):
             for jj in range(nc):
-                v = (at[i, jj] - t[i, jj] * shift[0, jj]) * inv_n
+                v = (at[i, jj] - t[i, jj] * shift[jj]) * inv_n
                 t[i, jj] = v
                 g[i, jj] += v * w
     return g
 
 
 @njit(cache=True)
-def _noise_series(ptr, ind, val, s_stack, h):
-    """``Q_s(h) = sum_n h^{n+1} / (n+1)! m_n`` with ``m_0 = S_s``,
+def _noise_series(ptr, ind, val, s_stack, h, deg):
+    """``Q_s(h) = sum_{n <= deg} h^{n+1} / (n+1)! m_n`` with ``m_0 = S_s``,
     ``m_n = F m_{n-1} + m_{n-1} F^T`` (symmetric), for every density of ``s_stack``."""
     ns, nd = s_stack.shape[0], s_stack.shape[1]
     tmp = np.empty((nd, nd))
@@ -164,7 +173,7 @@ def _noise_series(ptr, ind, val, s_stack, h):
                 m[s, i, j] = 0.5 * (s_stack[s, i, j] + s_stack[s, j, i])
     q = m * h
     c = h
-    for n in range(1, _N_TAYLOR + 1):
+    for n in range(1, deg + 1):
         c *= h / (n + 1)
         for s in range(ns):
             ms = m[s]
@@ -182,34 +191,55 @@ def _noise_series(ptr, ind, val, s_stack, h):
 
 
 @njit(cache=True)
-def _doublings(phi, g, shift, q, h, k):
-    """``k`` doublings from ``h``: ``Phi(2h) = Phi(h)^2``,
-    ``g_j(2h) = g_j(h) + exp(-lam_j h) Phi(h) g_j(h)``, ``Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T``.
+def _matmul(a, b, out):
+    """``out = a @ b`` for small dense matrices (no allocation)."""
+    n, l = a.shape
+    p = b.shape[1]
+    for i in range(n):
+        for j in range(p):
+            out[i, j] = 0.0
+        for c in range(l):
+            v = a[i, c]
+            if v != 0.0:
+                for j in range(p):
+                    out[i, j] += v * b[c, j]
 
-    Returns ``Phi`` (nd, nd), ``g`` (nd, nc) and the stacked ``Q`` (ns * nd, nd).
-    """
-    ns, nd = q.shape[0], q.shape[1]
+
+@njit(cache=True)
+def _doublings(phi, g, shift, q, h, k):
+    """``k`` doublings from ``h`` (in place): ``Phi(2h) = Phi(h)^2``,
+    ``g_j(2h) = g_j(h) + exp(-lam_j h) Phi(h) g_j(h)``, ``Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T``
+    for ``phi`` (nd, nd), ``g`` (nd, nc) with ``shift = lam h`` (nc,) and ``q`` (ns, nd, nd)."""
+    ns, nd = q.shape[0], phi.shape[0]
     nc = g.shape[1]
+    tmp = np.empty((nd, max(nd, nc)))
+    y = np.empty((nd, nd))
+    decay = np.empty(nc)
     hl = h
-    phit = np.empty((nd, nd))
-    qv = q.reshape(ns * nd, nd)
     for _ in range(k):
         if nc > 0:
-            g = g + (phi @ g) * np.exp(-shift * (hl / h))
-        if ns > 0:
-            phit[:, :] = phi.T
-            y = qv @ phit                    # q_s Phi^T
-            yt = np.empty_like(y)            # Phi q_s
-            for s in range(ns):
-                o = s * nd
-                for i in range(nd):
-                    for j in range(nd):
-                        yt[o + i, j] = y[o + j, i]
-            z = yt @ phit                    # Phi q_s Phi^T
-            qv = qv + _sym_blocks(z, nd, ns)
-        phi = phi @ phi
+            for jj in range(nc):
+                decay[jj] = np.exp(-shift[jj] * (hl / h))
+            pg = tmp[:, :nc]
+            _matmul(phi, g, pg)
+            for i in range(nd):
+                for jj in range(nc):
+                    g[i, jj] += pg[i, jj] * decay[jj]
+        for s in range(ns):
+            qs = q[s]
+            _matmul(phi, qs, y)              # Phi Q, then (Phi Q) Phi^T on and above the diagonal
+            for i in range(nd):
+                for j in range(i, nd):
+                    acc = 0.0
+                    for c in range(nd):
+                        acc += y[i, c] * phi[j, c]
+                    v = qs[i, j] + acc
+                    qs[i, j] = v
+                    qs[j, i] = v
+        sq = tmp[:, :nd]
+        _matmul(phi, phi, sq)
+        phi[:, :] = sq
         hl *= 2.0
-    return phi, g, qv
 
 
 @njit(cache=True)
@@ -252,90 +282,135 @@ def _components(f, s_live):
 
 
 @njit(cache=True)
+def _phi1(z):
+    """``(e^z - 1) / z`` (1 at 0)."""
+    return math.expm1(z) / z if z != 0.0 else 1.0
+
+
+@njit(cache=True)
 def _discretize_block(f, t, lam_c, s_live, dt):
     """Series and doublings of one block: ``Phi_dd`` (nd, nd), the coupling columns of
     ``t`` (nd, nc) with rates ``lam_c`` (nc,) times ``exp(lam dt)``, and the symmetric
-    noise of every density of ``s_live`` (nl, nd, nd)."""
+    noise of every density of ``s_live`` (nl, nd, nd).
+
+    A single state has the closed forms ``Phi = e^{f dt}``,
+    ``g_j = t_j dt e^{lam_j dt} phi1((f - lam_j) dt)``, ``Q = S dt phi1(2 f dt)`` with
+    ``phi1(z) = (e^z - 1) / z``. Columns of one rate that outnumber the block's states are
+    carried as the block's ``Gamma(F - lam I)`` (an identity's columns) and multiplied
+    into them at the end.
+    """
     nd, nc = t.shape
     nl = s_live.shape[0]
+    if nd == 1:
+        fs = f[0, 0]
+        phi = np.empty((1, 1))
+        phi[0, 0] = math.exp(fs * dt)
+        g = np.empty((1, nc))
+        for jj in range(nc):
+            g[0, jj] = t[0, jj] * dt * math.exp(lam_c[jj] * dt) * _phi1((fs - lam_c[jj]) * dt)
+        q = np.empty((nl, 1, 1))
+        for a in range(nl):
+            q[a, 0, 0] = s_live[a, 0, 0] * dt * _phi1(2.0 * fs * dt)
+        return phi, g, q
     lmax = 0.0
     for jj in range(nc):
         if abs(lam_c[jj]) > lmax:
             lmax = abs(lam_c[jj])
     k, h = _halvings(f, lmax, dt)
+    deg = _degree((_inf_norm(f) + lmax) * h, nl > 0)
+    # the series' columns: per rate, its columns of t, or the identity when they outnumber nd
+    rate = np.empty(nc)
+    n_rates = 0
+    of = np.empty(nc, dtype=np.int64)
+    for jj in range(nc):
+        r = -1
+        for u in range(n_rates):
+            if rate[u] == lam_c[jj]:
+                r = u
+                break
+        if r < 0:
+            r = n_rates
+            rate[r] = lam_c[jj]
+            n_rates += 1
+        of[jj] = r
+    count = np.zeros(n_rates, dtype=np.int64)
+    for jj in range(nc):
+        count[of[jj]] += 1
+    width = 0
+    start = np.empty(n_rates, dtype=np.int64)
+    for u in range(n_rates):
+        start[u] = width
+        width += nd if count[u] > nd else count[u]
+    tb = np.zeros((nd, width))
+    shift = np.empty(width)
+    used = np.zeros(n_rates, dtype=np.int64)
+    col = np.empty(nc, dtype=np.int64)          # the series column of t's column (matrix: -1)
+    for jj in range(nc):
+        u = of[jj]
+        if count[u] > nd:
+            col[jj] = -1
+        else:
+            c = start[u] + used[u]
+            used[u] += 1
+            col[jj] = c
+            for i in range(nd):
+                tb[i, c] = t[i, jj]
+    for u in range(n_rates):
+        w = nd if count[u] > nd else count[u]
+        for c in range(start[u], start[u] + w):
+            shift[c] = rate[u] * h
+        if count[u] > nd:
+            for i in range(nd):
+                tb[i, start[u] + i] = 1.0
     ptr, ind, val = _csr(f)
     val_h = val * h                            # a = F h in compressed rows
-    shift = np.empty((1, nc))
+    phi = _phi_series(ptr, ind, val_h, nd, deg)
+    gb = _coupling_series(ptr, ind, val_h, tb, shift, h, deg)
+    q = _noise_series(ptr, ind, val, s_live, h, deg)
+    _doublings(phi, gb, shift, q, h, k)
+    g = np.empty((nd, nc))
     for jj in range(nc):
-        shift[0, jj] = lam_c[jj] * h
-    phi, g, qv = _doublings(_phi_series(ptr, ind, val_h, nd),
-                            _coupling_series(ptr, ind, val_h, t, shift, h), shift,
-                            _noise_series(ptr, ind, val, s_live, h), h, k)
-    for jj in range(nc):
+        u = of[jj]
         e = np.exp(lam_c[jj] * dt)
-        for i in range(nd):
-            g[i, jj] *= e
-    q = np.empty((nl, nd, nd))
-    for a in range(nl):
-        for i in range(nd):
-            for j in range(nd):
-                q[a, i, j] = 0.5 * (qv[a * nd + i, j] + qv[a * nd + j, i])
+        if col[jj] >= 0:
+            for i in range(nd):
+                g[i, jj] = gb[i, col[jj]] * e
+        else:                                   # Gamma_u t_j
+            s0 = start[u]
+            for i in range(nd):
+                acc = 0.0
+                for l in range(nd):
+                    acc += gb[i, s0 + l] * t[l, jj]
+                g[i, jj] = acc * e
     return phi, g, q
 
 
-@njit(cache=True)
-def discretize_multi(f_dd, f_dp, lam, s_stack, dt):
-    """:func:`discretize` for several noise densities sharing one model (one Taylor pass).
-
-    The dynamic states split into the connected components of the patterns of ``F_dd``
-    and of the densities (:func:`_components`); ``F_dd`` and every density are block
-    diagonal on them, so each block is discretized on its own (exactly the same
-    ``Phi``, ``Q`` and coupling columns, at a fraction of the cost: the high trajectory's
-    27 dynamic states fall into 5 to 10 blocks of at most 21). Per block, the series of
-    ``Phi_dd`` on ``h = dt / 2^k`` (:func:`_phi_series`), the coupling columns
-    (:func:`_coupling_series`) and every ``Q_dd[s] = int_0^h e^{Fu} S[s] e^{F^T u} du``
-    (:func:`_noise_series`) use products by the sparse ``F h`` only; the ``k`` doublings
-    reuse each ``Phi(h 2^i)`` for all of them (:func:`_doublings`). The coupling column
-    of a Markov state of rate ``lam_j`` is ``exp(lam_j dt) Gamma(F - lam_j I) f_dp[:, j]``,
-    evaluated as a vector series (shift ``lam_j h`` per column) and doubled with
-    ``Gamma_j(2h) = Gamma_j(h) + exp(-lam_j h) Phi(h) Gamma_j(h)``; only the columns of
-    ``f_dp`` nonzero on the block are computed. ``k`` makes
-    ``(|F| + max |lam_j|) h <= 1/2`` on the block so that every shifted series converges
-    as fast as the plain one (degree 14).
-
-    Parameters
-    ----------
-    f_dd : (nd, nd) dense dynamics block
-    f_dp : (nd, np) coupling of the Markov states into the dynamic states
-    lam : (np,) Markov decay rates (``-1/tau``; 0 for random constants)
-    s_stack : (ns, nd, nd) white-noise spectral densities driving the dynamic states
-    dt : step (s)
-
-    Returns
-    -------
-    phi_dd (nd, nd), phi_dp (nd, np), phi_p (np,), q_stack (ns, nd, nd)
-    """
-    nd = f_dd.shape[0]
-    npar = f_dp.shape[1]
+@njit(cache=True, nogil=True)
+def _discretize_into(f, fdp, lam, s_stack, dt, phi, phi_dp, phi_p, q_stack):
+    """:func:`discretize_multi` into zeroed outputs ``phi`` (nd, nd), ``phi_dp`` (nd, np),
+    ``phi_p`` (np,) and ``q_stack`` (ns, nd, nd)."""
+    nd = f.shape[0]
+    npar = fdp.shape[1]
     ns = s_stack.shape[0]
-    f = np.ascontiguousarray(f_dd)
-    fdp = np.ascontiguousarray(f_dp)
     # a zero density has zero noise: only the nonzero ones go through the series
     live = np.zeros(ns, dtype=np.int64)
     nl = 0
     for s in range(ns):
-        for i in range(nd * nd):
-            if s_stack[s, i // nd, i % nd] != 0.0:
-                live[nl] = s
-                nl += 1
+        hit = False
+        for i in range(nd):
+            for j in range(nd):
+                if s_stack[s, i, j] != 0.0:
+                    hit = True
+                    break
+            if hit:
                 break
+        if hit:
+            live[nl] = s
+            nl += 1
     s_live = np.empty((nl, nd, nd))
     for a in range(nl):
         s_live[a] = s_stack[live[a]]
     label, n_blocks = _components(f, s_live)
-    phi = np.zeros((nd, nd))
-    phi_dp = np.zeros((nd, npar))
-    q_stack = np.zeros((ns, nd, nd))
     rows = np.empty(nd, dtype=np.int64)
     cols = np.empty(npar, dtype=np.int64)
     dens = np.empty(nl, dtype=np.int64)
@@ -359,6 +434,15 @@ def discretize_multi(f_dd, f_dp, lam, s_stack, dt):
                     if s_live[a, rows[i], rows[j]] != 0.0 and (nb == 0 or dens[nb - 1] != a):
                         dens[nb] = a
                         nb += 1
+        zero = nc == 0 and nb == 0
+        for i in range(m):
+            for j in range(m):
+                if f[rows[i], rows[j]] != 0.0:
+                    zero = False
+        if zero:                               # no dynamics, input or noise: Phi = I
+            for i in range(m):
+                phi[rows[i], rows[i]] = 1.0
+            continue
         fb = np.empty((m, m))
         for i in range(m):
             for j in range(m):
@@ -385,7 +469,54 @@ def discretize_multi(f_dd, f_dp, lam, s_stack, dt):
             for i in range(m):
                 for j in range(m):
                     q_stack[s, rows[i], rows[j]] = qb[b, i, j]
-    phi_p = np.exp(lam * dt)
+    for j in range(npar):
+        phi_p[j] = np.exp(lam[j] * dt)
+
+
+@njit(cache=True)
+def discretize_multi(f_dd, f_dp, lam, s_stack, dt):
+    """:func:`discretize` for several noise densities sharing one model (one Taylor pass).
+
+    The dynamic states split into the connected components of the patterns of ``F_dd``
+    and of the densities (:func:`_components`); ``F_dd`` and every density are block
+    diagonal on them, so each block is discretized on its own (exactly the same
+    ``Phi``, ``Q`` and coupling columns, at a fraction of the cost: the high trajectory's
+    27 dynamic states fall into 5 to 10 blocks of at most 21). A block without dynamics,
+    inputs or noise is the identity; a single state has closed forms. Per larger block,
+    the series of ``Phi_dd`` on ``h = dt / 2^k`` (:func:`_phi_series`), the coupling
+    columns (:func:`_coupling_series`) and every
+    ``Q_dd[s] = int_0^h e^{Fu} S[s] e^{F^T u} du`` (:func:`_noise_series`) use products by
+    the sparse ``F h`` only, to the block's degree (:func:`_degree`); the ``k`` doublings
+    reuse each ``Phi(h 2^i)`` for all of them (:func:`_doublings`). The coupling column
+    of a Markov state of rate ``lam_j`` is ``exp(lam_j dt) Gamma(F - lam_j I) f_dp[:, j]``,
+    evaluated as a vector series (shift ``lam_j h`` per column) and doubled with
+    ``Gamma_j(2h) = Gamma_j(h) + exp(-lam_j h) Phi(h) Gamma_j(h)``; only the columns of
+    ``f_dp`` nonzero on the block are computed, and the columns of one rate share one
+    ``Gamma`` where they outnumber the block's states. ``k`` makes
+    ``(|F| + max |lam_j|) h <= 1/2`` on the block so that every shifted series converges
+    as fast as the plain one (degree at most 14).
+
+    Parameters
+    ----------
+    f_dd : (nd, nd) dense dynamics block
+    f_dp : (nd, np) coupling of the Markov states into the dynamic states
+    lam : (np,) Markov decay rates (``-1/tau``; 0 for random constants)
+    s_stack : (ns, nd, nd) white-noise spectral densities driving the dynamic states
+    dt : step (s)
+
+    Returns
+    -------
+    phi_dd (nd, nd), phi_dp (nd, np), phi_p (np,), q_stack (ns, nd, nd)
+    """
+    nd = f_dd.shape[0]
+    npar = f_dp.shape[1]
+    ns = s_stack.shape[0]
+    phi = np.zeros((nd, nd))
+    phi_dp = np.zeros((nd, npar))
+    phi_p = np.empty(npar)
+    q_stack = np.zeros((ns, nd, nd))
+    _discretize_into(np.ascontiguousarray(f_dd), np.ascontiguousarray(f_dp), lam, s_stack, dt,
+                     phi, phi_dp, phi_p, q_stack)
     return phi, phi_dp, phi_p, q_stack
 
 
@@ -394,16 +525,13 @@ def discretize_many(f_dd, f_dp, lam, s_stack, dt):
     """:func:`discretize_multi` of ``n`` models at once (every input and output stacked
     on a leading axis of length ``n``; ``dt`` (n,) s)."""
     n, nd, npar, ns = f_dd.shape[0], f_dd.shape[1], f_dp.shape[2], s_stack.shape[1]
-    phi = np.empty((n, nd, nd))
-    phi_dp = np.empty((n, nd, npar))
+    phi = np.zeros((n, nd, nd))
+    phi_dp = np.zeros((n, nd, npar))
     phi_p = np.empty((n, npar))
-    q = np.empty((n, ns, nd, nd))
+    q = np.zeros((n, ns, nd, nd))
     for k in range(n):
-        a, b, c, d = discretize_multi(f_dd[k], f_dp[k], lam[k], s_stack[k], dt[k])
-        phi[k] = a
-        phi_dp[k] = b
-        phi_p[k] = c
-        q[k] = d
+        _discretize_into(np.ascontiguousarray(f_dd[k]), np.ascontiguousarray(f_dp[k]), lam[k],
+                         s_stack[k], dt[k], phi[k], phi_dp[k], phi_p[k], q[k])
     return phi, phi_dp, phi_p, q
 
 
@@ -452,12 +580,20 @@ def propagate(p, nd, phi_dd, phi_dp, phi_p, q_dd, q_p):
     ``A`` block diagonal and ``B`` nonzero on its blocks' rows only), then
     ``P_dd <- X_d A^T + X_p B^T + q_dd``, ``P_dp <- X_p diag(phi_p)`` and
     ``P_pp <- diag(phi_p) P_pp diag(phi_p) + diag(q_p)``. Cost ``O(n (nnz(A) + nnz(B)))``
-    instead of ``O(n^3)``; ``Q = blockdiag(q_dd, diag(q_p))``.
+    instead of ``O(n^3)``; ``Q = blockdiag(q_dd, diag(q_p))``. ``n = nd + phi_p.size``: a
+    larger array's leading ``n x n`` block (a budget source's active set in its slot) is
+    propagated in place, rows contiguous.
     """
-    n = p.shape[0]
-    npar = n - nd
     a_ptr, a_ind, a_val = _csr(phi_dd)
     b_ptr, b_ind, b_val = _csr(phi_dp)
+    _propagate_rows(p, nd, a_ptr, a_ind, a_val, b_ptr, b_ind, b_val, phi_p, q_dd, q_p)
+
+
+@njit(cache=True)
+def _propagate_rows(p, nd, a_ptr, a_ind, a_val, b_ptr, b_ind, b_val, phi_p, q_dd, q_p):
+    """:func:`propagate` with ``Phi_dd`` and ``Phi_dp`` in compressed rows."""
+    npar = phi_p.size
+    n = nd + npar
     x = np.zeros((nd, n))
     for i in range(nd):
         xi = x[i]
@@ -505,13 +641,14 @@ def innovation_products(p, h, r):
 
     Parameters
     ----------
-    p : (n, n) symmetric covariance; h : (m, n) measurement matrix; r : (m, m) noise
+    p : (n, n) symmetric covariance (or an array whose leading n x n block is one);
+    h : (m, n) measurement matrix; r : (m, m) noise
 
     Returns
     -------
     w (m, n), hw (m, m); ``W^T`` is the numerator ``P H^T`` of the gain (eq. 62).
     """
-    n = p.shape[0]
+    n = h.shape[1]
     m = h.shape[0]
     cols = nonzero_columns(h)
     w = np.zeros((m, n))
@@ -590,7 +727,8 @@ def joseph_update_inplace(p, k, h, r):
 
     Parameters
     ----------
-    p : (n, n) symmetric covariance, updated in place (any memory layout)
+    p : (n, n) symmetric covariance, updated in place (any memory layout; or an array whose
+        leading n x n block is one)
     k : (n, m) gain; h : (m, n) measurement matrix; r : (m, m) noise covariance
     """
     w, hw = innovation_products(p, h, r)
@@ -739,6 +877,11 @@ def propagate_stack(cs, idx, na, pos, todo, nd, phi_dd, phi_dp, phi_p, q_stack, 
     """
     n_src = cs.shape[0]
     npar = phi_p.size
+    a_ptr, a_ind, a_val = _csr(phi_dd)
+    b_ptr = np.zeros(nd + 1, dtype=np.int64)
+    b_ind = np.empty(nd * npar, dtype=np.int64)
+    b_val = np.empty(nd * npar)
+    q_zero = np.zeros((nd, nd))
     for s in range(n_src):
         flags[s] = 0
         if not todo[s]:
@@ -771,22 +914,24 @@ def propagate_stack(cs, idx, na, pos, todo, nd, phi_dd, phi_dp, phi_p, q_stack, 
             col = idx[s, ndyn + a] - nd
             ph[a] = phi_p[col]
             qp[a] = q_p[col] * pmask[s, col]
-        view = cs[s, :n_s, :n_s]
+        view = cs[s]                     # its leading n_s x n_s block, rows contiguous
         if ndyn == 0:
             for a in range(nm):
                 for b in range(nm):
                     view[a, b] = ph[a] * view[a, b] * ph[b]
                 view[a, a] += qp[a]
             continue
-        phc = np.empty((nd, nm))
-        for a in range(nm):
-            col = idx[s, nd + a] - nd
-            for i in range(nd):
-                phc[i, a] = phi_dp[i, col]
-        qdd = np.zeros((nd, nd))
-        if qsel[s] >= 0:
-            qdd[:, :] = q_stack[qsel[s]]
-        propagate(view, nd, phi_dd, phc, ph, qdd, qp)
+        c = 0                            # Phi_dp on the source's Markov states, compressed
+        for i in range(nd):
+            for a in range(nm):
+                v = phi_dp[i, idx[s, nd + a] - nd]
+                if v != 0.0:
+                    b_ind[c] = a
+                    b_val[c] = v
+                    c += 1
+            b_ptr[i + 1] = c
+        _propagate_rows(view, nd, a_ptr, a_ind, a_val, b_ptr, b_ind[:c], b_val[:c], ph,
+                        q_stack[qsel[s]] if qsel[s] >= 0 else q_zero, qp)
 
 
 @njit(cache=True)
@@ -828,31 +973,35 @@ def joseph_stack(cs, idx, na, pos, todo, k, h, r, r_on, flags):
         rs = np.zeros((m, m))
         if r_on[s]:
             rs[:, :] = r
-        joseph_update_inplace(cs[s, :n_s, :n_s], kl, hl, rs)
+        joseph_update_inplace(cs[s], kl, hl, rs)     # the leading n_s x n_s block
 
 
 @njit(cache=True)
 def select_stack(cs, pos, cols, sel):
     """``S C_s S^T`` (n_src, no, no) of every source, for a selector ``S`` whose nonzero
-    columns are ``cols`` (int, (nc,)) and ``sel`` (no, nc) its columns there."""
+    columns are ``cols`` (int, (nc,)) and ``sel`` (no, nc) its columns there.
+
+    ``S`` has a few nonzeros per row: ``(S C S^T)_ij = sum_ab S_ia S_jb C_ab`` over them
+    only (cost ``O(no^2 r^2)`` per source, ``r`` nonzeros per row of ``S``)."""
     n_src = cs.shape[0]
-    nc = cols.size
     no = sel.shape[0]
+    ptr, ind, val = _csr(sel)
     out = np.zeros((n_src, no, no))
     for s in range(n_src):
-        sub = np.zeros((nc, nc))
-        for a in range(nc):
-            pa = pos[s, cols[a]]
-            if pa < 0:
-                continue
-            for b in range(nc):
-                pb = pos[s, cols[b]]
-                if pb >= 0:
-                    sub[a, b] = cs[s, pa, pb]
-        x = sel @ sub @ sel.T
         for i in range(no):
-            for j in range(no):
-                out[s, i, j] = 0.5 * (x[i, j] + x[j, i])
+            for j in range(i, no):
+                acc = 0.0
+                for a in range(ptr[i], ptr[i + 1]):
+                    pa = pos[s, cols[ind[a]]]
+                    if pa < 0:
+                        continue
+                    va = val[a]
+                    for b in range(ptr[j], ptr[j + 1]):
+                        pb = pos[s, cols[ind[b]]]
+                        if pb >= 0:
+                            acc += va * val[b] * 0.5 * (cs[s, pa, pb] + cs[s, pb, pa])
+                out[s, i, j] = acc
+                out[s, j, i] = acc
     return out
 
 
@@ -862,27 +1011,41 @@ def select_blocks(psi, cols, sel, c0, ranges):
 
     ``psi`` (n, k); group ``g`` owns the columns ``ranges[g, 0]:ranges[g, 1]`` and ``c0``
     (k, k) is block diagonal with its blocks on those ranges; ``cols``/``sel`` as in
-    :func:`select_stack`.
+    :func:`select_stack` (``S Psi`` from the few nonzeros of each row of ``S``).
     """
-    nc = cols.size
     no = sel.shape[0]
     kc = psi.shape[1]
-    sub = np.empty((nc, kc))
-    for a in range(nc):
-        for j in range(kc):
-            sub[a, j] = psi[cols[a], j]
-    x = sel @ sub
+    ptr, ind, val = _csr(sel)
+    x = np.zeros((no, kc))
+    for i in range(no):
+        for a in range(ptr[i], ptr[i + 1]):
+            v = val[a]
+            row = cols[ind[a]]
+            for j in range(kc):
+                x[i, j] += v * psi[row, j]
     ng = ranges.shape[0]
     out = np.zeros((ng, no, no))
     for g in range(ng):
         a0, a1 = ranges[g, 0], ranges[g, 1]
         if a1 <= a0:
             continue
-        xs = np.ascontiguousarray(x[:, a0:a1])
-        e = xs @ np.ascontiguousarray(c0[a0:a1, a0:a1]) @ xs.T
+        y = np.zeros((no, a1 - a0))              # S Psi_g C0_g
         for i in range(no):
-            for j in range(no):
-                out[g, i, j] = 0.5 * (e[i, j] + e[j, i])
+            for c in range(a0, a1):
+                xv = x[i, c]
+                if xv != 0.0:
+                    for d in range(a0, a1):
+                        y[i, d - a0] += xv * c0[c, d]
+        for i in range(no):
+            for j in range(i, no):
+                e1 = 0.0
+                e2 = 0.0
+                for d in range(a0, a1):
+                    e1 += y[i, d - a0] * x[j, d]
+                    e2 += y[j, d - a0] * x[i, d]
+                v = 0.5 * (e1 + e2)
+                out[g, i, j] = v
+                out[g, j, i] = v
     return out
 
 

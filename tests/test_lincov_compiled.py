@@ -190,7 +190,8 @@ def test_measurement_stack_equals_measurement(high_setup):
     _, sched, model, _ = high_setup
     codes, first = np.unique(sched.meas_sensor, return_index=True)
     assert STARCAM in codes
-    ev = np.r_[first, np.flatnonzero(sched.meas_sensor == STARCAM)[-3:]]
+    # every sensor's first and last three events (the altimeter's noise bands change)
+    ev = np.r_[first, np.concatenate([np.flatnonzero(sched.meas_sensor == c)[-3:] for c in codes])]
     rows, h_aug, h_nav, r_t, r_f = model.measurement_stack(sched.meas_tick[ev],
                                                            sched.meas_sensor[ev])
     for e, k in enumerate(ev):

@@ -299,6 +299,41 @@ def test_discretize_multi_splits_block_diagonal_models(dt):
         np.testing.assert_allclose(got, exp, rtol=0, atol=1e-13 * max(np.abs(exp).max(), 1.0))
 
 
+@pytest.mark.parametrize("dt", [0.3, 4.0])
+def test_discretize_multi_closed_forms_and_shared_gamma(dt):
+    """A single state with dynamics, inputs and noise takes the closed forms; a block with
+    more columns of one rate than states carries that rate's Gamma; a lone block with
+    nothing is the identity. All match the whole-matrix reference."""
+    rng = np.random.default_rng(24)
+    nd, npar = 6, 12
+    fdd = np.zeros((nd, nd))
+    fdd[0, 0] = -0.4                                        # {0}: one state, stable
+    fdd[1, 1] = 3e-7                                        # {1}: one state, nearly still
+    b = [2, 3, 4]                                           # {2, 3, 4}: one block
+    fdd[np.ix_(b, b)] = rng.normal(size=(3, 3)) * 0.5       # {5}: nothing at all
+    fdp = np.zeros((nd, npar))
+    fdp[0, [0, 1, 6]] = rng.normal(size=3)
+    fdp[1, 2] = 1.3
+    fdp[np.ix_(b, [3, 4, 5, 7, 8, 9, 10])] = rng.normal(size=(3, 7))
+    lam = np.zeros(npar)
+    lam[[6, 7, 8, 9, 10]] = -0.02                           # 5 columns of one rate > 3 states
+    lam[[1, 5]] = [-0.4, -1.5]                              # a rate equal to f (0): limit case
+    s = np.zeros((2, nd, nd))
+    s[0, 0, 0], s[0, 1, 1] = 0.7, 0.2
+    g = rng.normal(size=(3, 2))
+    s[1][np.ix_(b, b)] = g @ g.T * 0.01
+    label, count = cv._components(fdd, s)
+    assert count == 4
+    got = cv.discretize_multi(fdd, fdp, lam, s, dt)
+    _assert_matches_reference(fdd, fdp, lam, s, dt, got)
+    phi, phi_dp, _, q = got
+    assert phi[5, 5] == 1.0 and not np.any(phi[5, :5]) and not np.any(q[:, 5])
+    assert phi[0, 0] == np.exp(-0.4 * dt)
+    py = cv.discretize_multi.py_func(fdd, fdp, lam, s, dt)
+    for a, e in zip(py, got):
+        np.testing.assert_allclose(a, e, rtol=0, atol=1e-13 * max(np.abs(e).max(), 1.0))
+
+
 def test_kalman_update_inplace_matches_dense():
     rng = np.random.default_rng(22)
     n, m = 24, 3
@@ -534,6 +569,18 @@ def test_stack_kernels_on_active_sets():
     ss = np.ascontiguousarray(sel[:, cols])
     np.testing.assert_allclose(cv.select_stack.py_func(cs, pos, cols, ss), out, rtol=1e-14,
                                atol=1e-14)
+    # rows of two nonzeros (truth minus navigation), one on a state outside every set
+    sel = np.zeros((3, n))
+    sel[0, [0, nd + 4]] = [1.0, -1.0]
+    sel[1, [2, 0]] = [0.5, 2.0]
+    sel[2, [1, nd + 5]] = [1.0, -3.0]
+    cols = np.flatnonzero(np.any(sel != 0.0, axis=0)).astype(np.int64)
+    out = cv.select_stack(cs, pos, cols, np.ascontiguousarray(sel[:, cols]))
+    full0 = np.zeros((n, n))
+    full0[np.ix_(a, a)] = cs[0, :a.size, :a.size]
+    np.testing.assert_allclose(out[0], sel @ full0 @ sel.T, rtol=1e-12,
+                               atol=1e-12 * np.abs(ref).max())
+    assert np.array_equal(out, np.transpose(out, (0, 2, 1)))
 
 
 # ---------------------------------------------------------------- the high baseline
