@@ -591,32 +591,59 @@ def propagate(p, nd, phi_dd, phi_dp, phi_p, q_dd, q_p):
 
 @njit(cache=True)
 def _propagate_rows(p, nd, a_ptr, a_ind, a_val, b_ptr, b_ind, b_val, phi_p, q_dd, q_p):
-    """:func:`propagate` with ``Phi_dd`` and ``Phi_dp`` in compressed rows."""
+    """:func:`propagate` with ``Phi_dd`` and ``Phi_dp`` in compressed rows.
+
+    ``X = A P_d. + B P_p.`` row by row, four rows of ``P`` per pass over a row of ``X``;
+    ``P_dd = X_d A^T + X_p B^T + Q`` column by column, all rows at once. Each entry is
+    summed in the same order as one term at a time (the same result, bit for bit), with
+    fewer passes over memory and independent sums side by side.
+    """
     npar = phi_p.size
     n = nd + npar
     x = np.zeros((nd, n))
+    rr = np.empty(n, dtype=np.int64)
+    vv = np.empty(n)
     for i in range(nd):
         xi = x[i]
+        cnt = 0                                # the rows of P this row of X sums, in order
         for c in range(a_ptr[i], a_ptr[i + 1]):
-            v = a_val[c]
-            row = p[a_ind[c]]
-            for j in range(n):
-                xi[j] += v * row[j]
+            rr[cnt] = a_ind[c]
+            vv[cnt] = a_val[c]
+            cnt += 1
         for c in range(b_ptr[i], b_ptr[i + 1]):
-            v = b_val[c]
-            row = p[nd + b_ind[c]]
+            rr[cnt] = nd + b_ind[c]
+            vv[cnt] = b_val[c]
+            cnt += 1
+        c = 0
+        while c + 4 <= cnt:
+            v0, v1, v2, v3 = vv[c], vv[c + 1], vv[c + 2], vv[c + 3]
+            r0, r1, r2, r3 = p[rr[c]], p[rr[c + 1]], p[rr[c + 2]], p[rr[c + 3]]
             for j in range(n):
-                xi[j] += v * row[j]
+                xi[j] = xi[j] + v0 * r0[j] + v1 * r1[j] + v2 * r2[j] + v3 * r3[j]
+            c += 4
+        while c < cnt:
+            v0 = vv[c]
+            r0 = p[rr[c]]
+            for j in range(n):
+                xi[j] += v0 * r0[j]
+            c += 1
     new_dd = np.empty((nd, nd))
-    for i in range(nd):
-        xi = x[i]
-        for j in range(i, nd):
-            acc = q_dd[i, j]
-            for c in range(a_ptr[j], a_ptr[j + 1]):
-                acc += xi[a_ind[c]] * a_val[c]
-            for c in range(b_ptr[j], b_ptr[j + 1]):
-                acc += xi[nd + b_ind[c]] * b_val[c]
-            new_dd[i, j] = acc
+    col = np.empty(nd)
+    for j in range(nd):
+        for i in range(nd):
+            col[i] = q_dd[i, j]
+        for c in range(a_ptr[j], a_ptr[j + 1]):
+            k = a_ind[c]
+            v = a_val[c]
+            for i in range(nd):
+                col[i] += x[i, k] * v
+        for c in range(b_ptr[j], b_ptr[j + 1]):
+            k = nd + b_ind[c]
+            v = b_val[c]
+            for i in range(nd):
+                col[i] += x[i, k] * v
+        for i in range(nd):
+            new_dd[i, j] = col[i]
     for i in range(npar):                  # (fi fj) p_ij: exactly symmetric
         fi = phi_p[i]
         row = p[nd + i]
