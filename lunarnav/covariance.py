@@ -717,7 +717,12 @@ def joseph_apply(p, k, w, hw):
     for ii in range(nk):
         for a in range(m):
             kr[ii, a] = k[rows[ii], a]
-    u = kr @ hw
+    u = np.zeros((nk, m))                 # K (H P H^T + R) on the gain's rows
+    for ii in range(nk):
+        for a in range(m):
+            v = kr[ii, a]
+            for b in range(m):
+                u[ii, b] += v * hw[a, b]
     d = np.zeros((nk, n))                 # -K_i W_j
     for ii in range(nk):
         for a in range(m):
