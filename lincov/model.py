@@ -273,21 +273,25 @@ class LinearModel:
         st = self._rows
         return type(st)(**{f: getattr(st, f)[k] for f in self._fields})
 
-    def _truth_full(self, st):
-        x = np.zeros(N_TRUTH_FULL)
-        x[TRUTH_FULL["r_o"]] = st.r_site_i
-        x[TRUTH_FULL["r"]] = st.r_i
-        x[TRUTH_FULL["v"]] = st.v_i
-        x[TRUTH_FULL["q"]] = st.q_i_l
-        x[TRUTH_FULL["omega"]] = st.omega_l
+    @staticmethod
+    def _truth_full(st):
+        """The truth's full state on the nominal ``st`` (one state, or stacked: (n, 85))."""
+        x = np.zeros(np.shape(st.r_i)[:-1] + (N_TRUTH_FULL,))
+        x[..., TRUTH_FULL["r_o"]] = st.r_site_i
+        x[..., TRUTH_FULL["r"]] = st.r_i
+        x[..., TRUTH_FULL["v"]] = st.v_i
+        x[..., TRUTH_FULL["q"]] = st.q_i_l
+        x[..., TRUTH_FULL["omega"]] = st.omega_l
         return x
 
-    def _nav_full(self, st):
-        x = np.zeros(N_NAV_FULL)
-        x[NAV_FULL["r_o"]] = st.r_site_i
-        x[NAV_FULL["r"]] = st.r_i
-        x[NAV_FULL["v"]] = st.v_i
-        x[NAV_FULL["q"]] = st.q_i_l
+    @staticmethod
+    def _nav_full(st):
+        """The navigation full state on the nominal ``st`` (one state, or stacked: (n, 82))."""
+        x = np.zeros(np.shape(st.r_i)[:-1] + (N_NAV_FULL,))
+        x[..., NAV_FULL["r_o"]] = st.r_site_i
+        x[..., NAV_FULL["r"]] = st.r_i
+        x[..., NAV_FULL["v"]] = st.v_i
+        x[..., NAV_FULL["q"]] = st.q_i_l
         return x
 
     def tier_variances(self, which, t):
@@ -330,12 +334,7 @@ class LinearModel:
         r = np.asarray(sts.r_i, dtype=float).reshape(n, 3)
         v = np.asarray(sts.v_i, dtype=float).reshape(n, 3)
         w = np.asarray(sts.omega_l, dtype=float).reshape(n, 3)
-        r_site = np.asarray(sts.r_site_i, dtype=float).reshape(n, 3)
-        xn = np.zeros((n, N_NAV_FULL))
-        xn[:, NAV_FULL["r_o"]] = r_site
-        xn[:, NAV_FULL["r"]] = r
-        xn[:, NAV_FULL["v"]] = v
-        xn[:, NAV_FULL["q"]] = q
+        xn = self._nav_full(sts)
         # mean nominal thrust (thrusting only) and torque over each interval: the record's
         # rows of the interval (tests/test_lincov_compiled.py sums them one interval at a time)
         if self._torque is None:
@@ -355,7 +354,7 @@ class LinearModel:
         var_h = np.empty((n, NP_N))
         # few distinct sets of active tiers: one tier_variances per set
         ts = np.array([x[0] for x in self._tiers], dtype=float).reshape(-1)
-        sets, first, which = np.unique(t0[:, None] >= ts[None, :] - 1e-9, axis=0,
+        _, first, which = np.unique(t0[:, None] >= ts[None, :] - 1e-9, axis=0,
                                        return_index=True, return_inverse=True)
         which = which.reshape(-1)
         for u, k in enumerate(first):
@@ -387,17 +386,9 @@ class LinearModel:
         xn = self._nav_full(st)
         name = SENSORS[sensor]
         sc = self.scenario
-        if sensor == STARCAM:
-            q_t = self.arrays.truth.q_l_sc
-            q_f = self.arrays.filter.q_l_sc
-            _, ht = meas.starcam_truth_rows(xt, q_t)
-            _, hn = meas.starcam_nav_rows(xn, q_f)
-        elif sensor == ALTIMETER:
-            _, ht = meas.altimeter_truth_rows(xt, 0.0, RHO_MOON)
-            _, hn = meas.altimeter_nav_rows(xn, 0.0, RHO_MOON)
-        elif sensor == VELOCIMETER:
-            _, ht = meas.velocimeter_truth_rows(xt, self.arrays.truth.mounts["velocimeter"], OMEGA_MOON)
-            _, hn = meas.velocimeter_nav_rows(xn, self.arrays.filter.mounts["velocimeter"], OMEGA_MOON)
+        if sensor in _BATCHED:
+            m, ht, hn = self._sensor_rows(np.array([sensor], dtype=np.int64), xt[None], xn[None])
+            ht, hn = ht[0, :m[0]].copy(), hn[0, :m[0]].copy()
         elif sensor in (TRN_POSITION, TRN_ANGLES):
             t_s_i = site_dcm(t, sc.trajectory.site_latitude, sc.trajectory.site_longitude,
                              OMEGA_MOON).T.copy()
@@ -443,17 +434,8 @@ class LinearModel:
         batch = np.flatnonzero(np.isin(sensors, _BATCHED))
         if batch.size:
             sts = self.nominal_rows(ticks[batch] * self.schedule.step)
-            nb = batch.size
-            xt = np.zeros((nb, N_TRUTH_FULL))
-            xn = np.zeros((nb, N_NAV_FULL))
-            for x, lay in ((xt, TRUTH_FULL), (xn, NAV_FULL)):
-                for blk, f in (("r_o", "r_site_i"), ("r", "r_i"), ("v", "v_i"), ("q", "q_i_l")):
-                    x[:, lay[blk]] = np.asarray(getattr(sts, f)).reshape(nb, -1)
-            xt[:, TRUTH_FULL["omega"]] = np.asarray(sts.omega_l).reshape(nb, 3)
-            tr, fl = self.arrays.truth, self.arrays.filter
             code = sensors[batch]
-            m, ht, hn = _rows_stack(code, xt, xn, tr.q_l_sc, fl.q_l_sc, tr.mounts["velocimeter"],
-                                    fl.mounts["velocimeter"])
+            m, ht, hn = self._sensor_rows(code, self._truth_full(sts), self._nav_full(sts))
             rows[batch] = m
             h_aug[batch[:, None], :, TRUTH_IN_STRUCT[None, :]] = np.transpose(ht, (0, 2, 1))
             h_aug[batch[:, None], :, NAV_IN_STRUCT[None, :]] = -np.transpose(hn, (0, 2, 1))
@@ -470,6 +452,12 @@ class LinearModel:
             r_t[e, :k, :k] = m.r_truth
             r_f[e, :k, :k] = m.r_filter
         return rows, h_aug, h_nav, r_t, r_f
+
+    def _sensor_rows(self, code, xt, xn):
+        """:func:`_rows_stack` of the events ``code`` at the stacked full states."""
+        tr, fl = self.arrays.truth, self.arrays.filter
+        return _rows_stack(code, xt, xn, tr.q_l_sc, fl.q_l_sc, tr.mounts["velocimeter"],
+                           fl.mounts["velocimeter"])
 
     def _altimeter_noise(self, r_i):
         """(R_truth, R_filter) (1, 1) of the altimeter at the position ``r_i`` (m): its noise
