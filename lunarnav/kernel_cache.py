@@ -66,7 +66,8 @@ def _prepare(module):
 class ProjectCacheLocator(caching._CacheLocator):
     """Cache locator of the project's compiled functions (see the module docstring)."""
 
-    def __init__(self, py_func, module):
+    def __init__(self, py_func, module, py_file):
+        self._py_file = py_file  # numba names it when a function cannot be cached
         self._lineno = py_func.__code__.co_firstlineno
         self._stamp = provenance.module_key(module)
         self._path = _prepare(module)
@@ -85,7 +86,7 @@ class ProjectCacheLocator(caching._CacheLocator):
         module = provenance.module_of_file(py_file)
         if module is None:
             return None
-        return cls(py_func, module)
+        return cls(py_func, module, py_file)
 
 
 class _CompileClock(event.Listener):

@@ -112,3 +112,22 @@ def test_lunarnav_compile_leaves_nothing_to_compile(tmp_path):
                            capture_output=True, text=True, timeout=600)
     assert probe.returncode == 0, probe.stderr[-3000:]
     assert json.loads(probe.stdout.strip().splitlines()[-1]) == {"ok": True, "compiled": 0}
+
+
+def test_a_kernel_numba_cannot_cache_gets_numba_s_warning_not_a_crash():
+    """numba names the source file of a function it cannot cache (dynamic globals, lifted
+    loops, as at NUMBA_OPT=0): the project's cache locator must know it."""
+    from types import SimpleNamespace
+
+    from numba.core import caching
+    from numba.core.errors import NumbaWarning
+
+    from lunarnav.models import gravity
+
+    provenance.configure_numba_cache()
+    impl = caching.CompileResultCacheImpl(gravity.gravity_accel.py_func)
+    assert isinstance(impl._locator, kernel_cache.ProjectCacheLocator)
+    cres = SimpleNamespace(lifted=(), library=SimpleNamespace(has_dynamic_globals=True),
+                           fndesc=SimpleNamespace(qualname="gravity_accel"))
+    with pytest.warns(NumbaWarning, match="Cannot cache compiled function"):
+        assert impl.check_cachable(cres) is False
