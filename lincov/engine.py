@@ -62,57 +62,8 @@ from lunarnav.covariance import (csr_rows, density_stack, discretize_many, josep
                                  joseph_update_inplace, kalman_update_inplace, markov_q, propagate,
                                  propagate_stack, select_blocks, select_sparse, select_stack)
 from lunarnav.covariance import psi_propagate, psi_update
+from lunarnav.sources import GROUPS, SOURCES  # noqa: F401 - the budget's sources, re-exported
 from lunarnav.states import TRUTH
-
-#: Error sources of the budget: initial-covariance blocks (truth layout), Markov blocks with
-#: driving noise, dense noise inputs, measurement-noise sensors, and reset ownership.
-SOURCES = {
-    "initial_state": dict(init=("r", "v", "theta", "omega")),
-    "map_tie": dict(init=("r_o",)),
-    "gravity": dict(init=("eps_grav",), markov=("eps_grav",)),
-    "map": dict(init=("eps_map",), markov=("eps_map",), resets=("map",)),
-    "nongrav": dict(noise=("nongrav",)),
-    "attitude_disturbance": dict(noise=("angular",)),
-    "actuators": dict(init=("thrust", "torque"), markov=("thrust", "torque"),
-                      noise=("thrust", "torque")),
-    "accel": dict(init=("accel",), markov=("accel",)),
-    "accel_noise": dict(noise=("accel",)),
-    "gyro": dict(init=("gyro",), markov=("gyro",)),
-    "gyro_noise": dict(noise=("gyro",)),
-    "starcam": dict(init=("starcam",), markov=("starcam",)),
-    "starcam_noise": dict(sensors=("star_camera",)),
-    "altimeter": dict(init=("alt",), markov=("alt",), resets=("terrain",)),
-    "altimeter_noise": dict(sensors=("altimeter",)),
-    "velocimeter": dict(init=("vel",), markov=("vel",)),
-    "velocimeter_noise": dict(sensors=("velocimeter",)),
-    "trn_position": dict(init=("trnpos",), markov=("trnpos",)),
-    "trn_position_noise": dict(sensors=("trn_position",)),
-    "trn_angles": dict(init=("trnang",), markov=("trnang",)),
-    "trn_angles_noise": dict(sensors=("trn_angles",)),
-}
-
-#: Budget groups of the paper's figures (Figs. 3-6 and A1-A10) in terms of SOURCES.
-GROUPS = {
-    "inertial": {
-        "gravity": ("gravity",),
-        "nongrav": ("nongrav", "attitude_disturbance", "actuators"),
-        "initial_state": ("initial_state",),
-        "instruments": ("accel", "accel_noise", "gyro", "gyro_noise", "starcam", "starcam_noise",
-                        "altimeter", "altimeter_noise", "velocimeter", "velocimeter_noise"),
-        "map_and_trn": ("map", "map_tie", "trn_position", "trn_position_noise", "trn_angles",
-                        "trn_angles_noise"),
-    },
-    "trn": {
-        "map": ("map",),
-        "map_tie": ("map_tie",),
-        "inertial_instruments": ("accel", "accel_noise", "gyro", "gyro_noise", "starcam",
-                                 "starcam_noise", "altimeter", "altimeter_noise", "velocimeter",
-                                 "velocimeter_noise"),
-        "trn_instrument": ("trn_position", "trn_position_noise", "trn_angles",
-                           "trn_angles_noise"),
-        "other": ("initial_state", "gravity", "nongrav", "attitude_disturbance", "actuators"),
-    },
-}
 
 _OUT = ("r", "v", "theta", "rel")
 

@@ -12,7 +12,8 @@ from lunarnav.constants import OMEGA_MOON
 from lunarnav.frames import lvlh_dcm, site_dcm
 from lunarnav.scenario import load_scenario
 from lunarnav.states import TRUTH_FULL
-from truth_sim.simulator import OUTPUT_COLUMNS, prepare, run_generator, simulate_to
+from lunarnav.sources import STREAM
+from truth_sim.simulator import OUTPUT_COLUMNS, prepare, run_generators, simulate_to
 from validation import campaign as cp
 from validation.dispersions import (DRAW_COLUMNS, DRAW_UNITS, draw_sigmas, read_dispersions,
                                     run_draws, value_map)
@@ -63,8 +64,13 @@ def test_draws_are_what_the_run_flies_bit_for_bit(setup, run):
     point = simulate_to(setup, run, SEED, 0)  # the kernel's state before its first tick
     assert point.ok
     assert np.array_equal(d.x0, point.state.x)
-    # the normals are the first 84 of the run's own stream, in order
-    assert np.array_equal(d.normals, run_generator(SEED, run).standard_normal(84))
+    # the normals are the first draws of their sources' streams: the initial state's 12,
+    # the map tie's 3, ..., the gravity error's 3
+    g = run_generators(SEED, run)
+    assert np.array_equal(d.normals[:12], g[STREAM["initial_state"]].standard_normal(12))
+    assert np.array_equal(d.normals[12:15], g[STREAM["map_tie"]].standard_normal(3))
+    assert np.array_equal(d.normals[15:24], g[STREAM["accel"]].standard_normal(9))
+    assert np.array_equal(d.normals[-3:], g[STREAM["gravity"]].standard_normal(3))
     # and the recorded first output row (t = 0) shows the same dispersion
     row = dict(zip(OUTPUT_COLUMNS, point.table[0]))
     v = d.as_dict()

@@ -9,6 +9,8 @@ from scipy import stats
 from flight_sw.schedule import SENSORS
 from lunarnav.frames import lvlh_dcm
 from lunarnav.scenario import load_scenario
+from lunarnav.sources import STREAM, STREAMS, stream_key
+from lunarnav.states import TRUTH_FULL, param_offset
 from truth_sim import simulator as sim
 from truth_sim.dynamics import truth_rk4_step
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON
@@ -106,11 +108,34 @@ def test_run_is_pure_function_of_seed(high):
     np.testing.assert_array_equal(a.table, b.table)
     assert not np.array_equal(a.table, c.table)
     assert not np.array_equal(a.table, d.table)
-    # the run's generator is child k of SeedSequence(root)
+    # run k's SeedSequence is child k of SeedSequence(root); each source's stream is the
+    # child of that keyed by the source's name
     child = np.random.SeedSequence(21).spawn(5)[4]
-    g1 = np.random.Generator(np.random.PCG64(child))
-    g2 = sim.run_generator(21, 4)
-    assert g1.standard_normal() == g2.standard_normal()
+    assert child.spawn_key == sim.run_seed_sequence(21, 4).spawn_key
+    gens = sim.run_generators(21, 4)
+    assert len(gens) == len(STREAMS)
+    for name in ("initial_state", "gyro_noise", "trn_angles_noise"):
+        seq = np.random.SeedSequence(21, spawn_key=child.spawn_key + (stream_key(name),))
+        g1 = np.random.Generator(np.random.PCG64(seq))
+        assert g1.standard_normal() == gens[STREAM[name]].standard_normal()
+
+
+def test_each_source_draws_from_its_own_stream(high):
+    """Disabling a sensor changes that sensor's noise stream only: the truth's parameter
+    states, each moved by its own source's stream alone (fixed correlation times), end
+    the run bit for bit the same although the closed loop flew another trajectory."""
+    on = sim.prepare(high)
+    off = sim.prepare(high.with_overrides({"sensors.altimeter.enabled": False}))
+    a = sim.simulate_to(on, 3, 11, on.n_run)
+    b = sim.simulate_to(off, 3, 11, off.n_run)
+    assert a.ok and b.ok
+    alt = SENSORS.index("altimeter")
+    assert a.counts[alt, 0] > 100 and b.counts[alt, 0] == 0
+    assert not np.array_equal(a.state.x[TRUTH_FULL["r"]], b.state.x[TRUTH_FULL["r"]])
+    params = TRUTH_FULL["params"]
+    keep = np.ones(params.stop - params.start, dtype=bool)
+    keep[param_offset("alt_terrain")] = False  # its correlation time is d / |v_rel|
+    np.testing.assert_array_equal(a.state.x[params][keep], b.state.x[params][keep])
 
 
 def test_failed_run_is_recorded_and_reproducible(high):

@@ -1,11 +1,12 @@
 """Nonlinear closed-loop Monte Carlo run: truth, sensors, onboard EKF and control.
 
 One run is a pure function of ``(scenario, run index, root seed)``:
-:func:`simulate_run` draws the initial truth dispersions and every noise stream from
-the run's own generator ``Generator(PCG64(SeedSequence(root, spawn_key=(index,))))``
-(the ``index``-th child of ``SeedSequence(root)``), then calls one numba kernel
-(:func:`_run_kernel`) that takes only arrays and scalars packed once per scenario by
-:func:`prepare`.
+:func:`simulate_run` draws the initial truth dispersions and every noise of the run from
+the run's generators, one per error source of :data:`lunarnav.sources.STREAMS` (the
+stream of source ``s`` is ``Generator(PCG64(SeedSequence(root, spawn_key=(index,
+stream_key(s)))))``, :func:`lunarnav.sources.stream_seed`: a source's draws never depend
+on another's), then calls one numba kernel (:func:`_run_kernel`) that takes only arrays
+and scalars packed once per scenario by :func:`prepare`.
 
 Clock and rates (integer master clock, ``flight_sw.schedule``)
 --------------------------------------------------------------
@@ -65,7 +66,9 @@ from lunarnav.models.measurements import (LANDMARK_BELOW, LANDMARK_BORESIGHT, al
 from lunarnav.rotations import (attitude_error, dcm_apply_into,
                                 quat_from_rotvec, quat_mul, rotvec_from_quat, step_rotvecs)
 from lunarnav.scenario import ScenarioError
-from lunarnav.states import N_PARAM, NAV, NAV_FULL, TRUTH, TRUTH_FULL, param_offset
+from lunarnav.sources import PARAM_SOURCE, SENSOR_NOISE, STREAM, STREAMS, stream_generators
+from lunarnav.states import (N_PARAM, NAV, NAV_FULL, PARAM_BLOCKS, PARAM_GROUPS, TRUTH, TRUTH_FULL,
+                             param_offset)
 from truth_sim.actuators import actuator_into
 from truth_sim.dynamics import rotational_rk4_step
 from truth_sim.imu import imu_increments_into
@@ -102,6 +105,44 @@ _Z_PARAMS = 15
 _Z_ENV = _Z_PARAMS + N_PARAM
 _Z_ALPHA = _Z_ENV + (TRUTH_FULL["eps_grav"].stop - TRUTH_FULL["eps_map"].start)
 assert _Z_ALPHA == 84
+
+
+def _param_streams():
+    """The stream (index in STREAMS) of each of the N_PARAM parameter states, in order."""
+    size = dict(PARAM_BLOCKS)
+    out = sorted((param_offset(b) + i, STREAM[PARAM_SOURCE[group]])
+                 for group, blocks in PARAM_GROUPS.items() for b in blocks for i in range(size[b]))
+    assert [k for k, _ in out] == list(range(N_PARAM))
+    return [s for _, s in out]
+
+
+def _segments(streams):
+    """``((start, stop, stream), ...)``: the runs of equal streams in ``streams``."""
+    segs = []
+    for i, k in enumerate(streams):
+        if segs and segs[-1][2] == k:
+            segs[-1][1] = i + 1
+        else:
+            segs.append([i, i + 1, k])
+    return tuple(tuple(g) for g in segs)
+
+
+#: The stream of each per-tick draw below ``_Z_ALPHA`` (the angular accelerations after it
+#: are ``attitude_disturbance``'s), as ``(start, stop, stream)`` runs: thrust and torque
+#: noise from ``actuators``, w_a from ``nongrav``, the IMU's from ``accel_noise`` and
+#: ``gyro_noise``, each parameter's driving noise from its group's source, eps_map's and
+#: eps_grav's from ``map`` and ``gravity``.
+_TICK_STREAMS = _segments([STREAM["actuators"]] * 6 + [STREAM["nongrav"]] * 3
+                          + [STREAM["accel_noise"]] * 3 + [STREAM["gyro_noise"]] * 3
+                          + _param_streams() + [STREAM["map"]] * 3 + [STREAM["gravity"]] * 3)
+assert _TICK_STREAMS[-1][1] == _Z_ALPHA
+_S_ALPHA = STREAM["attitude_disturbance"]
+_S_MAP = STREAM["map"]
+_S_SC = STREAM[SENSOR_NOISE["star_camera"]]
+_S_ALT = STREAM[SENSOR_NOISE["altimeter"]]
+_S_VEL = STREAM[SENSOR_NOISE["velocimeter"]]
+_S_TRNPOS = STREAM[SENSOR_NOISE["trn_position"]]
+_S_TRNANG = STREAM[SENSOR_NOISE["trn_angles"]]
 
 #: Status codes of a run.
 STATUS_OK, STATUS_NONFINITE, STATUS_DIVERGED, STATUS_COVARIANCE, STATUS_EXCEPTION = 0, 1, 2, 3, 4
@@ -408,7 +449,7 @@ def _check(xh, x, p):
 # equations it evaluates are each one shared function (docs/architecture.md); what stays
 # inline is the loop that calls them, in the order of the paper's Fig. 1.
 @njit(cache=True)
-def _run_kernel(nom, sch, tru, flt, geo, st, rng, n_run, out, counts, res):
+def _run_kernel(nom, sch, tru, flt, geo, st, rngs, n_run, out, counts, res):
     """Fly one closed-loop run from the state ``st`` (a :class:`RunState`, changed in
     place) up to tick ``n_run``; returns ``(status, tick)``.
 
@@ -516,8 +557,13 @@ def _run_kernel(nom, sch, tru, flt, geo, st, rng, n_run, out, counts, res):
                 for i in range(3):
                     a_com_l[i] *= a_to / a_mag
         # ------------------------------------------------ truth: noise of this tick
-        for i in range(n_draw):
-            zb[i] = rng.standard_normal()
+        for seg in _TICK_STREAMS:
+            g = rngs[seg[2]]
+            for i in range(seg[0], seg[1]):
+                zb[i] = g.standard_normal()
+        g = rngs[_S_ALPHA]
+        for i in range(_Z_ALPHA, n_draw):
+            zb[i] = g.standard_normal()
         # ------------------------------------------------ truth: actuators (eqs. 18-23)
         pt = x[_T_P:_T_P + N_PARAM]
         if thr:
@@ -605,7 +651,7 @@ def _run_kernel(nom, sch, tru, flt, geo, st, rng, n_run, out, counts, res):
             acc_dth[:] = 0.0
         # ------------------------------------------------ tier changes
         if kk == sch.map_near_tick:
-            z_m = _normals(rng, 3)
+            z_m = _normals(rngs[_S_MAP], 3)
             for i in range(3):
                 map_sig_t[i] = tru.map_near
                 x[_T_MAP + i] = tru.map_near * z_m[i]
@@ -630,12 +676,12 @@ def _run_kernel(nom, sch, tru, flt, geo, st, rng, n_run, out, counts, res):
             nis = 0.0
             info[:] = np.nan
             if code == STARCAM:
-                nu = tru.sc_sig * _normals(rng, 3)
+                nu = tru.sc_sig * _normals(rngs[_S_SC], 3)
                 q_m = starcam_quat(x[_T_Q:_T_Q + 4].copy(), tru.q_l_sc,
                                    pt[_P_SC:_P_SC + 3].copy(), nu)
                 nis = starcam_update_inplace(xh, p, q_m, geo.q_l_sc, flt.sc_var, info)
             elif code == ALTIMETER:
-                zn = _normals(rng, 1)
+                zn = _normals(rngs[_S_ALT], 1)
                 alt_t = _norm3(x[_T_R:_T_R + 3]) - rho
                 z = np.empty(1)
                 z[0] = (altimeter(x[_T_R:_T_R + 3].copy(), pt[_P_ALT_F], pt[_P_ALT_B],
@@ -646,14 +692,14 @@ def _run_kernel(nom, sch, tru, flt, geo, st, rng, n_run, out, counts, res):
                 var[0] = band_sigma(alt_h, flt.alt_edges, flt.alt_sig) ** 2
                 nis = altimeter_update_inplace(xh, p, z, var, rho, info)
             elif code == VELOCIMETER:
-                zn = _normals(rng, 3)
+                zn = _normals(rngs[_S_VEL], 3)
                 z = velocimeter(x[_T_R:_T_R + 3].copy(), x[_T_V:_T_V + 3].copy(),
                                 x[_T_Q:_T_Q + 4].copy(), tru.T_l_vel,
                                 pt[_P_VEL:_P_VEL + 3].copy(), pt[_P_VEL + 3:_P_VEL + 6].copy(),
                                 pt[_P_VEL + 6:_P_VEL + 9].copy(), om) + tru.vel_sig * zn
                 nis = velocimeter_update_inplace(xh, p, z, geo.T_l_vel, flt.vel_var, om, info)
             elif code == TRN_POSITION:
-                zn = _normals(rng, 3)
+                zn = _normals(rngs[_S_TRNPOS], 3)
                 T_s_i = site_dcm(t, geo.site_lat, geo.site_lon, om).T.copy()
                 dr_l = trn_landmark(xh[3:6].copy(), xh[0:3].copy(), xh[9:13].copy(),
                                     geo.T_l_trnpos, LANDMARK_BELOW, rho)
@@ -664,7 +710,7 @@ def _run_kernel(nom, sch, tru, flt, geo, st, rng, n_run, out, counts, res):
                 nis = trn_position_update_inplace(xh, p, z, dr_l, T_s_i, geo.T_l_trnpos,
                                                   flt.trnpos_var, info)
             elif code == TRN_ANGLES:
-                zn = _normals(rng, 2)
+                zn = _normals(rngs[_S_TRNANG], 2)
                 T_s_i = site_dcm(t, geo.site_lat, geo.site_lon, om).T.copy()
                 dr_l = trn_landmark(xh[3:6].copy(), xh[0:3].copy(), xh[9:13].copy(),
                                     geo.T_l_trnang, LANDMARK_BORESIGHT, rho)
@@ -875,30 +921,57 @@ def prepare(scenario, t_end=None, coast_ticks=20, burn_ticks=10, nominal=None):
 
 
 def run_seed_sequence(root_seed, run_index):
-    """``SeedSequence`` of run ``run_index``: child ``run_index`` of ``SeedSequence(root_seed)``."""
+    """``SeedSequence`` of run ``run_index``: child ``run_index`` of ``SeedSequence(root_seed)``;
+    the run's streams are its children (:func:`lunarnav.sources.stream_seed`)."""
     return np.random.SeedSequence(int(root_seed), spawn_key=(int(run_index),))
 
 
-def run_generator(root_seed, run_index):
-    """The run's own generator (PCG64 on :func:`run_seed_sequence`)."""
-    return np.random.Generator(np.random.PCG64(run_seed_sequence(root_seed, run_index)))
+def run_generators(root_seed, run_index):
+    """The run's generators, one per error source (:data:`lunarnav.sources.STREAMS` order;
+    :func:`lunarnav.sources.stream_generators`)."""
+    return stream_generators(root_seed, run_index)
 
 
-def initial_truth(setup, rng):
-    """Draw the initial truth state (85,) from the scenario's truth covariances.
+#: The stream of each of the 84 initial draws (:func:`initial_normals`).
+_INITIAL_STREAMS = ([STREAM["initial_state"]] * 12 + [STREAM["map_tie"]] * 3 + _param_streams()
+                    + [STREAM["map"]] * 3 + [STREAM["gravity"]] * 3)
+N_INITIAL_DRAWS = len(_INITIAL_STREAMS)
 
-    Order of the draws: position/velocity (6), attitude (3), rate (3), site (3),
-    parameters (63), environment (6).
-    """
+
+def initial_normals(rngs):
+    """The run's 84 initial standard normals, in the order :func:`truth_of_normals` uses
+    them: position/velocity (6), attitude (3), rate (3) from ``initial_state``'s stream,
+    the site (3) from ``map_tie``'s, each parameter from its source's, eps_map (3) from
+    ``map``'s and eps_grav (3) from ``gravity``'s: each stream's first draws."""
+    z = np.empty(N_INITIAL_DRAWS)
+    for i, k in enumerate(_INITIAL_STREAMS):
+        z[i] = rngs[k].standard_normal()
+    return z
+
+
+def initial_truth(setup, rngs):
+    """Draw the initial truth state (85,) from the scenario's truth covariances with the
+    run's generators ``rngs`` (:func:`run_generators`): :func:`truth_of_normals` of
+    :func:`initial_normals`."""
+    return truth_of_normals(setup, initial_normals(rngs))
+
+
+def truth_of_normals(setup, z):
+    """The initial truth state (85,) of the 84 standard normals ``z`` (:func:`initial_normals`
+    order): position/velocity (6), attitude (3), rate (3), site (3), parameters (63),
+    environment (6), each scaled by its covariance's square root."""
     nominal = setup.nominal
     ini = setup.init
+    z = np.asarray(z, dtype=float)
+    if z.shape != (N_INITIAL_DRAWS,):
+        raise ValueError(f"z must have shape ({N_INITIAL_DRAWS},), got {z.shape}")
     x = np.zeros(TRUTH_FULL["eps_grav"].stop)
-    d_rv = ini["L_rv"] @ rng.standard_normal(6)
-    d_att = ini["L_att"] @ rng.standard_normal(3)
-    d_w = ini["L_rate"] @ rng.standard_normal(3)
-    d_site = ini["L_site"] @ rng.standard_normal(3)
-    z_p = rng.standard_normal(N_PARAM)
-    z_e = rng.standard_normal(6)
+    d_rv = ini["L_rv"] @ z[0:6]
+    d_att = ini["L_att"] @ z[6:9]
+    d_w = ini["L_rate"] @ z[9:12]
+    d_site = ini["L_site"] @ z[12:15]
+    z_p = z[15:15 + N_PARAM]
+    z_e = z[15 + N_PARAM:]
     x[TRUTH_FULL["r_o"]] = nominal.r_site_i[0] + d_site
     x[TRUTH_FULL["r"]] = nominal.r_i[0] + d_rv[:3]
     x[TRUTH_FULL["v"]] = nominal.v_i[0] + d_rv[3:]
@@ -967,7 +1040,8 @@ def copy_state(state):
 @dataclass(eq=False)
 class RunPoint:
     """A run stopped at a tick, to be continued (:func:`fly_from`): its state, its
-    generator's state, the output rows recorded so far and the update counts."""
+    generators' states (one per stream), the output rows recorded so far and the update
+    counts."""
 
     index: int
     root_seed: int
@@ -975,7 +1049,7 @@ class RunPoint:
     tick: int
     error: str
     state: RunState
-    rng_state: dict
+    rng_state: tuple
     table: np.ndarray
     counts: np.ndarray
     residuals: np.ndarray = None
@@ -985,15 +1059,15 @@ class RunPoint:
         return self.status == STATUS_OK
 
 
-def fly_state(setup, state, rng, n_stop, out, counts, res=None):
+def fly_state(setup, state, rngs, n_stop, out, counts, res=None):
     """Fly the kernel of ``setup`` from ``state`` (a :class:`RunState`, changed in place)
-    with the generator ``rng`` up to tick ``n_stop``, recording into ``out`` (and the
+    with the run's generators ``rngs`` (:func:`run_generators`) up to tick ``n_stop``, recording into ``out`` (and the
     filter residuals into ``res``, (n_meas, RESIDUAL_COLUMNS), when given) and adding to
     ``counts``; returns ``(status, tick, error text)``, never raises."""
     res = _NO_RESIDUALS if res is None else res
     try:
         status, tick = _run_kernel(setup.nom, setup.sch, setup.tru, setup.flt, setup.geo, state,
-                                   rng, int(n_stop), out, counts, res)
+                                   rngs, int(n_stop), out, counts, res)
         error = "" if status == STATUS_OK else f"{STATUS_TEXT[status]} at t = {tick * setup.geo.dt:.1f} s"
     except Exception as exc:  # a failed run is recorded, the campaign goes on
         status, tick, error = STATUS_EXCEPTION, -1, f"{type(exc).__name__}: {exc}"
@@ -1064,19 +1138,19 @@ def simulate_to(setup, run_index, root_seed, tick, residuals=False):
     tick = int(tick)
     if not 0 <= tick <= setup.n_run:
         raise ValueError(f"tick must lie in [0, {setup.n_run}], got {tick}")
-    rng = run_generator(root_seed, run_index)
+    rngs = run_generators(root_seed, run_index)
     out = np.full((setup.output_ticks.shape[0], N_OUTPUT_COLUMNS), np.nan)
     counts = update_counts()
     res = (np.full((setup.sch.meas_tick.shape[0], N_RESIDUAL_COLUMNS), np.nan) if residuals
            else None)
     try:
-        state = initial_state(setup, initial_truth(setup, rng))
+        state = initial_state(setup, initial_truth(setup, rngs))
     except Exception as exc:  # noqa: BLE001 - recorded like a failure inside the kernel
         return RunPoint(int(run_index), int(root_seed), STATUS_EXCEPTION, -1,
                         f"{type(exc).__name__}: {exc}", None, None, out, counts, res)
-    status, t_end, error = fly_state(setup, state, rng, tick, out, counts, res)
+    status, t_end, error = fly_state(setup, state, rngs, tick, out, counts, res)
     return RunPoint(int(run_index), int(root_seed), status, t_end, error, state,
-                    rng.bit_generator.state, out, counts, res)
+                    generator_states(rngs), out, counts, res)
 
 
 def fly_from(setup, point, tick=None):
@@ -1094,15 +1168,32 @@ def fly_from(setup, point, tick=None):
     if not point.state.counters[3] <= tick <= setup.n_run:
         raise ValueError(f"tick must lie in [{point.state.counters[3]}, {setup.n_run}], got {tick}")
     state = copy_state(point.state)
-    rng = np.random.Generator(np.random.PCG64())
-    rng.bit_generator.state = point.rng_state
+    rngs = generators_of(point.rng_state)
     out = (np.full((setup.output_ticks.shape[0], N_OUTPUT_COLUMNS), np.nan)
            if point.table is None else point.table.copy())
     counts = point.counts.copy()
     res = None if point.residuals is None else point.residuals.copy()
-    status, t_end, error = fly_state(setup, state, rng, tick, out, counts, res)
+    status, t_end, error = fly_state(setup, state, rngs, tick, out, counts, res)
     return RunPoint(point.index, point.root_seed, status, t_end, error, state,
-                    rng.bit_generator.state, out, counts, res)
+                    generator_states(rngs), out, counts, res)
+
+
+def generator_states(rngs):
+    """The states of the generators ``rngs`` (a tuple of the PCG64 state dicts, plain data)."""
+    return tuple(g.bit_generator.state for g in rngs)
+
+
+def generators_of(states):
+    """Generators in the states ``states`` (:func:`generator_states`), one per stream."""
+    if len(states) != len(STREAMS):
+        raise ValueError(f"expected {len(STREAMS)} generator states (one per stream), "
+                         f"got {len(states)}")
+    out = []
+    for st in states:
+        g = np.random.Generator(np.random.PCG64())
+        g.bit_generator.state = st
+        out.append(g)
+    return tuple(out)
 
 
 #: Kernel inputs that may differ between runs sharing a prefix: the TRN accuracy, which

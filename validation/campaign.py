@@ -1058,8 +1058,9 @@ def _write_setup(out_dir, scenario, identity, t_end):
                 "rows_per_run": expected_rows,
                 "columns": ["run", *kept_columns(identity["outputs"])],
                 "versions": package_versions(),
-                "seeding": "run k: numpy.random.SeedSequence(root_seed, spawn_key=(k,)), "
-                           "PCG64", "layout": "one row per run and output time"})
+                "seeding": "run k, error source s: numpy.random.SeedSequence(root_seed, "
+                           "spawn_key=(k, lunarnav.sources.stream_key(s))), PCG64",
+                "layout": "one row per run and output time"})
     atomic_write_json(os.path.join(out_dir, MANIFEST), man)
     return expected_rows, files
 

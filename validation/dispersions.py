@@ -43,7 +43,7 @@ import numpy as np
 
 from lunarnav.constants import OMEGA_MOON
 from lunarnav.frames import lvlh_dcm, site_dcm
-from lunarnav.states import PARAM_BLOCKS, TRUTH_FULL
+from lunarnav.states import PARAM_BLOCKS
 
 _LVLH = ("downrange", "crosstrack", "altitude")
 _XYZ = ("x", "y", "z")
@@ -95,22 +95,7 @@ def _columns():
 DRAW_COLUMNS = _columns()
 #: column name -> SI unit ("1": dimensionless)
 DRAW_UNITS = dict(DRAW_COLUMNS)
-#: the standard normals the initial truth takes, per call, in order
-_DRAW_SIZES = (6, 3, 3, 3, TRUTH_FULL["params"].stop - TRUTH_FULL["params"].start, 6)
-assert len(DRAW_COLUMNS) == sum(_DRAW_SIZES) == 84
-
-
-class _Recorder:
-    """A generator's ``standard_normal`` that keeps what it hands out."""
-
-    def __init__(self, rng):
-        self._rng = rng
-        self.draws = []
-
-    def standard_normal(self, size):
-        z = self._rng.standard_normal(size)
-        self.draws.append(z.copy())
-        return z
+assert len(DRAW_COLUMNS) == 84  # truth_sim.simulator.N_INITIAL_DRAWS
 
 
 @dataclass(frozen=True, eq=False)
@@ -163,14 +148,10 @@ def run_draws(setup, run_index, root_seed, values_of=None):
     ``root_seed`` on ``setup`` (:func:`truth_sim.simulator.prepare`), recomputed from the
     seed: ``x0`` is the run's initial truth bit for bit. ``values_of``: the
     :func:`value_map` of ``setup`` when already computed (many runs)."""
-    from truth_sim.simulator import initial_truth, run_generator
+    from truth_sim.simulator import initial_normals, run_generators, truth_of_normals
 
-    rec = _Recorder(run_generator(root_seed, run_index))
-    x0 = initial_truth(setup, rec)
-    sizes = tuple(z.size for z in rec.draws)
-    if sizes != _DRAW_SIZES:
-        raise RuntimeError(f"initial_truth drew {sizes} normals, expected {_DRAW_SIZES}")
-    z = np.concatenate(rec.draws)
+    z = initial_normals(run_generators(root_seed, run_index))
+    x0 = truth_of_normals(setup, z)
     m = value_map(setup) if values_of is None else values_of
     return RunDraws(index=int(run_index), root_seed=int(root_seed), x0=x0, normals=z,
                     values=m @ z)

@@ -64,7 +64,7 @@ MANIFEST = "manifest.json"
 FORMAT_VERSION = 2
 #: ``format`` and ``version`` of a prefix chunk's metadata.
 PREFIX_FORMAT = "lunarnav.trn_prefix"
-PREFIX_VERSION = 1
+PREFIX_VERSION = 2  # 2: one generator state per error source's stream
 RESULT_FILE = "trn_mc.json"
 #: Default relative convergence of the Monte Carlo root finding (of L against the
 #: requirement). The sampling error of a 3-sigma at 1000 runs is about 2 %.
@@ -187,27 +187,27 @@ class PrefixTask:
         from flight_sw.schedule import update_counts
         from truth_sim.simulator import (N_OUTPUT_COLUMNS, STATUS_EXCEPTION, STATUS_OK,
                                          RunPoint, copy_state, fly_state, initial_state,
-                                         initial_truth, run_generator)
+                                         generator_states, initial_truth, run_generators)
 
         setups = [(region, _setup(sc), int(tick)) for region, sc, tick in self.legs]
         first = setups[0][1]
         out = np.empty((first.output_ticks.shape[0], N_OUTPUT_COLUMNS))
         points = {region: [] for region, _, _ in setups}
         for run in _chunk_runs(k, self.runs, self.chunk):
-            rng = run_generator(self.root_seed, run)
+            rngs = run_generators(self.root_seed, run)
             counts = update_counts()
             try:
-                state = initial_state(first, initial_truth(first, rng))
+                state = initial_state(first, initial_truth(first, rngs))
                 status, tick, error = STATUS_OK, 0, ""
             except Exception as exc:  # noqa: BLE001 - recorded as a failed run
                 state, status, tick, error = None, STATUS_EXCEPTION, -1, f"{type(exc).__name__}: {exc}"
             for region, setup, t0 in setups:
                 if status == STATUS_OK:
-                    status, tick, error = fly_state(setup, state, rng, t0, out, counts)
+                    status, tick, error = fly_state(setup, state, rngs, t0, out, counts)
                 ok = status == STATUS_OK
                 points[region].append(RunPoint(
                     run, self.root_seed, status, tick, error, copy_state(state) if ok else None,
-                    rng.bit_generator.state if ok else None, None, counts.copy()))
+                    generator_states(rngs) if ok else None, None, counts.copy()))
         data = chunk_bytes(_chunk_runs(k, self.runs, self.chunk), points)
         atomic_write_bytes(chunk_path(self.folder, k), data)
         return _sha256(data)
@@ -230,7 +230,7 @@ class TrialTask:
 
     def __call__(self, k):
         from truth_sim.simulator import (N_OUTPUT_COLUMNS, OUTPUT_COLUMNS, STATUS_OK,
-                                         copy_state, fly_state)
+                                         copy_state, fly_state, generators_of)
 
         path = chunk_path(self.folder, k)
         data, why = verified_bytes(path, self.checksums.get(k))
@@ -246,11 +246,9 @@ class TrialTask:
             if not pt.ok:
                 status[i] = pt.status
                 continue
-            rng = np.random.Generator(np.random.PCG64())
-            rng.bit_generator.state = pt.rng_state
             out[-1] = np.nan
-            status[i], _, _ = fly_state(setup, copy_state(pt.state), rng, setup.n_run, out,
-                                        pt.counts.copy())
+            status[i], _, _ = fly_state(setup, copy_state(pt.state), generators_of(pt.rng_state),
+                                        setup.n_run, out, pt.counts.copy())
             if status[i] == STATUS_OK:
                 err[i] = out[-1, cols]
         return err, status

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from lunarnav.io import read_toml
+from lunarnav.sources import PARAM_SOURCE, SENSOR_SOURCE
 from lunarnav.states import N_PARAM, PARAM_BLOCKS, param_offset
 
 from .parse import (_check_models, _check_top, _Collector, _deep_merge, _fmt, _parse_values,
@@ -284,16 +285,6 @@ def _dump_toml(raw):
 # ===================================================================== the Scenario
 
 
-_PARAM_SOURCE = {
-    "accel": "accel", "gyro": "gyro", "vel": "velocimeter", "trnpos": "trn_position",
-    "trnang": "trn_angles", "starcam": "starcam", "alt": "altimeter", "thrust": "actuators",
-    "torque": "actuators",
-}
-
-_SENSOR_SOURCE = {"star_camera": "starcam", "altimeter": "altimeter", "velocimeter": "velocimeter",
-                  "trn_position": "trn_position", "trn_angles": "trn_angles"}
-
-
 @dataclass(frozen=True)
 class Scenario:
     """A validated scenario, every value in SI.
@@ -433,7 +424,7 @@ class Scenario:
         for block, n in PARAM_BLOCKS:
             sg, tu = per[block]
             k = param_offset(block)
-            factor = self.source_factor(_PARAM_SOURCE[block.split("_")[0]], which)
+            factor = self.source_factor(PARAM_SOURCE[block.split("_")[0]], which)
             sigma[k:k + n] = np.asarray(sg, dtype=float) * factor
             tau[k:k + n] = tu
         return sigma, tau
@@ -528,8 +519,8 @@ class Scenario:
         elif sensor == "trn_angles":
             sig = np.full(2, s.trn_angles.sigma)
         else:
-            raise ValueError(f"unknown sensor {sensor!r}; known: {', '.join(_SENSOR_SOURCE)}")
-        sig = sig * self.source_factor(_SENSOR_SOURCE[sensor], which)
+            raise ValueError(f"unknown sensor {sensor!r}; known: {', '.join(SENSOR_SOURCE)}")
+        sig = sig * self.source_factor(SENSOR_SOURCE[sensor], which)
         if which == "filter":
             sig = sig * math.sqrt(getattr(self.filter.noise_scale, sensor))
         return sig
