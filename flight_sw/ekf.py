@@ -49,8 +49,9 @@ from numba import njit
 
 from flight_sw.navigation import imu_noise_density, nav_jacobian
 from flight_sw.starcam import starcam_derived, starcam_prediction
-from lunarnav.covariance import (cholesky_solve_rows, discretize, innovation_products,
-                                 joseph_apply, markov_q, propagate)
+from lunarnav.covariance import (cholesky_solve_rows, innovation_products, joseph_apply, markov_q,
+                                 propagate)
+from lunarnav.discretize import discretize
 from lunarnav.model_arrays import initial_nav_covariance
 from lunarnav.models.measurements import (altimeter_nav_rows, trn_angles_nav_rows,
                                           trn_position_nav_rows, velocimeter_nav_rows)

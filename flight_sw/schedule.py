@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lunarnav.constants import RHO_MOON
+
 #: Sensor codes (measurement events), in processing order within one tick.
 STARCAM, ALTIMETER, VELOCIMETER, TRN_POSITION, TRN_ANGLES = 0, 1, 2, 3, 4
 SENSORS = ("star_camera", "altimeter", "velocimeter", "trn_position", "trn_angles")
@@ -100,7 +102,6 @@ def build_schedule(scenario, nominal):
     t_grid = np.arange(n_ticks + 1) * step
     st = nominal.state_at(np.minimum(t_grid, nominal.t[-1]))
     rn = np.linalg.norm(st.r_i, axis=1)
-    from lunarnav.constants import RHO_MOON
 
     altitude = rn - RHO_MOON
     c = np.linalg.norm(np.cross(st.r_i, st.r_site_i), axis=1)

@@ -32,6 +32,7 @@ needed and float64 values round-trip exactly. :func:`read_covariance` reads one 
 
 import numpy as np
 
+from lunarnav import __version__
 from lunarnav.io import atomic_file
 from lunarnav.provenance import code_hash, nominal_provenance
 
@@ -56,9 +57,7 @@ ENGINE = "scipy"
 
 def to_dataset(res, dispersion_budget=False):
     """The covariance histories of ``res`` (:class:`lincov.engine.LinCovResult`)."""
-    import xarray as xr
-
-    from lunarnav import __version__
+    import xarray as xr  # here: xarray (and pandas) load only when a result is exported
 
     dims = ("time", "state", "state_col")
     data = {"nav_error": res.nav_error, "dispersion": res.dispersion, "onboard": res.onboard}
@@ -135,7 +134,7 @@ def write_covariance(res, path, dispersion_budget=False):
 
 def read_covariance(path):
     """A covariance file written by :func:`write_covariance`, loaded into memory."""
-    import xarray as xr
+    import xarray as xr  # here: xarray (and pandas) load only when a result is exported
 
     with xr.open_dataset(path, engine=ENGINE, decode_timedelta=False) as ds:
         return ds.load()

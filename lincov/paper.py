@@ -18,9 +18,16 @@ feasible, the perfect-instrument landing error when both find it infeasible, and
 """
 
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
+
+import numpy as np
+import pandas as pd
+
+from lincov import studies, trn_study
+from lunarnav.io import atomic_write_text, markdown_table, save_figure, write_csv
 
 #: Tolerances of the scores: Tables 5-6 within +-25 %, TRN values within a factor 1.5.
 TABLE_TOL = 0.25
@@ -152,7 +159,6 @@ def compare(scenario, table5=True, table6=True, trn=True, initials=("high", "low
     restrict the Table 6 rows, ``regions`` and ``schedules`` the TRN cells (default: all);
     ``rtol``: root-finding tolerance of the TRN study (default :data:`lincov.trn_study.RTOL`).
     """
-    from lincov import studies, trn_study
 
     paper = paper_results()
     cmp = Comparison(scenario=scenario.name)
@@ -184,7 +190,6 @@ def _flag(r):
 
 def frames(cmp):
     """pandas DataFrames of the three tables (with a ``flag`` column: off / feasibility)."""
-    import pandas as pd
 
     out = {}
     for name in ("table5", "table6", "trn_high", "trn_low"):
@@ -197,9 +202,6 @@ def frames(cmp):
 def write_outputs(cmp, out_dir, figure_format="png"):
     """Markdown and CSV of each table and one figure of the ratios (``figure_format``: png,
     svg or pdf); returns the paths."""
-    import os
-
-    from lunarnav.io import atomic_write_text, markdown_table, save_figure, write_csv
 
     os.makedirs(out_dir, exist_ok=True)
     paths = []
@@ -235,8 +237,7 @@ def write_outputs(cmp, out_dir, figure_format="png"):
 def plot_ratios(fr, title):
     """Ours / paper of every cell (``fr``: :func:`frames`), one axis per table, log scale,
     tolerance bands shaded; returns the Figure (no pyplot, no backend change)."""
-    import numpy as np
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # here: matplotlib loads only when a figure is drawn
 
     fig = Figure(figsize=(11, 3.2 * len(fr)))
     axes = fig.subplots(len(fr), 1, squeeze=False)

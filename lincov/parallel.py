@@ -21,8 +21,10 @@ import multiprocessing as mp
 import os
 import signal
 import time
+from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 
 from lunarnav.cores import default_workers  # noqa: F401  (the one default, re-exported)
+from lunarnav.lifeline import pool_context, worker_init
 
 #: True in a worker process of :func:`map_ordered`
 _IN_WORKER = False
@@ -45,7 +47,6 @@ def _init_worker(command_pid):
 
     _IN_WORKER = True
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from lunarnav.lifeline import worker_init
 
     worker_init(command_pid)  # ends with the command, however it ends
 
@@ -103,11 +104,9 @@ def map_ordered(func, items, workers=None):
     n = resolve_workers(workers, len(items))
     if n == 1 or _IN_WORKER or _RUNNING:  # a task's own parallel study runs in its worker
         return [func(x) for x in items]
-    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 
     _RUNNING = True
     before = set(mp.active_children())
-    from lunarnav.lifeline import pool_context
 
     pool = ProcessPoolExecutor(max_workers=n, mp_context=pool_context(),
                                initializer=_init_worker, initargs=(os.getpid(),))

@@ -23,6 +23,9 @@ import pandas as pd
 from lincov.engine import GROUPS, SOURCES, run_lincov
 from lincov.parallel import map_ordered
 from lunarnav.constants import RHO_MOON
+from lunarnav.provenance import code_hash, nominal_provenance
+from lunarnav.scenario import ScenarioError
+from trajectory.design import build_nominal
 
 #: Checkpoints reported everywhere: key -> nominal event.
 CHECKPOINTS = {"pdi": "pdi", "braking_end": "braking_end", "landing": "landing"}
@@ -42,8 +45,6 @@ MAX_ALTITUDES_KM = (120, 20, 2)
 
 
 def _nominal(scenario):
-    from trajectory.design import build_nominal
-
     return build_nominal(scenario)
 
 
@@ -87,7 +88,6 @@ def history_frame(res):
 
 def summary(res):
     """The JSON summary of ``lunarnav lincov``."""
-    from lunarnav.provenance import code_hash, nominal_provenance
 
     ev = res.nominal.events
     return {
@@ -283,7 +283,6 @@ def sweep_scenarios(scenario, variations):
     values, a value given twice, an unknown key, a value the key does not accept, a
     combination the scenario's cross checks refuse) before any LinCov run.
     """
-    from lunarnav.scenario import ScenarioError
 
     if not variations:
         raise ScenarioError("sweep: no key to vary")

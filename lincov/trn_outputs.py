@@ -4,14 +4,15 @@ budget plot of a cell (Figs. A1-A10 design) and the files of a study."""
 import os
 
 import numpy as np
+import pandas as pd
 
+from lincov.parallel import map_ordered
 from lincov.trn_cells import BUDGET_GROUPS, SCHEDULE_LABELS, SIGMA_UNITS, TRN_TYPES
+from lunarnav.io import (atomic_write_bytes, atomic_write_json, atomic_write_text, figure_bytes,
+                         markdown_table, write_csv)
+
 
 def grid_markdown(study, trajectory, type_):
-    import pandas as pd
-
-    from lunarnav.io import markdown_table
-
     text = study.grid(trajectory, type_, text=True)
     text = text.assign(schedule=[SCHEDULE_LABELS[s] for s in text["schedule"]])
     unit = "sigma_pos (m)" if type_ == "position" else "sigma_ang (rad, arcsec in brackets)"
@@ -29,7 +30,7 @@ def grid_markdown(study, trajectory, type_):
 
 def plot_grids(study):
     """The four grids as one Figure of tables; infeasible cells shaded."""
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # here: matplotlib loads only when a figure is drawn
 
     trajs = []
     for r in study.results:
@@ -64,7 +65,7 @@ def plot_grids(study):
 def plot_budget(frame, result, window=None, ax=None):
     """Relative navigation error budget against altitude (Figs. A1-A10 design); returns
     the Figure (``ax``: draw into these axes)."""
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # here: as above
 
     own = ax is None
     if own:
@@ -100,7 +101,6 @@ def plot_budget(frame, result, window=None, ax=None):
 
 def _figure(job):
     """File bytes of ``plot(*args)`` for ``job = (fmt, plot, args)``."""
-    from lunarnav.io import figure_bytes
 
     fmt, plot, args = job
     return figure_bytes(plot(*args), fmt)
@@ -113,10 +113,6 @@ def write_outputs(study, out_dir, plots=True, workers=None, figure_format="png")
 
     Returns the list of written paths.
     """
-    import pandas as pd
-
-    from lincov.parallel import map_ordered
-    from lunarnav.io import atomic_write_bytes, atomic_write_json, atomic_write_text, write_csv
 
     os.makedirs(out_dir, exist_ok=True)
     paths = []

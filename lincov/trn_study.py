@@ -57,20 +57,22 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 
 from flight_sw.schedule import TRN_ANGLES, TRN_POSITION, build_schedule
-from lincov.engine import (SOURCES, Reuse, Trial, event_ticks, initial_state,
-                           propagate_covariances, reset_state, source_masks)
+from lincov.engine import (SOURCES, Reuse, Trial, event_ticks, initial_state, propagate_covariances,
+                           reset_state, source_masks)
 from lincov.model import ND_N, ND_T, LinearModel
 from lincov.parallel import map_ordered, resolve_workers
 from lincov.trn_cells import (BUDGET_GROUPS, PERFECT_FRACTION, REGIONS, REQUIREMENT_M, RTOL,
-                              SCHEDULE_LABELS, SCHEDULES, SENSOR_NAMES, SIGMA_UNITS,
-                              TRAJECTORIES, TRN_TYPES, Cell, CellResult, TrnStudyError,
-                              base_scenario, cell_scenario, check_choice, check_sigma,
-                              trn_overrides, working_sigma)
+                              SCHEDULE_LABELS, SCHEDULES, SENSOR_NAMES, SIGMA_UNITS, TRAJECTORIES,
+                              TRN_TYPES, Cell, CellResult, TrnStudyError, base_scenario,
+                              cell_scenario, check_choice, check_sigma, trn_overrides,
+                              working_sigma)
 from lincov.trn_outputs import grid_markdown, plot_budget, plot_grids, write_outputs
 from lunarnav.constants import RHO_MOON
 from lunarnav.states import PARAM_GROUPS, TRUTH, param_offset
+from trajectory.design import build_nominal
 
 _CODE = {"position": TRN_POSITION, "angles": TRN_ANGLES}
 _PARAMS = {"position": PARAM_GROUPS["trnpos"], "angles": PARAM_GROUPS["trnang"]}
@@ -144,8 +146,6 @@ class TrajectoryStudy:
             "sensors.trn_position.enabled": False, "sensors.trn_angles.enabled": False,
             "trn.region": "none"})
         if nominal is None:
-            from trajectory.design import build_nominal
-
             nominal = build_nominal(base)
         self.nominal = nominal
         self.schedule = build_schedule(self.prefix_scenario, nominal)
@@ -469,7 +469,6 @@ class TrajectoryStudy:
         ``t_from`` (s from deorbit; default: the start of region V, 60 s before PDI) to
         landing. An infeasible result is budgeted with its perfect instrument.
         """
-        import pandas as pd
 
         if not self.masks:
             raise TrnStudyError("budget: this study was built with budget=False")
@@ -558,7 +557,6 @@ class StudyResult:
     def grid(self, trajectory, type_, text=False):
         """pandas DataFrame, rows: schedule, columns: region; required sigma (SI) or NaN,
         or the grid's text (``text=True``: ``cannot meet (X m)`` for infeasible cells)."""
-        import pandas as pd
 
         rows = []
         regions = [r for r in REGIONS if any(x.cell.region == r for x in self.results)]

@@ -6,6 +6,7 @@ import io
 import json
 import os
 import tempfile
+import tomllib
 import zipfile
 from pathlib import Path
 
@@ -18,7 +19,6 @@ def npz_meta(z, fmt, version, what):
     """The JSON metadata (``z["meta"]``) of a ``.npz`` record opened with
     ``allow_pickle=False``, checked to be of format ``fmt`` and ``version``; raises
     ValueError naming ``what`` otherwise."""
-    import json
 
     meta = json.loads(str(z["meta"][()]))
     if not isinstance(meta, dict) or meta.get("format") != fmt:
@@ -134,7 +134,6 @@ def read_json_object(path, error, what):
 def read_toml(path, error):
     """The TOML file ``path`` as a dict; a syntax error raises ``error`` (an exception class)
     naming the file and the place."""
-    import tomllib
 
     try:
         with open(path, "rb") as fh:
@@ -173,8 +172,8 @@ def figure_bytes(fig, fmt="png", dpi=120):
     the date or on chance."""
     if fmt not in FIGURE_FORMATS:
         raise ValueError(f"figure format {fmt!r}: expected one of {', '.join(FIGURE_FORMATS)}")
-    import matplotlib
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    import matplotlib  # here: matplotlib loads only when a figure is drawn
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # here: as above
 
     FigureCanvasAgg(fig)
     buf = io.BytesIO()

@@ -142,9 +142,9 @@ class _CompileClock(event.Listener):
 #: (``python benchmarks/bench_coldstart.py --profile``, a machine shared with other jobs:
 #: on an idle one this is also about the wall time); the figures the notice sums.
 COMPILE_S = {
-    "lunarnav.covariance": 45.7, "lincov.model": 30.6, "flight_sw.ekf": 30.4,
-    "truth_sim.simulator": 30.3, "lunarnav.models.measurements": 29.1,
-    "trajectory.design": 11.4, "flight_sw.navigation": 11.1, "lincov.engine": 11.0,
+    "lunarnav.covariance": 24.0, "lunarnav.discretize": 17.0, "lincov.model": 30.6,
+    "flight_sw.ekf": 30.4, "truth_sim.kernel": 30.3, "lunarnav.models.measurements": 29.1,
+    "trajectory.design": 11.4, "flight_sw.navigation": 11.1, "lincov.loop": 11.0,
     "lunarnav.rotations": 6.4, "lunarnav.linalg": 6.0, "lunarnav.frames": 4.8,
     "truth_sim.imu": 4.1, "flight_sw.control": 4.0, "truth_sim.actuators": 3.9,
     "truth_sim.dynamics": 3.3, "lunarnav.models.gravity": 1.2,

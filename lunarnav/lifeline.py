@@ -17,10 +17,15 @@ Importing this module in the fork server (it is in the fork server's preload lis
 the first guard there.
 """
 
+import ctypes
+import multiprocessing as mp
 import os
+import select
 import signal
 import sys
 import threading
+import time
+from multiprocessing import forkserver
 
 #: Set in the fork server's environment by :func:`start_fork_server`: the command's PID.
 COMMAND_ENV = "LUNARNAV_COMMAND_PID"
@@ -35,8 +40,6 @@ def die_with_parent(sig=signal.SIGKILL):
     if not sys.platform.startswith("linux"):
         return False
     try:
-        import ctypes
-
         libc = ctypes.CDLL(None, use_errno=True)
         return libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
     except (OSError, AttributeError):
@@ -66,13 +69,9 @@ def _watch(pid):
         except OSError:
             fd = None
     if fd is not None:
-        import select
-
         while alive(pid):
             select.select([fd], [], [], POLL_S * 4)  # readable once the process has ended
     else:
-        import time
-
         while alive(pid):
             time.sleep(POLL_S)
     os._exit(1)
@@ -106,7 +105,6 @@ def start_fork_server():
     that signal to the thread that forked it, so only the main thread, which lives as long
     as the command, may start it.
     """
-    from multiprocessing import forkserver
 
     if threading.current_thread() is not threading.main_thread():
         return
@@ -127,7 +125,6 @@ def pool_context(preload=()):
     that then waits for it forever): ``forkserver`` where the platform has it, its server
     preloading this module and ``preload`` and started now (:func:`start_fork_server`);
     else ``spawn``. Pools pass :func:`worker_init` the command's PID."""
-    import multiprocessing as mp
 
     if "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")

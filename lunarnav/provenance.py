@@ -30,12 +30,15 @@ free of the numerical packages).
 
 import ast
 import hashlib
+import importlib.util
 import os
 import re
 import shutil
 import sys
+import tempfile
 import textwrap
 import time
+import warnings
 
 #: The packages whose sources make a result.
 PACKAGES = ("lunarnav", "truth_sim", "flight_sw", "trajectory", "lincov", "validation",
@@ -66,8 +69,6 @@ def package_roots():
     for pkg in PACKAGES:
         path = os.path.join(parent, pkg)
         if not os.path.isfile(os.path.join(path, "__init__.py")):
-            import importlib.util
-
             spec = importlib.util.find_spec(pkg)
             locs = list(spec.submodule_search_locations or []) if spec is not None else []
             if not locs:
@@ -330,7 +331,7 @@ def mark_used(path):
     """Create ``path`` private to the user if needed and touch its :data:`USED_MARKER`.
     Raises PermissionError for a folder of another user or writable by others: numba's
     index files are pickles, so nobody else may write there."""
-    from lunarnav.io import private_dir
+    from lunarnav.io import private_dir  # here: provenance loads before numba, numpy
 
     private_dir(path)
     st = os.stat(path)
@@ -376,13 +377,9 @@ def configure_numba_cache():
     path = cache_root()
     try:
         os.makedirs(path, exist_ok=True)
-        import tempfile
 
         tempfile.TemporaryFile(dir=path).close()
     except OSError as exc:
-        import tempfile
-        import warnings
-
         uid = os.getuid() if hasattr(os, "getuid") else "user"
         fallback = os.path.join(tempfile.gettempdir(), f"lunarnav-numba-{uid}")
         warnings.warn(f"lunarnav: cannot write the compiled-kernel cache {path} "

@@ -83,7 +83,8 @@ SENSOR_SOURCE = {"star_camera": "starcam", "altimeter": "altimeter", "velocimete
                  "trn_position": "trn_position", "trn_angles": "trn_angles"}
 
 #: Sensor -> the source of its measurement noise (the ``sensors`` entries of SOURCES).
-SENSOR_NOISE = {sensor: name for name, spec in SOURCES.items() for sensor in spec.get("sensors", ())}
+SENSOR_NOISE = {sensor: name for name, spec in SOURCES.items()
+                for sensor in spec.get("sensors", ())}
 
 #: The Monte Carlo's random streams, one per source, in this order (:func:`stream_seeds`).
 STREAMS = tuple(SOURCES)

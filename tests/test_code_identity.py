@@ -170,7 +170,7 @@ def test_a_kernel_module_key_covers_every_module_its_import_loads():
     project is in the set its key hashes."""
     modules = provenance.module_files()
     names = _kernel_modules(modules)
-    assert {"truth_sim.simulator", "lincov.engine", "lunarnav.models.gravity",
+    assert {"truth_sim.kernel", "lincov.loop", "lunarnav.models.gravity",
             "flight_sw.ekf", "lunarnav.rotations"} <= set(names)
     out = subprocess.run([sys.executable, "-c", REACH_PROBE, json.dumps(names)],
                          capture_output=True, text=True, timeout=600)
@@ -199,10 +199,10 @@ def test_module_keys_change_only_for_the_kernels_that_reach_an_edit(tmp_path):
     assert changed == {name for name in base
                        if "lunarnav.models.gravity" in provenance.reachable_modules(name, modules)}
     assert {"lunarnav.models.gravity", "lunarnav.models.integrators", "truth_sim.dynamics",
-            "truth_sim.simulator", "flight_sw.navigation", "lincov.engine",
+            "truth_sim.kernel", "flight_sw.navigation", "lincov.loop",
             "trajectory.design"} <= changed
-    assert not {"lunarnav.rotations", "lunarnav.covariance", "lunarnav.linalg",
-                "lunarnav.models.markov"} & changed
+    assert not {"lunarnav.rotations", "lunarnav.covariance", "lunarnav.discretize",
+                "lunarnav.linalg", "lunarnav.models.markov"} & changed
     gravity.write_text(gravity.read_text().replace(J2_EDIT, J2_LINE))
     assert _module_keys(roots) == base
 
@@ -213,13 +213,13 @@ def test_kernels_are_cached_under_their_module_key():
     import numba
 
     from lunarnav import kernel_cache
-    from truth_sim.simulator import _run_kernel
+    from truth_sim.kernel import _run_kernel
 
     assert os.environ["NUMBA_CACHE_LOCATOR_CLASSES"].split(",")[0] == provenance.PROJECT_LOCATOR
     assert numba.config.CACHE_LOCATOR_CLASSES == os.environ["NUMBA_CACHE_LOCATOR_CLASSES"]
-    key = provenance.module_key("truth_sim.simulator")
-    assert _run_kernel.stats.cache_path == kernel_cache.kernel_dir("truth_sim.simulator") == \
-        os.path.join(root, "truth_sim.simulator", key[:provenance.DIR_HASH_CHARS])
+    key = provenance.module_key("truth_sim.kernel")
+    assert _run_kernel.stats.cache_path == kernel_cache.kernel_dir("truth_sim.kernel") == \
+        os.path.join(root, "truth_sim.kernel", key[:provenance.DIR_HASH_CHARS])
 
 
 ENTRY_POINTS = {
@@ -437,7 +437,8 @@ import numpy as np
 from lincov import run_lincov, studies
 from lunarnav.scenario import load_scenario
 from trajectory.design import build_nominal
-from truth_sim.simulator import _run_kernel, prepare, simulate_run
+from truth_sim.kernel import _run_kernel
+from truth_sim.simulator import prepare, simulate_run
 from lunarnav import kernel_cache
 sc = load_scenario('high')
 nom = build_nominal(sc)

@@ -4,6 +4,7 @@ import numpy as np
 import scipy.linalg as sl
 
 from lunarnav import covariance as cv
+from lunarnav import discretize as dz
 
 
 def _model(rng, nd=8, npar=12, scale=0.3):
@@ -26,7 +27,7 @@ def test_discretize_against_dense_van_loan():
     f[:nd, nd:] = fdp
     f[nd:, nd:] = np.diag(lam)
     phi = sl.expm(f * dt)
-    phi_dd, phi_dp, phi_p, q_dd = cv.discretize(fdd, fdp, lam, sdd, dt)
+    phi_dd, phi_dp, phi_p, q_dd = dz.discretize(fdd, fdp, lam, sdd, dt)
     np.testing.assert_allclose(phi_dd, phi[:nd, :nd], rtol=0, atol=1e-12 * np.abs(phi).max())
     np.testing.assert_allclose(phi_p, np.diag(phi[nd:, nd:]), rtol=1e-14)
     np.testing.assert_allclose(phi_dp, phi[:nd, nd:], rtol=0, atol=1e-12 * np.abs(phi[:nd, nd:]).max())
@@ -37,7 +38,7 @@ def test_discretize_against_dense_van_loan():
     e = sl.expm(v)
     q_ref = e[nd:, nd:].T @ e[:nd, nd:]
     np.testing.assert_allclose(q_dd, q_ref, rtol=0, atol=1e-12 * np.abs(q_ref).max())
-    for got, exp in zip(cv.discretize(fdd, fdp, lam, sdd, dt), cv.discretize.py_func(fdd, fdp, lam, sdd, dt)):
+    for got, exp in zip(dz.discretize(fdd, fdp, lam, sdd, dt), dz.discretize.py_func(fdd, fdp, lam, sdd, dt)):
         np.testing.assert_allclose(got, exp, rtol=1e-12, atol=1e-14)
 
 
@@ -46,7 +47,7 @@ def test_propagate_equals_dense_product():
     nd, npar = 8, 12
     n = nd + npar
     fdd, fdp, lam, sdd = _model(rng, nd, npar)
-    phi_dd, phi_dp, phi_p, q_dd = cv.discretize(fdd, fdp, lam, sdd, 1.5)
+    phi_dd, phi_dp, phi_p, q_dd = dz.discretize(fdd, fdp, lam, sdd, 1.5)
     q_p = rng.uniform(0, 1, npar)
     a = rng.normal(size=(n, n))
     p = a @ a.T

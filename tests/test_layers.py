@@ -3,9 +3,9 @@
 From the bottom: the ground (:mod:`lunarnav`: constants, frames, rotations, state layout,
 scenarios, shared model equations), the models (truth in ``truth_sim``, flight software in
 ``flight_sw``), trajectory design (``trajectory``), the two engines (the Monte Carlo
-simulator in ``truth_sim.simulator``, LinCov in ``lincov``), validation, and the command
-line (``lunarnav_cli``) on top. A module imports its own layer or those below, never one
-above. Three rules inside a layer: the flight software never imports the truth models and
+in ``truth_sim.kernel`` and ``truth_sim.simulator``, LinCov in ``lincov``), validation, and
+the command line (``lunarnav_cli``) on top. A module imports its own layer or those below,
+never one above. Three rules inside a layer: the flight software never imports the truth models and
 the truth models never import the flight software; the two engines never import each other.
 Every import counts, inside functions included, and ``importlib.import_module("...")``
 with a literal name.
@@ -25,7 +25,7 @@ LAYERS = (
     ("ground", ("lunarnav",)),
     ("models", ("truth_sim", "flight_sw")),
     ("design", ("trajectory",)),
-    ("engines", ("truth_sim.simulator", "truth_sim.preload", "lincov")),
+    ("engines", ("truth_sim.kernel", "truth_sim.simulator", "truth_sim.preload", "lincov")),
     ("validation", ("validation",)),
     ("commands", ("lunarnav_cli", "lunarnav.__main__")),
 )
@@ -35,14 +35,16 @@ PACKAGES = ("lunarnav", "truth_sim", "flight_sw", "trajectory", "lincov", "valid
 APART = (
     ("flight_sw", "truth_sim"),
     ("truth_sim", "flight_sw"),
+    ("lincov", "truth_sim.kernel"),
     ("lincov", "truth_sim.simulator"),
     ("lincov", "truth_sim.preload"),
+    ("truth_sim.kernel", "lincov"),
     ("truth_sim.simulator", "lincov"),
     ("truth_sim.preload", "lincov"),
 )
 #: importers exempt from an APART rule: the Monte Carlo engine closes the loop around the
 #: flight software, which is what it is for
-CLOSES_THE_LOOP = ("truth_sim.simulator", "truth_sim.preload")
+CLOSES_THE_LOOP = ("truth_sim.kernel", "truth_sim.simulator", "truth_sim.preload")
 
 
 def _matches(module, prefix):
@@ -252,3 +254,54 @@ def test_architecture_equation_table_names_functions_that_exist():
             assert any(hasattr(m, tok) for m in modules), f"{tok} in row {row[:40]!r}"
             checked += 1
     assert checked > 60
+
+
+def import_graph(root=ROOT, packages=PACKAGES):
+    """``{module: {project module it imports}}``, every import statement counted; ``from
+    pkg import sub`` names the submodule ``pkg.sub`` only (not ``pkg``'s ``__init__``)."""
+    graph = {}
+    for pkg in packages:
+        for path in sorted((root / pkg).rglob("*.py")):
+            me = module_name(path, root)
+            names = [n for n in imported_modules(path, me)
+                     if n.split(".")[0] in packages and _is_module(n, root) and n != me]
+            graph[me] = {n for n in names if not any(o.startswith(n + ".") for o in names)}
+    return graph
+
+
+def import_cycles(graph):
+    """The strongly connected components of ``graph`` with more than one module (sorted)."""
+    index, low, stack, on, found = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(found)
+
+
+def test_no_module_imports_itself_round_a_cycle():
+    """Modules import one another one way: no cycle through any import statement."""
+    assert import_cycles(import_graph()) == []
+    # the check sees a cycle when there is one
+    assert import_cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]

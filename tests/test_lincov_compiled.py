@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from flight_sw.schedule import STARCAM
-from lincov import engine
+from lincov import loop
 from lincov.engine import (SOURCES, Reuse, Trial, prepare, propagate_covariances, run_lincov,
                            source_masks)
 from lincov.model import nav_full_on
@@ -150,14 +150,14 @@ def test_reuse_and_trial_run_in_the_compiled_loop(high_setup):
 
 
 def test_overlapped_inputs_change_no_bit(high_setup, monkeypatch):
-    """The next chunks' inputs computed on another thread (engine.overlap) or in line give
+    """The next chunks' inputs computed on another thread (lincov.loop.overlap) or in line give
     the same run, with and without the budget; a parallel study's workers do not overlap."""
-    assert engine.overlap() == (engine.OVERLAP if default_workers() > 1 else 0)
+    assert loop.overlap() == (loop.OVERLAP if default_workers() > 1 else 0)
     _, sched, model, ticks = high_setup
     masks = source_masks(model, ("initial_state", "nongrav", "map", "starcam_noise"))
     runs = {}
     for threads in (0, 1):
-        monkeypatch.setattr(engine, "OVERLAP", threads)
+        monkeypatch.setattr(loop, "OVERLAP", threads)
         runs[threads] = propagate_covariances(model, sched, ticks, masks)
     _assert_same(runs[0], runs[1])
     for b in masks:

@@ -13,6 +13,7 @@ import pytest
 from flight_sw.schedule import ALTIMETER, STARCAM
 from lincov.engine import SOURCES, Trial, prepare, propagate_covariances, source_masks
 from lunarnav import covariance as cv
+from lunarnav import discretize as dz
 from lunarnav.scenario import load_scenario
 from trajectory.design import build_nominal
 
@@ -244,15 +245,15 @@ def test_discretize_multi_matches_reference(dt):
     rng = np.random.default_rng(11)
     fdd, fdp, lam, sdd = _model(rng)
     s2 = np.array([sdd, np.diag(rng.uniform(0, 1, fdd.shape[0])), 0.3 * sdd])
-    phi, phi_dp, phi_p, q = cv.discretize_multi(fdd, fdp, lam, s2, dt)
+    phi, phi_dp, phi_p, q = dz.discretize_multi(fdd, fdp, lam, s2, dt)
     _assert_matches_reference(fdd, fdp, lam, s2, dt, (phi, phi_dp, phi_p, q))
     # linear in the densities, exactly symmetric
     np.testing.assert_allclose(q[2], 0.3 * q[0], rtol=1e-13, atol=1e-13 * np.abs(q[0]).max())
     assert np.array_equal(q, np.transpose(q, (0, 2, 1)))
     # plain discretize is the one-density case
-    for got, exp in zip(cv.discretize(fdd, fdp, lam, sdd, dt), (phi, phi_dp, phi_p, q[0])):
+    for got, exp in zip(dz.discretize(fdd, fdp, lam, sdd, dt), (phi, phi_dp, phi_p, q[0])):
         np.testing.assert_allclose(got, exp, rtol=1e-14, atol=1e-15 * np.abs(exp).max())
-    py = cv.discretize_multi.py_func(fdd, fdp, lam, s2, dt)
+    py = dz.discretize_multi.py_func(fdd, fdp, lam, s2, dt)
     for got, exp in zip(py, (phi, phi_dp, phi_p, q)):
         np.testing.assert_allclose(got, exp, rtol=0, atol=1e-12)
 
@@ -285,16 +286,16 @@ def test_discretize_multi_splits_block_diagonal_models(dt):
     Phi, coupling and noise as the whole-matrix reference, exact zeros between blocks."""
     rng = np.random.default_rng(21)
     blocks, fdd, fdp, lam, s = _block_model(rng)
-    label, count = cv._components(fdd, s[:2])
+    label, count = dz._components(fdd, s[:2])
     assert count == 3                                      # {0,5,1,3,6}, {2,4,7,8}, {9}
     assert len({label[i] for i in (0, 5, 1, 3, 6)}) == 1 and label[2] == label[8] != label[0]
-    phi, phi_dp, phi_p, q = cv.discretize_multi(fdd, fdp, lam, s, dt)
+    phi, phi_dp, phi_p, q = dz.discretize_multi(fdd, fdp, lam, s, dt)
     _assert_matches_reference(fdd, fdp, lam, s, dt, (phi, phi_dp, phi_p, q))
     apart = label[:, None] != label[None, :]
     assert not np.any(phi[apart]) and not np.any(q[:, apart]) and not np.any(q[2])
     assert phi[9, 9] == 1.0 and not np.any(phi_dp[9])
     assert np.array_equal(q, np.transpose(q, (0, 2, 1)))
-    py = cv.discretize_multi.py_func(fdd, fdp, lam, s, dt)
+    py = dz.discretize_multi.py_func(fdd, fdp, lam, s, dt)
     for got, exp in zip(py, (phi, phi_dp, phi_p, q)):
         np.testing.assert_allclose(got, exp, rtol=0, atol=1e-13 * max(np.abs(exp).max(), 1.0))
 
@@ -322,14 +323,14 @@ def test_discretize_multi_closed_forms_and_shared_gamma(dt):
     s[0, 0, 0], s[0, 1, 1] = 0.7, 0.2
     g = rng.normal(size=(3, 2))
     s[1][np.ix_(b, b)] = g @ g.T * 0.01
-    label, count = cv._components(fdd, s)
+    label, count = dz._components(fdd, s)
     assert count == 4
-    got = cv.discretize_multi(fdd, fdp, lam, s, dt)
+    got = dz.discretize_multi(fdd, fdp, lam, s, dt)
     _assert_matches_reference(fdd, fdp, lam, s, dt, got)
     phi, phi_dp, _, q = got
     assert phi[5, 5] == 1.0 and not np.any(phi[5, :5]) and not np.any(q[:, 5])
     assert phi[0, 0] == np.exp(-0.4 * dt)
-    py = cv.discretize_multi.py_func(fdd, fdp, lam, s, dt)
+    py = dz.discretize_multi.py_func(fdd, fdp, lam, s, dt)
     for a, e in zip(py, got):
         np.testing.assert_allclose(a, e, rtol=0, atol=1e-13 * max(np.abs(e).max(), 1.0))
 
@@ -359,7 +360,7 @@ def test_propagate_sparse_columns_match_dense():
     rng = np.random.default_rng(12)
     nd, npar = 9, 14
     fdd, fdp, lam, sdd = _model(rng, nd, npar)
-    phi_dd, phi_dp, phi_p, q_dd = cv.discretize(fdd, fdp, lam, sdd, 1.5)
+    phi_dd, phi_dp, phi_p, q_dd = dz.discretize(fdd, fdp, lam, sdd, 1.5)
     assert not np.all(np.any(phi_dp != 0, axis=0))          # some zero columns are skipped
     q_p = rng.uniform(0, 1, npar)
     a = rng.normal(size=(nd + npar,) * 2)
@@ -380,7 +381,7 @@ def test_propagate_block_diagonal_transition_on_a_view():
     larger array (a budget source's active set) is updated in place alike."""
     rng = np.random.default_rng(23)
     _, fdd, fdp, lam, s = _block_model(rng)
-    phi_dd, phi_dp, phi_p, q = cv.discretize_multi(fdd, fdp, lam, s, 2.0)
+    phi_dd, phi_dp, phi_p, q = dz.discretize_multi(fdd, fdp, lam, s, 2.0)
     nd, npar = fdp.shape
     q_p = rng.uniform(0, 1, npar)
     a = rng.normal(size=(nd + npar,) * 2)
@@ -426,7 +427,7 @@ def test_psi_kernels_and_selections():
     nd, npar, kc = 9, 14, 5
     n = nd + npar
     fdd, fdp, lam, sdd = _model(rng, nd, npar)
-    phi_dd, phi_dp, phi_p, _ = cv.discretize(fdd, fdp, lam, sdd, 1.0)
+    phi_dd, phi_dp, phi_p, _ = dz.discretize(fdd, fdp, lam, sdd, 1.0)
     psi = rng.normal(size=(n, kc))
     c0 = np.diag(rng.uniform(0.5, 2.0, kc))
     cov = psi @ c0 @ psi.T
@@ -490,7 +491,7 @@ def test_stack_kernels_on_active_sets():
     n = nd + npar
     fdd, fdp, lam, sdd = _model(rng, nd, npar)
     fdp[:, 7] = 0.0
-    phi_dd, phi_dp, phi_p, q_dd = cv.discretize(fdd, fdp, lam, sdd, 1.0)
+    phi_dd, phi_dp, phi_p, q_dd = dz.discretize(fdd, fdp, lam, sdd, 1.0)
     q_p = rng.uniform(0.1, 1.0, npar)
     # source 0: dynamic + Markov {1, 4}; source 1: Markov {7} only (uncoupled); source 2: none
     sets = [np.concatenate([np.arange(nd), nd + np.array([1, 4])]), np.array([nd + 7]),
@@ -698,13 +699,13 @@ def test_toy_budget_sums_to_total():
 
 
 def test_inputs_ahead_share_the_work_and_keep_the_order():
-    """The look-ahead of the compiled loop (lincov.engine._ahead): every item once and in
+    """The look-ahead of the compiled loop (lincov.loop._ahead): every item once and in
     order, whoever computes it; the caller computes items itself while it would wait (so
     inputs and propagation balance on two cores); an error reaches the caller at its item."""
     import threading
     import time
 
-    from lincov.engine import _ahead
+    from lincov.loop import _ahead
 
     who = {}
 

@@ -11,6 +11,7 @@ from lunarnav.frames import lvlh_dcm
 from lunarnav.scenario import load_scenario
 from lunarnav.sources import STREAM, STREAMS, stream_key
 from lunarnav.states import TRUTH_FULL, param_offset
+from truth_sim import kernel
 from truth_sim import simulator as sim
 from truth_sim.dynamics import truth_rk4_step
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON
@@ -305,8 +306,8 @@ def test_truth_tick_models_match_equations():
     from truth_sim.actuators import actuator_into, thrust_accel_l, torque_l
     from truth_sim.imu import accel_output, gyro_output, imu_increments_into, imu_output_into
 
-    assert sim.actuator_into is actuator_into and sim.imu_increments_into is imu_increments_into
-    assert sim.dcm_apply_into is dcm_apply_into and sim.control_into is control_into
+    assert kernel.actuator_into is actuator_into and kernel.imu_increments_into is imu_increments_into
+    assert kernel.dcm_apply_into is dcm_apply_into and kernel.control_into is control_into
     rng = np.random.default_rng(23)
     for _ in range(20):
         pt = 1e-3 * rng.standard_normal(63)
@@ -318,7 +319,7 @@ def test_truth_tick_models_match_equations():
         for fn in (dT_apply_into, dT_apply_into.py_func):
             fn(pt[:3], cmd, out)
             np.testing.assert_allclose(out, _np_dT(pt[:3]) @ cmd, rtol=0, atol=1e-14)
-        for fn_w, off in ((thrust_accel_l, sim._P_THR), (torque_l, sim._P_TRQ)):
+        for fn_w, off in ((thrust_accel_l, kernel._P_THR), (torque_l, kernel._P_TRQ)):
             f, eps, b = pt[off:off + 3], pt[off + 3:off + 6], pt[off + 6:off + 9]
             ref = _np_dT(eps) @ ((1.0 + f) * cmd + b + w)  # eqs. 20-21
             for fn in (actuator_into, actuator_into.py_func):
@@ -332,14 +333,14 @@ def test_truth_tick_models_match_equations():
                 np.testing.assert_allclose(out, t @ cmd, rtol=0, atol=1e-14)
         a_l = np.empty(3)
         dcm_apply_into(q, cmd, False, a_l)
-        for o, x_l in ((sim._P_ACC, a_l), (sim._P_GYR, 0.05 * rng.standard_normal(3))):
+        for o, x_l in ((kernel._P_ACC, a_l), (kernel._P_GYR, 0.05 * rng.standard_normal(3))):
             f, eps, b = pt[o:o + 3], pt[o + 3:o + 6], pt[o + 6:o + 9]
             ref = ((1.0 + f) * (_np_dT(eps) @ x_l) + b + w) * 0.1  # eqs. 26-27
             for fn in (imu_output_into, imu_output_into.py_func):
                 fn(x_l, pt, o, w, 0.1, out)
                 np.testing.assert_allclose(out, ref, rtol=0, atol=1e-15)
             imu_output_into(x_l, pt, o, w, 1.0, out)
-            if o == sim._P_ACC:
+            if o == kernel._P_ACC:
                 np.testing.assert_array_equal(accel_output(q, cmd, f, eps, b, w), out)
             else:
                 np.testing.assert_array_equal(gyro_output(x_l, f, eps, b, w), out)
@@ -403,7 +404,7 @@ def _warm_up_in_subprocess(cache_dir):
     import subprocess
     import sys
 
-    code = ("import sys\nimport truth_sim.preload as p\nfrom truth_sim import simulator as s\n"
+    code = ("import sys\nimport truth_sim.preload as p\nfrom truth_sim import kernel as s\n"
             "print(p.KERNEL_LOADED, len(s._run_kernel.signatures), 'scipy.optimize' in sys.modules)")
     env = dict(os.environ, LUNARNAV_CACHE_DIR=str(cache_dir))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,

@@ -137,14 +137,14 @@ def test_map_ordered_keeps_the_order_and_uses_processes():
 
 
 def _worker_view(_):
-    from lincov import engine
+    from lincov import loop
 
-    return parallel.in_worker(), engine.overlap()
+    return parallel.in_worker(), loop.overlap()
 
 
 def test_workers_know_they_are_workers():
     """A study's workers keep the cores busy: in them a LinCov run computes no chunk ahead
-    on another thread (engine.overlap() is 0); here it may."""
+    on another thread (lincov.loop.overlap() is 0); here it may."""
     assert not parallel.in_worker()
     assert parallel.map_ordered(_worker_view, [0, 1], workers=2) == [(True, 0), (True, 0)]
     assert not parallel.in_worker()

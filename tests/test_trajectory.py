@@ -19,6 +19,7 @@ from lunarnav.frames import lvlh_dcm
 from lunarnav.models.integrators import rk4_translational
 from lunarnav.rotations import quat_conj, quat_mul, quat_propagate, quat_to_dcm, rotvec_from_quat
 from lunarnav.scenario import ScenarioError, load_scenario
+from trajectory import attitude as att
 from trajectory import design as ref
 from trajectory.nominal import NominalTrajectory, gravity_many, trn_regions_from_events
 
@@ -222,7 +223,7 @@ def test_attitude_conventions(nom):
     # PDI slew ends on the thrust attitude, starts on local level
     k = _k(nom, ev["pdi"])
     assert np.allclose(T[k, 0], nom.a_thrust_i[k] / np.linalg.norm(nom.a_thrust_i[k]), atol=1e-12)
-    k = _k(nom, ev["pdi"] - ref.PDI_SLEW_DURATION)
+    k = _k(nom, ev["pdi"] - att.PDI_SLEW_DURATION)
     m = lvlh_dcm(nom.r_i[k], nom.v_i[k])
     assert np.allclose(T[k, 0], -m[0], atol=1e-12)
     # the thrust stays within a few degrees of x_l (the attitude blend at the high
@@ -361,17 +362,17 @@ def test_kernels_match_py_func():
     normal = np.cross(nom.r_i[sl], nom.v_i[sl])
     aargs = (t, nom.r_i[sl].copy(), nom.v_i[sl].copy(), nom.a_thrust_i[sl].copy(), normal,
              46, 300, 80, 100, np.array([350], dtype=np.int64), 20)
-    for a, b in zip(ref.nominal_attitude(*aargs), ref.nominal_attitude.py_func(*aargs)):
+    for a, b in zip(att.nominal_attitude(*aargs), att.nominal_attitude.py_func(*aargs)):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
-    q = ref.nominal_attitude(*aargs)[0]
-    np.testing.assert_allclose(ref.body_rate_from_quat(t, q),
-                               ref.body_rate_from_quat.py_func(t, q), atol=1e-12)
+    q = att.nominal_attitude(*aargs)[0]
+    np.testing.assert_allclose(att.body_rate_from_quat(t, q),
+                               att.body_rate_from_quat.py_func(t, q), atol=1e-12)
     np.testing.assert_allclose(gravity_many(nom.r_i[sl], GM_MOON, J2_MOON, R_J2_MOON),
                                gravity_many.py_func(nom.r_i[sl], GM_MOON, J2_MOON, R_J2_MOON),
                                rtol=1e-14, atol=1e-12)
     for u in (-0.5, 0.0, 0.3, 0.5, 1.0, 2.0):
-        assert ref._smoothstep(u) == pytest.approx(ref._smoothstep.py_func(u), abs=1e-15)
-    assert ref._smoothstep(0.5) == 0.5
+        assert att._smoothstep(u) == pytest.approx(att._smoothstep.py_func(u), abs=1e-15)
+    assert att._smoothstep(0.5) == 0.5
 
 
 def test_vertical_descent_profile_on_grid():

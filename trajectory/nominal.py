@@ -12,6 +12,7 @@ inertial, ``l`` lander body; quaternions scalar last (:mod:`lunarnav.rotations`)
 """
 
 import dataclasses
+import io
 import json
 import os
 from dataclasses import dataclass, field
@@ -21,8 +22,14 @@ from numba import njit
 
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import site_positions
-from lunarnav.io import NPZ_ERRORS, npz_meta
+from lunarnav.io import NPZ_ERRORS, atomic_write_text, float_csv_text, npz_meta
 from lunarnav.models.gravity import gravity_accel
+from lunarnav.scenario import TrajectoryConfig, VehicleConfig
+
+#: Steps per second of the master clock (integer step counter).
+STEPS_PER_S = 10
+#: Integration and record step (s); every event falls on this grid.
+DT = 1.0 / STEPS_PER_S
 
 #: Order of the TRN operating regions (Table 8): I ends at landing, V is before PDI.
 TRN_REGION_NAMES = ("I", "II", "III", "IV", "V")
@@ -229,7 +236,7 @@ class NominalTrajectory:
     def to_frame(self):
         """pandas DataFrame: one row per sample; columns ``t``, ``r_i_x`` ... ``q_i_l_w``,
         ``mass``, ``throttle``, plus ``altitude`` and ``range`` (m)."""
-        import pandas as pd
+        import pandas as pd  # here: the kernels' modules import without pandas (workers)
 
         cols = {"t": self.t}
         for name, comps in _VECTORS:
@@ -258,8 +265,6 @@ class NominalTrajectory:
         Atomic: written to a temporary file in the same directory, then renamed.
         Floats are written exactly (:func:`lunarnav.io.float_csv_text`).
         """
-        from lunarnav.io import atomic_write_text, float_csv_text
-
         path = os.fspath(path)
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         head = [_CSV_MAGIC] + [f"# {key}: {json.dumps(val, sort_keys=True)}"
@@ -270,7 +275,6 @@ class NominalTrajectory:
         """The record as ``.npz`` bytes: plain float64 arrays and a JSON string of the
         metadata with :data:`NPZ_FORMAT` / :data:`NPZ_VERSION` (no object arrays: it
         reads back with ``allow_pickle=False``, :meth:`from_npz`)."""
-        import io
 
         meta = dict(self._metadata(), format=NPZ_FORMAT, version=NPZ_VERSION)
         arrays = {name: getattr(self, name) for name in ("t", *(v for v, _ in _VECTORS),
@@ -284,7 +288,6 @@ class NominalTrajectory:
         """Read a record written by :meth:`to_npz_bytes` (``source``: a path or the bytes;
         ``name`` names it in errors). Never unpickles: a file that is not such a record
         (a pickle included) raises ValueError naming it."""
-        import io
 
         label = name or (os.fspath(source) if not isinstance(source, bytes) else "nominal")
         if isinstance(source, bytes):
@@ -300,8 +303,6 @@ class NominalTrajectory:
 
     @classmethod
     def _from_parts(cls, arrays, meta):
-        from lunarnav.scenario import TrajectoryConfig, VehicleConfig
-
         config = _dataclass_from_dict(TrajectoryConfig, meta["config"])
         vehicle = (None if meta.get("vehicle") is None
                    else _dataclass_from_dict(VehicleConfig, meta["vehicle"]))
@@ -312,7 +313,7 @@ class NominalTrajectory:
     @classmethod
     def from_csv(cls, path):
         """Read a record written by :meth:`to_csv`."""
-        import pandas as pd
+        import pandas as pd  # here: as above
 
         meta = {}
         with open(path) as fh:

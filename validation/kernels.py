@@ -21,7 +21,7 @@ import time
 from lunarnav.cores import default_workers
 
 #: Kernel groups: the module whose cache tells whether the group is compiled.
-GROUPS = {"mc": "truth_sim.simulator", "lincov": "lincov.engine"}
+GROUPS = {"mc": "truth_sim.kernel", "lincov": "lincov.loop"}
 
 
 def _compile_group(group, scenario, nominal):

@@ -536,7 +536,7 @@ class Scenario:
 
     def mount_dcm(self, sensor, which="truth"):
         """Nominal mounting DCM T_l^sensor (3x3) of star_camera, velocimeter, trn_position, trn_angles."""
-        from lunarnav.rotations import dcm_from_rotvec
+        from lunarnav.rotations import dcm_from_rotvec  # here: loading a scenario needs no numba
 
         if sensor not in ("star_camera", "velocimeter", "trn_position", "trn_angles"):
             raise ValueError(f"{sensor!r} has no sensor frame")
