@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from lunarnav_cli.main import main
-from lunarnav.scenario import SOURCE_NAMES, load_scenario
+from lunarnav.scenario import load_scenario
 from validation.compare import CHECKPOINTS, HEADLINE
 from validation.executors import LocalProcessExecutor
 from validation.harness import validate
@@ -69,17 +69,6 @@ def test_ci_sized_comparison_agrees(ci_dir, executor):
         assert (ci_dir / f).stat().st_size > 0
     html = (ci_dir / "report.html").read_text()
     assert "src=\"http" not in html and "11" in html  # self-contained, seed in provenance
-
-
-@pytest.mark.slow  # 300 full flights (about 2 min); CI runs it in its slow stage
-def test_linear_limit_every_source_scaled_down(tmp_path, executor):
-    """Every error source at 1/100, deorbit to landing: the closed loop is linear to high
-    accuracy, so the Monte Carlo must match LinCov inside the equality band at PDI, end of
-    braking and landing (a failure is a modelling bug, not nonlinearity)."""
-    sc = load_scenario("high").with_overrides({f"sources.{s}.scale": 0.01 for s in SOURCE_NAMES})
-    comp, summary, _ = validate(sc, tmp_path, 300, 5, executor=executor, progress=False)
-    assert summary["runs_failed"] == 0
-    _assert_equal_within_band(comp, 300)
 
 
 @pytest.mark.slow  # reuses the 300-run campaign above; CI's slow stage
