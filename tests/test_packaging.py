@@ -42,3 +42,27 @@ def test_citation_names_the_software_and_the_paper():
                  'journal: "Journal of Spacecraft and Rockets"', "year: 2009"):
         assert word in cff, word
     assert (ROOT / "CHANGELOG.md").read_text(encoding="utf-8").startswith("# Changelog\n")
+
+
+def _quick_start():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    block = text.split("## Quick start", 1)[1].split("```bash\n", 1)[1].split("```", 1)[0]
+    return [line for line in block.splitlines() if line.strip()]
+
+
+def test_quick_start_line_1_runs_the_validation_and_line_2_is_ci_s_test_line():
+    """Two lines: the first installs and runs ``lunarnav validate`` on the default scenario
+    with options the command accepts; the second is the test line .ci/run runs verbatim."""
+    import shlex
+
+    from lunarnav_cli.main import build_parser
+
+    lines = _quick_start()
+    assert len(lines) == 2, lines
+    install, _, command = lines[0].rpartition(" && ")
+    assert install.endswith("pip install -e .")
+    argv = shlex.split(command)
+    assert argv[:2] == ["lunarnav", "validate"]
+    args = build_parser().parse_args(argv[1:])
+    assert args.scenario in (None, "high") and int(args.runs) >= 10 and args.out
+    assert lines[1] in (ROOT / ".ci" / "run").read_text(encoding="utf-8").splitlines()
