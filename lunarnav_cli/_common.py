@@ -1,5 +1,8 @@
 """Arguments, scenario overrides and exit codes shared by the subcommands."""
 
+# Imports inside functions: the command line loads only what the command it runs needs,
+# so that `lunarnav --help` and a bad option answer at once.
+
 import argparse
 import os
 import sys

@@ -8,6 +8,9 @@ Writes ``budget.csv``, ``budget_sources.csv``, ``budget.md``, ``budget_time.png`
 navigation-error contribution of every source, :mod:`lincov.export`).
 """
 
+# Imports inside functions: the command line loads only what the command it runs needs,
+# so that `lunarnav --help` and a bad option answer at once.
+
 import os
 
 from lunarnav_cli._common import (add_command, add_figure_format_arg, add_scenario_args,

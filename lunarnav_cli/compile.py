@@ -9,6 +9,9 @@ again (the command then takes about a second). ``--json`` prints what was compil
 how long it took.
 """
 
+# Imports inside functions: the command line loads only what the command it runs needs,
+# so that `lunarnav --help` and a bad option answer at once.
+
 from lunarnav_cli._common import add_command, add_set_arg, load_from_args, print_json
 
 

@@ -9,6 +9,9 @@ to ``--out``; ``--json`` prints the summary. The reported ``runtime_s`` is the e
 kernels before (0 when numba's cache had them all: :func:`lunarnav.kernel_cache.compile_seconds`).
 """
 
+# Imports inside functions: the command line loads only what the command it runs needs,
+# so that `lunarnav --help` and a bad option answer at once.
+
 import os
 
 from lunarnav_cli._common import (add_command, add_figure_format_arg, add_scenario_args,

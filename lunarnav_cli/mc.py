@@ -17,6 +17,9 @@ ensemble 3-sigma is printed as tables (also in summary.json). More failed runs t
 ``--scheduler tcp://HOST:8786`` run the campaign on Dask (docs/distributed.md).
 """
 
+# Imports inside functions: the command line loads only what the command it runs needs,
+# so that `lunarnav --help` and a bad option answer at once.
+
 import logging
 import os
 import sys

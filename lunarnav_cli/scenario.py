@@ -26,6 +26,9 @@ only, so ``diff high high --set KEY=V`` shows what the override changes. Exit 0 
 not they differ; ``--json`` prints ``{"a", "b", "differences": [{"key", "a", "b", "unit"}]}``.
 """
 
+# Imports inside functions: the command line loads only what the command it runs needs,
+# so that `lunarnav --help` and a bad option answer at once.
+
 import json
 import math
 import os

@@ -9,6 +9,9 @@
 Only the argument parsers live at module level: the models load when a study runs.
 """
 
+# Imports inside functions: the command line loads only what the command it runs needs,
+# so that `lunarnav --help` and a bad option answer at once.
+
 import os
 
 from lunarnav_cli._common import (add_command, add_figure_format_arg, add_max_failed_arg,

@@ -21,6 +21,9 @@ is one value). ``--set`` applies to every combination. Writes to ``--out`` (defa
 ``--json`` prints the rows. Every key and value is checked before the first LinCov run.
 """
 
+# Imports inside functions: the command line loads only what the command it runs needs,
+# so that `lunarnav --help` and a bad option answer at once.
+
 import os
 
 from lunarnav.errors import InputError

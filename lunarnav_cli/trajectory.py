@@ -15,6 +15,9 @@ and ``DIR/altitude_range.png``; every analysis then runs on it with ``--nominal 
 ``--scenario DIR/scenario.toml`` (docs/own_lander.md).
 """
 
+# Imports inside functions: the command line loads only what the command it runs needs,
+# so that `lunarnav --help` and a bad option answer at once.
+
 import math
 import os
 

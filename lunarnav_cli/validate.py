@@ -20,6 +20,9 @@ failed than ``--max-failed`` allows, 70 with a clear message (no traceback; the 
 kept) when the comparison fails after the campaign was flown.
 """
 
+# Imports inside functions: the command line loads only what the command it runs needs,
+# so that `lunarnav --help` and a bad option answer at once.
+
 import sys
 
 from lunarnav_cli._common import (EXIT_FAULT, EXIT_WORKERS_LOST, add_command,

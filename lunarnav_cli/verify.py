@@ -13,6 +13,9 @@ at the checkpoints and sensor by sensor in the filter residuals, strictly (the s
 noise alone, no 10 % tolerance); exit 1 names the item that differs.
 """
 
+# Imports inside functions: the command line loads only what the command it runs needs,
+# so that `lunarnav --help` and a bad option answer at once.
+
 import sys
 
 from lunarnav.errors import InputError

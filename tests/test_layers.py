@@ -305,3 +305,55 @@ def test_no_module_imports_itself_round_a_cycle():
     assert import_cycles(import_graph()) == []
     # the check sees a cycle when there is one
     assert import_cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+#: The most lines of one module of the packages (split by responsibility above it).
+MAX_MODULE_LINES = 900
+
+
+def test_no_module_is_over_900_lines():
+    long = {module_name(p): n for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")
+            if (n := len(p.read_text().splitlines())) > MAX_MODULE_LINES}
+    assert long == {}
+
+
+#: The line that gives one reason for every import inside a function of a module.
+LAZY_MARK = "# Imports inside functions: "
+
+
+def local_imports_without_reason(path):
+    """Line numbers of the imports inside a function of ``path`` whose first line carries no
+    comment giving the reason (a lazy import must say why: the command line's fast start,
+    an optional dependency, a worker's memory...). A module whose lazy imports share one
+    reason says it once, on a line of its own: ``# Imports inside functions: <reason>``."""
+    text = path.read_text()
+    lines = text.splitlines()
+    if any(line.startswith(LAZY_MARK) for line in lines):
+        return []
+    tree = ast.parse(text, filename=str(path))
+    bad = []
+    for fn in ast.walk(tree):
+        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        for node in ast.walk(fn):
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                first = lines[node.lineno - 1]
+                above = lines[node.lineno - 2].strip() if node.lineno > 1 else ""
+                if "#" not in first and not above.startswith("#"):
+                    bad.append(node.lineno)
+    return sorted(set(bad))
+
+
+def test_imports_are_at_the_top_or_say_why():
+    found = {module_name(p): bad for pkg in PACKAGES for p in sorted((ROOT / pkg).rglob("*.py"))
+             if (bad := local_imports_without_reason(p))}
+    assert found == {}
+
+
+def test_the_import_check_sees_an_unexplained_local_import(tmp_path):
+    f = tmp_path / "m.py"
+    f.write_text("import os\n\n\ndef f():\n    import json\n\n    import csv  # here: why\n"
+                 "    # here: why\n    import io\n    return json, csv, io, os\n")
+    assert local_imports_without_reason(f) == [5]
+    f.write_text(f"{LAZY_MARK}the fast start\n" + f.read_text())
+    assert local_imports_without_reason(f) == []
