@@ -20,13 +20,22 @@ Then the equality test accepts ``Q(alpha/2) <= r <= Q(1 - alpha/2)``, the ``1 - 
 confidence interval on the true ratio is ``[r / Q(1 - alpha/2), r / Q(alpha/2)]``, and the
 equivalence test ("within +-tol", two one-sided tests at ``alpha`` each) passes when
 ``(1 - tol) Q(1 - alpha) <= r <= (1 + tol) Q(alpha)``.
+
+NEES (:mod:`validation.nees`) and the tail quantiles, requirement tests and binomial sizing
+(:mod:`validation.quantiles`) are modules of their own, re-exported here, so that every test
+is importable from this module.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from scipy import linalg, special, stats
+from scipy import special, stats
+
+from validation.nees import NeesResult, nees, nees_series  # re-exported (__all__)
+from validation.quantiles import (gaussian_norm_cdf, gaussian_norm_quantile,  # re-exported
+                                  quantile_interval, requirement_test, runs_for_success)
+from validation.stats_common import _check_alpha, _check_runs, _check_tol, _smallest_n
 
 __all__ = [
     "SigmaRatioResult",
@@ -63,30 +72,8 @@ TABLE_COLUMNS = (
     "equiv_hi", "equivalent", "outside", "p_outside", "decidable", "gamma2",
 )
 
-_MIN_RUNS = 2  # a sample sigma needs two runs; the excess kurtosis needs four (NaN below)
 
-
-# ----------------------------------------------------------------------------- checks
-def _check_alpha(alpha, name="alpha"):
-    alpha = float(alpha)
-    if not 0.0 < alpha < 0.5:
-        raise ValueError(f"{name} must lie in (0, 0.5), got {alpha}")
-    return alpha
-
-
-def _check_tol(tol):
-    tol = float(tol)
-    if not 0.0 < tol < 1.0:
-        raise ValueError(f"tol (relative equivalence margin) must lie in (0, 1), got {tol}")
-    return tol
-
-
-def _check_runs(N):
-    if int(N) != N or N < _MIN_RUNS:
-        raise ValueError(f"the number of runs N must be an integer >= {_MIN_RUNS}, got {N}")
-    return int(N)
-
-
+# --------------------------------------------------------------------- chi-square pivots
 def _dof(N, about_zero):
     return int(N) if about_zero else int(N) - 1
 
@@ -152,23 +139,6 @@ def mean_limit(N, alpha=0.05):
     return float(stats.norm.ppf(1 - alpha / 2) / np.sqrt(N))
 
 
-def _smallest_n(predicate, n_lo=_MIN_RUNS, n_max=10**7):
-    """Smallest integer n >= n_lo with predicate(n) true, for a monotone predicate; None
-    when no n up to ``n_max`` satisfies it."""
-    if predicate(n_lo):
-        return n_lo
-    lo, hi = n_lo, max(2 * n_lo, 8)  # predicate(lo) is false
-    while not predicate(hi):
-        if hi >= n_max:
-            return None
-        lo, hi = hi, min(2 * hi, n_max)
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if predicate(mid):
-            hi = mid
-        else:
-            lo = mid
-    return hi
 
 
 def min_runs_for_equivalence(alpha=0.05, tol=0.10, about_zero=False):
@@ -654,297 +624,10 @@ def sigma_ratio_table(E, sigma_l, names, times, about_zero=False, alpha=0.05, to
     return pd.DataFrame({k: a[k] for k in TABLE_COLUMNS})
 
 
-# ------------------------------------------------------------------------------- NEES
-@dataclass(frozen=True)
-class NeesResult:
-    """Average normalized estimation error squared over runs, with its chi-square band.
-
-    Attributes
-    ----------
-    mean : float
-        ``(1/N) sum_k e_k^T P^-1 e_k``.
-    lo, hi : float
-        ``1 - alpha`` band: ``N * mean ~ chi2(N * n)``.
-    inside : bool
-        ``lo <= mean <= hi``.
-    N, n : int
-        Runs and state dimension.
-    values : ndarray, shape (N,)
-        Per-run NEES.
-    """
-
-    mean: float
-    lo: float
-    hi: float
-    inside: bool
-    N: int
-    n: int
-    values: np.ndarray
-
-
-def _cholesky(P, what="P"):
-    P = np.asarray(P, dtype=float)
-    if P.ndim != 2 or P.shape[0] != P.shape[1]:
-        raise ValueError(f"{what} must be a square covariance matrix, got shape {P.shape}")
-    if not np.all(np.isfinite(P)):
-        raise ValueError(f"{what} holds non-finite entries")
-    scale = np.max(np.abs(P))
-    if np.max(np.abs(P - P.T)) > 1e-9 * scale:
-        raise ValueError(f"{what} is not symmetric (max |P - P^T| = {np.max(np.abs(P - P.T)):.3e})")
-    try:
-        return np.linalg.cholesky(0.5 * (P + P.T))
-    except np.linalg.LinAlgError:
-        w = np.linalg.eigvalsh(0.5 * (P + P.T))
-        raise ValueError(f"{what} is not positive definite (smallest eigenvalue {w[0]:.3e}); "
-                         "NEES needs a full-rank covariance") from None
-
-
-def nees(e, P, alpha=0.05):
-    """Average NEES of N error vectors against one covariance.
-
-    Parameters
-    ----------
-    e : array_like, shape (N, n)
-        Error vectors over N runs (e.g. position and velocity, m and m/s).
-    P : array_like, shape (n, n)
-        Covariance predicted for them (LinCov or filter), symmetric positive definite.
-    alpha : float
-        Band level: the band holds ``1 - alpha`` of the mean NEES under consistency.
-
-    Returns
-    -------
-    NeesResult
-        Solved with a Cholesky factor, never an inverse.
-
-    Raises
-    ------
-    ValueError
-        If ``P`` is not symmetric positive definite or shapes disagree.
-    """
-    alpha = _check_alpha(alpha)
-    e = np.asarray(e, dtype=float)
-    if e.ndim != 2:
-        raise ValueError(f"e must have shape (N, n), got shape {e.shape}")
-    N, n = e.shape
-    if N < 1:
-        raise ValueError("nees needs at least one run")
-    if not np.all(np.isfinite(e)):
-        raise ValueError(f"e holds {np.count_nonzero(~np.isfinite(e))} non-finite entries")
-    P = np.asarray(P, dtype=float)
-    if P.shape != (n, n):
-        raise ValueError(f"P must have shape (n, n) = {(n, n)}, got {P.shape}")
-    L = _cholesky(P)
-    y = linalg.solve_triangular(L, e.T, lower=True)
-    values = np.sum(y * y, axis=0)
-    m = float(values.mean())
-    lo = float(stats.chi2.ppf(alpha / 2, N * n) / N)
-    hi = float(stats.chi2.ppf(1 - alpha / 2, N * n) / N)
-    return NeesResult(mean=m, lo=lo, hi=hi, inside=bool(lo <= m <= hi), N=N, n=n, values=values)
-
-
-def nees_series(E, P, times, alpha=0.05):
-    """Average NEES at every output time.
-
-    Parameters
-    ----------
-    E : array_like, shape (N, T, n)
-        Error vectors over N runs at T times.
-    P : array_like, shape (T, n, n)
-        Covariances at the same times.
-    times : array_like, shape (T,)
-        Output times, s.
-    alpha : float
-        Band level.
-
-    Returns
-    -------
-    pandas.DataFrame
-        Columns ``time, nees, lo, hi, inside``, one row per time.
-    """
-    E = np.asarray(E, dtype=float)
-    P = np.asarray(P, dtype=float)
-    times = np.asarray(times, dtype=float)
-    if E.ndim != 3:
-        raise ValueError(f"E must have shape (N, T, n), got shape {E.shape}")
-    N, T, n = E.shape
-    if P.shape != (T, n, n):
-        raise ValueError(f"P must have shape (T, n, n) = {(T, n, n)}, got {P.shape}")
-    if times.shape != (T,):
-        raise ValueError(f"times must have shape (T,) = {(T,)}, got {times.shape}")
-    rows = []
-    for j in range(T):
-        try:
-            r = nees(E[:, j, :], P[j], alpha)
-        except ValueError as exc:
-            raise ValueError(f"at time {times[j]} s (index {j}): {exc}") from None
-        rows.append((times[j], r.mean, r.lo, r.hi, r.inside))
-    return pd.DataFrame(rows, columns=["time", "nees", "lo", "hi", "inside"])
-
-
-# ------------------------------------------------------------- many tests, campaigns
+# ---------------------------------------------------------------------------- many tests
 def bonferroni_alpha(alpha, M):
     """Per-test level ``alpha / M`` keeping the family-wise error rate at most alpha."""
     alpha = _check_alpha(alpha)
     if int(M) != M or M < 1:
         raise ValueError(f"M must be a positive count of comparisons, got {M}")
     return alpha / int(M)
-
-
-def runs_for_success(p, confidence, failures=0):
-    """Runs needed to demonstrate a success probability with a given confidence.
-
-    Smallest n such that, if the true success probability were only ``p``, seeing at most
-    ``failures`` failures in n runs would have probability at most ``1 - confidence``.
-    p = 0.9973 at 90 % -> 852 runs (0 failures), 1440 (1); at 95 % -> 1109, 1756.
-    """
-    p = float(p)
-    confidence = float(confidence)
-    if not 0.0 < p < 1.0:
-        raise ValueError(f"p must lie in (0, 1), got {p}")
-    if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
-    if int(failures) != failures or failures < 0:
-        raise ValueError(f"failures must be a non-negative integer, got {failures}")
-    failures = int(failures)
-    q = 1.0 - p
-    return _smallest_n(lambda n: stats.binom.cdf(failures, n, q) <= 1.0 - confidence,
-                       n_lo=failures + 1)
-
-
-# ------------------------------------------------------------------ tails, requirements
-def quantile_interval(x, p, confidence=0.95):
-    """Empirical ``p``-quantile of ``x`` with a distribution-free confidence interval.
-
-    Order statistics: the k-th smallest of N samples lies below the true quantile ``q_p``
-    with probability ``1 - BinomCDF(k - 1; N, p)``. The interval ``[x_(l), x_(u)]`` takes
-    the largest ``l`` with ``P(x_(l) <= q_p) >= 1 - (1 - confidence) / 2`` and the
-    smallest ``u`` with ``P(x_(u) >= q_p) >= 1 - (1 - confidence) / 2``; a bound no order
-    statistic of N runs reaches is ``-inf`` / ``inf`` (the 99.73 % quantile needs 1365
-    runs for a finite 95 % upper bound).
-
-    Returns
-    -------
-    (estimate, lo, hi) : floats; the estimate is the order statistic ``ceil(N p)``.
-    """
-    x = np.sort(np.asarray(x, dtype=float).ravel())
-    N = x.size
-    if N < 1 or not np.all(np.isfinite(x)):
-        raise ValueError("quantile_interval needs at least one finite sample and no NaN")
-    p = float(p)
-    if not 0.0 < p < 1.0:
-        raise ValueError(f"p must lie in (0, 1), got {p}")
-    tail = (1.0 - float(confidence)) / 2.0
-    k = np.arange(1, N + 1)
-    # P(x_(k) <= q_p) = P(Binom(N, p) >= k) = sf(k - 1)
-    below = stats.binom.sf(k - 1, N, p)
-    ok_lo = np.flatnonzero(below >= 1.0 - tail)
-    lo = float(x[ok_lo[-1]]) if ok_lo.size else -np.inf
-    # P(x_(k) >= q_p) = P(Binom(N, p) <= k - 1) = cdf(k - 1)
-    above = stats.binom.cdf(k - 1, N, p)
-    ok_hi = np.flatnonzero(above >= 1.0 - tail)
-    hi = float(x[ok_hi[0]]) if ok_hi.size else np.inf
-    est = float(x[min(N, max(1, int(np.ceil(N * p)))) - 1])
-    return est, lo, hi
-
-
-def _norm_eigenvalues(cov):
-    c = np.asarray(cov, dtype=float)
-    if c.ndim != 2 or c.shape[0] != c.shape[1] or not np.all(np.isfinite(c)):
-        raise ValueError(f"cov must be a finite square covariance, got shape {c.shape}")
-    lam = np.linalg.eigvalsh(0.5 * (c + c.T))
-    scale = max(float(np.max(np.abs(lam))), 1e-300)
-    if lam[0] < -1e-9 * scale:
-        raise ValueError(f"cov is not positive semi-definite (eigenvalue {lam[0]:.3e})")
-    return np.clip(lam, 0.0, None)
-
-
-def gaussian_norm_cdf(cov, r):
-    """``P(|e| <= r)`` for ``e ~ N(0, cov)``: the distribution of a weighted sum of
-    chi-square(1) terms, by Imhof's integral (deterministic: adaptive quadrature up to a
-    point, Fourier quadrature (QAWF) for the oscillating tail; about 1e-10 absolute)."""
-    from scipy import integrate
-
-    lam = _norm_eigenvalues(cov)
-    lam = lam[lam > 1e-14 * lam.max()] if lam.max() > 0 else lam[:0]
-    r = float(r)
-    if r <= 0 or lam.size == 0:
-        return 1.0 if (lam.size == 0 and r >= 0) else 0.0
-    x = r * r
-    scale = lam.max()
-    lam, x = lam / scale, x / scale
-
-    def a_rho(u):
-        return (0.5 * np.sum(np.arctan(lam * u)),
-                u * np.prod((1.0 + (lam * u) ** 2) ** 0.25))
-
-    def head(u):
-        a, rho = a_rho(u)
-        return np.sin(a - 0.5 * x * u) / rho
-
-    def tail_cos(u):  # sin(a - w u) = sin(a) cos(w u) - cos(a) sin(w u)
-        a, rho = a_rho(u)
-        return np.sin(a) / rho
-
-    def tail_sin(u):
-        a, rho = a_rho(u)
-        return -np.cos(a) / rho
-
-    # the head by adaptive quadrature, the oscillating tail by QAWF (Fourier integrals)
-    U = min(20.0 / x, 50.0)  # a few oscillations of sin(x u / 2): QAWF takes the rest
-    w = 0.5 * x
-    val = integrate.quad(head, 0.0, U, limit=500, epsabs=1e-12, epsrel=1e-10)[0]
-    val += integrate.quad(tail_cos, U, np.inf, weight="cos", wvar=w, limlst=200)[0]
-    val += integrate.quad(tail_sin, U, np.inf, weight="sin", wvar=w, limlst=200)[0]
-    return float(min(1.0, max(0.0, 0.5 - val / np.pi)))
-
-
-def gaussian_norm_quantile(cov, p):
-    """``p``-quantile of ``|e|`` for ``e ~ N(0, cov)`` (inverse of
-    :func:`gaussian_norm_cdf`): what LinCov's Gaussian predicts for a norm's quantile."""
-    from scipy import optimize
-
-    p = float(p)
-    if not 0.0 < p < 1.0:
-        raise ValueError(f"p must lie in (0, 1), got {p}")
-    lam = _norm_eigenvalues(cov)
-    top = float(np.sqrt(np.sum(lam)))
-    if top == 0:
-        return 0.0
-    hi = top
-    while gaussian_norm_cdf(cov, hi) < p:
-        hi *= 2.0
-    return float(optimize.brentq(lambda r: gaussian_norm_cdf(cov, r) - p, 0.0, hi,
-                                 xtol=1e-12 * top, rtol=1e-12))
-
-
-def requirement_test(values, limit, p=0.9973, confidence=0.90):
-    """Does ``|error| <= limit`` hold with probability ``p``, with ``confidence``?
-
-    Binomial, distribution-free: with ``misses`` runs beyond ``limit`` out of N, the
-    requirement is shown met when a true success probability of only ``p`` would give at
-    most that many misses with probability at most ``1 - confidence`` (852 runs with no
-    miss for 99.73 % at 90 %).
-
-    Returns
-    -------
-    dict
-        ``runs``, ``misses``, ``limit``, ``p``, ``confidence``, ``met`` (bool),
-        ``runs_needed`` (runs for the same showing with the misses seen so far:
-        :func:`runs_for_success`), ``p_lower`` (one-sided ``confidence`` lower bound on
-        the success probability, Clopper-Pearson).
-    """
-    v = np.asarray(values, dtype=float).ravel()
-    if v.size < 1 or not np.all(np.isfinite(v)):
-        raise ValueError("requirement_test needs finite values of at least one run")
-    limit = float(limit)
-    if not (np.isfinite(limit) and limit > 0):
-        raise ValueError(f"the requirement must be a positive finite limit, got {limit}")
-    N = v.size
-    misses = int(np.count_nonzero(v > limit))
-    met = bool(stats.binom.cdf(misses, N, 1.0 - p) <= 1.0 - confidence)
-    successes = N - misses
-    p_lower = (0.0 if successes == 0
-               else float(stats.beta.ppf(1.0 - confidence, successes, misses + 1)))
-    return {"runs": N, "misses": misses, "limit": limit, "p": p, "confidence": confidence,
-            "met": met, "runs_needed": runs_for_success(p, confidence, misses),
-            "p_lower": p_lower}
