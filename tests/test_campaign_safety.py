@@ -9,6 +9,7 @@ import pytest
 
 from lunarnav_cli.main import main
 from validation import campaign as cp
+from validation import campaign_run
 
 T_END = 5.0
 
@@ -62,7 +63,7 @@ def test_a_worker_checks_the_setup_files_itself(stored, tmp_path, malicious_pick
     man = cp.read_manifest(out)
     marker = tmp_path / "MARKER"
     (out / cp.NOMINAL_FILE).write_bytes(malicious_pickle(marker))
-    cp._SETUPS.clear()
+    campaign_run._SETUPS.clear()
     task = cp.RunTask(str(out), man["scenario_hash"], 3, T_END, files=man["files"])
     with pytest.raises(cp.CampaignError, match=cp.NOMINAL_FILE):
         task(3)

@@ -102,11 +102,11 @@ class _Stream(io.StringIO):
     (None, False, False), (None, True, True), (True, False, True), (False, True, False)])
 def test_the_campaign_bar_is_drawn_on_a_terminal_or_on_request(monkeypatch, progress, tty,
                                                                 drawn):
-    from validation import campaign
+    from validation import campaign_run
 
     err = _Stream(tty)
-    monkeypatch.setattr(campaign.sys, "stderr", err)
-    campaign._fly(_OneRun(), None, [0, 1, 2], _Tally(), 3, progress)
+    monkeypatch.setattr(campaign_run.sys, "stderr", err)
+    campaign_run._fly(_OneRun(), None, [0, 1, 2], _Tally(), 3, progress)
     assert ("3/3" in err.getvalue()) is drawn, err.getvalue()
 
 

@@ -13,6 +13,7 @@ import pytest
 from lunarnav_cli._common import EXIT_ENVIRONMENT
 from lunarnav_cli.main import main
 from validation import campaign as cp
+from validation import campaign_folder, campaign_run
 from validation.executors import SerialExecutor
 
 T_END = 5.0
@@ -46,7 +47,7 @@ def test_mc_on_a_full_disk_names_the_path_and_the_runs_kept(tmp_path, monkeypatc
     out = tmp_path / "mc"
     argv = ["mc", "--scenario", "high", "--runs", "6", "--seed", "3", "--out", str(out),
             "--t-end", str(T_END), "--no-progress"]
-    _no_space_after(monkeypatch, cp, "_write_parquet_atomic", 2)
+    _no_space_after(monkeypatch, campaign_run, "_write_parquet_atomic", 2)
     capsys.readouterr()
     assert main(argv) == EXIT_ENVIRONMENT
     err = capsys.readouterr().err
@@ -67,7 +68,7 @@ def test_a_forbidden_out_folder_is_named(tmp_path, monkeypatch, capsys, serial):
     def refuse(path, *a, **kw):
         raise PermissionError(errno.EACCES, "Permission denied", str(path))
 
-    monkeypatch.setattr(cp.os, "makedirs", refuse)
+    monkeypatch.setattr(campaign_run.os, "makedirs", refuse)
     rc = main(["mc", "--scenario", "high", "--runs", "2", "--out", str(out), "--t-end",
                str(T_END), "--no-progress"])
     err = capsys.readouterr().err
@@ -101,7 +102,7 @@ def test_validate_on_a_full_disk_keeps_the_campaign(tmp_path, monkeypatch, capsy
 
 def test_a_campaign_that_cannot_fit_is_refused_before_any_work(tmp_path, monkeypatch, capsys,
                                                                serial):
-    monkeypatch.setattr(cp, "_free_bytes", lambda path: 50e6)
+    monkeypatch.setattr(campaign_folder, "_free_bytes", lambda path: 50e6)
     rc = main(["mc", "--scenario", "high", "--runs", "400", "--out", str(tmp_path / "mc"),
                "--no-progress"])
     err = capsys.readouterr().err
@@ -127,7 +128,7 @@ def test_a_billion_runs_are_refused_by_the_disk_check_at_once(tmp_path):
 
 def test_planning_is_lazy():
     """The runs still to fly are produced as asked for."""
-    todo = cp._Todo(range(10**12), {0, 2})
+    todo = campaign_run._Todo(range(10**12), {0, 2})
     assert len(todo) == 10**12 - 2
     it = iter(todo)
     assert [next(it) for _ in range(3)] == [1, 3, 4]

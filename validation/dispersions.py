@@ -195,7 +195,7 @@ def write_dispersions(path, setup, runs, status, root_seed, identity=None):
     import pyarrow.parquet as pq
 
     from lunarnav.io import atomic_file
-    from validation.campaign import PARQUET_OPTIONS, _sha256
+    from validation.campaign_folder import PARQUET_OPTIONS, _sha256
 
     runs = np.asarray(runs, dtype=np.int64)
     status = np.asarray(status, dtype=np.int64)
@@ -244,7 +244,7 @@ def write_frame(path, frame):
     sha256."""
     import pyarrow as pa
 
-    from validation.campaign import _write_parquet_atomic as write_parquet_atomic
+    from validation.campaign_folder import _write_parquet_atomic as write_parquet_atomic
 
     units = {c: frame.attrs["units"][c] for c in frame.columns}  # every column has one
     meta = _metadata(units, frame.attrs.get("sigmas", {}), frame.attrs.get("campaign") or None)
