@@ -36,14 +36,21 @@ tier drawn when the lander crosses into it) are not here: they are not functions
 seed alone but of the flight.
 """
 
+import io
 import json
 from dataclasses import dataclass
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from lunarnav.constants import OMEGA_MOON
 from lunarnav.frames import lvlh_dcm, site_dcm
+from lunarnav.io import atomic_file
 from lunarnav.states import PARAM_BLOCKS
+from truth_sim.simulator import initial_normals, run_generators, truth_of_normals
+from validation.campaign_folder import (PARQUET_OPTIONS, _sha256, _write_parquet_atomic,
+                                        verified_bytes)
 
 _LVLH = ("downrange", "crosstrack", "altitude")
 _XYZ = ("x", "y", "z")
@@ -148,8 +155,6 @@ def run_draws(setup, run_index, root_seed, values_of=None):
     ``root_seed`` on ``setup`` (:func:`truth_sim.simulator.prepare`), recomputed from the
     seed: ``x0`` is the run's initial truth bit for bit. ``values_of``: the
     :func:`value_map` of ``setup`` when already computed (many runs)."""
-    from truth_sim.simulator import initial_normals, run_generators, truth_of_normals
-
     z = initial_normals(run_generators(root_seed, run_index))
     x0 = truth_of_normals(setup, z)
     m = value_map(setup) if values_of is None else values_of
@@ -191,12 +196,6 @@ def write_dispersions(path, setup, runs, status, root_seed, identity=None):
     per run of ``runs`` (index order): ``run``, its ``status`` (array like ``runs``) and
     the 84 draws (:data:`DRAW_COLUMNS`); the units, the draws' 1-sigma and the campaign
     ``identity`` in the key-value metadata (:func:`_metadata`). Returns the file's sha256."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from lunarnav.io import atomic_file
-    from validation.campaign_folder import PARQUET_OPTIONS, _sha256
-
     runs = np.asarray(runs, dtype=np.int64)
     status = np.asarray(status, dtype=np.int64)
     fields = [pa.field("run", pa.int64()), pa.field("status", pa.int64())]
@@ -219,12 +218,6 @@ def read_dispersions(path, sha256=None):
     """A dispersions file as a pandas DataFrame, checked against ``sha256`` (when given)
     before it is parsed; ``frame.attrs`` holds its ``units``, ``sigmas`` and ``campaign``
     (:func:`_metadata`)."""
-    import io
-
-    import pyarrow.parquet as pq
-
-    from validation.campaign import verified_bytes
-
     if sha256 is None:
         with open(path, "rb") as fh:
             data = fh.read()
@@ -242,11 +235,7 @@ def write_frame(path, frame):
     """Write a dispersions ``frame`` (:func:`read_dispersions`, columns maybe added: their
     units in ``frame.attrs["units"]``) as a dispersions file, atomically; returns its
     sha256."""
-    import pyarrow as pa
-
-    from validation.campaign_folder import _write_parquet_atomic as write_parquet_atomic
-
     units = {c: frame.attrs["units"][c] for c in frame.columns}  # every column has one
     meta = _metadata(units, frame.attrs.get("sigmas", {}), frame.attrs.get("campaign") or None)
     table = pa.Table.from_pandas(frame, preserve_index=False).replace_schema_metadata(meta)
-    return write_parquet_atomic(table, path)
+    return _write_parquet_atomic(table, path)
