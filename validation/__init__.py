@@ -14,6 +14,8 @@ The core takes plain arrays, independent of the engines that produce them:
 See ``docs/validation.md`` for what each test means and how to read a report.
 """
 
+import importlib
+
 import lunarnav  # noqa: F401  first: numba's cache is keyed by the code identity (lunarnav.provenance)
 
 __all__ = [
@@ -36,7 +38,5 @@ def __getattr__(name):
     """Import on first use, so that ``import validation.campaign`` (the command line, the
     worker processes) does not pay for scipy and pandas."""
     if name in _HOME:
-        import importlib
-
         return getattr(importlib.import_module(_HOME[name]), name)
     raise AttributeError(f"module 'validation' has no attribute {name!r}")

@@ -32,7 +32,9 @@ executors:
   campaign directory. Either way the campaign directory is the client's ``--out``.
 
 Importing this module does not import Dask: the plugin classes are created on first
-use (:func:`__getattr__`), so that the command line stays fast without the extra.
+use (:func:`__getattr__`), so that the command line stays fast without the extra. The
+command line builds its options here (:func:`add_cli_options`) for ``lunarnav --help``, so
+the campaign's modules are imported where they are used, not with this one.
 """
 
 import hashlib
@@ -41,10 +43,11 @@ import shutil
 import time
 import uuid
 import warnings
+from concurrent.futures import CancelledError
 
 from lunarnav import provenance as _provenance
 from lunarnav.errors import InputError
-from validation.executors import THREAD_VARS, Executor, limit_threads
+from validation.executors import THREAD_VARS, Executor, LocalProcessExecutor, limit_threads
 
 #: How to get the optional dependency (part of every "not installed" message).
 EXTRA_HINT = "install the optional extra: pip install 'lunarnav[distributed]'"
@@ -80,7 +83,7 @@ class WorkersLostError(RuntimeError):
 def _distributed():
     """The ``distributed`` package, or :class:`DistributedUnavailable`."""
     try:
-        import distributed
+        import distributed  # optional: the distributed extra
     except ImportError as exc:
         raise DistributedUnavailable(
             f"the Dask backend needs dask.distributed ({exc}); {EXTRA_HINT}") from None
@@ -95,7 +98,7 @@ code_hash = _provenance.code_hash
 
 def _worker_address():
     try:
-        from distributed import get_worker
+        from distributed import get_worker  # optional: the distributed extra
 
         return get_worker().address
     except (ImportError, ValueError):
@@ -120,9 +123,10 @@ def _run_staged(stage_name, scenario_hash, root_seed, t_end, files, index, expec
     Returns ``{"record": dict, "parquet": bytes or None, "residuals": bytes or None}`` and
     removes the local run files.
     """
-    from distributed import get_worker
+    from distributed import get_worker  # optional: the distributed extra
 
-    from validation.campaign import RunTask, residual_path, run_paths
+    from validation.campaign_folder import residual_path, run_paths  # here: fast --help
+    from validation.campaign_run import RunTask  # here: fast --help
 
     worker = get_worker()
     plugin = worker.plugins.get(stage_name)
@@ -149,8 +153,8 @@ def _run_staged(stage_name, scenario_hash, root_seed, t_end, files, index, expec
 
 def _store_shipped(out_dir, index, shipped):
     """Client side: write a shipped run's files into the campaign directory (as RunTask)."""
-    from validation.campaign import (RESIDUALS, atomic_write_bytes, atomic_write_json,
-                                     residual_path, run_paths)
+    from validation.campaign_folder import (RESIDUALS, atomic_write_bytes,  # here: fast --help
+                                            atomic_write_json, residual_path, run_paths)
 
     record, data = shipped["record"], shipped["parquet"]
     if int(record.get("index", -1)) != int(index):
@@ -177,7 +181,7 @@ def _store_shipped(out_dir, index, shipped):
 
 # ---------------------------------------------------------------- worker plugins
 def _make_plugin_classes():
-    from distributed.diagnostics.plugin import WorkerPlugin
+    from distributed.diagnostics.plugin import WorkerPlugin  # optional: the distributed extra
 
     class PinThreadsPlugin(WorkerPlugin):
         """Pin BLAS/OpenMP/numba to one thread in every worker (THREAD_VARS = 1).
@@ -208,7 +212,7 @@ def _make_plugin_classes():
             self.path = None
 
         def setup(self, worker):
-            from validation.campaign import RUNS_DIR, atomic_write_bytes
+            from validation.campaign_folder import RUNS_DIR, atomic_write_bytes  # here: fast --help
 
             path = os.path.join(worker.local_directory, self.name)
             os.makedirs(os.path.join(path, RUNS_DIR), exist_ok=True)
@@ -389,7 +393,7 @@ class DaskExecutor(Executor):
     # -- shipping a campaign's inputs
     def _stage(self, task):
         """Register the worker plugin holding ``task``'s campaign inputs; its name."""
-        from validation.campaign import SETUP_FILES, verified_bytes
+        from validation.campaign_folder import SETUP_FILES, verified_bytes  # here: fast --help
 
         files = {}
         h = hashlib.sha256()
@@ -410,12 +414,10 @@ class DaskExecutor(Executor):
         Raises what ``fn`` raised (not retried), or :class:`WorkersLostError` at the end
         for runs that lost their worker on every attempt.
         """
-        from concurrent.futures import CancelledError
+        from distributed import as_completed  # optional: the distributed extra
+        from distributed.scheduler import KilledWorker  # optional: the distributed extra
 
-        from distributed import as_completed
-        from distributed.scheduler import KilledWorker
-
-        from validation.campaign import RunTask
+        from validation.campaign_run import RunTask  # here: fast --help
 
         client = self._client
         expected = code_hash() if self._check_code else None
@@ -546,8 +548,6 @@ def executor_from_options(args, default_workers):
     if scheduler is None and local is None:
         if getattr(args, "shared_fs", False):
             raise DaskSetupError("--shared-fs applies to --scheduler only")
-        from validation.executors import LocalProcessExecutor
-
         return LocalProcessExecutor(default_workers,
                                     preload=("truth_sim.preload", "validation.campaign"))
     if getattr(args, "workers", None) is not None:

@@ -10,10 +10,13 @@ This module imports nothing heavy at import time, so that a worker process can s
 its thread limits before numpy, BLAS and numba load.
 """
 
+import importlib
 import os
 import threading
+from concurrent.futures import FIRST_COMPLETED, wait
 
 from lunarnav.cores import default_workers
+from lunarnav.lifeline import pool_context, worker_init
 
 #: Environment variables pinning every numerical library to one thread per worker.
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
@@ -28,15 +31,11 @@ def limit_threads():
 
 def _worker_init(command_pid):
     limit_threads()
-    from lunarnav.lifeline import worker_init
-
     worker_init(command_pid)  # ends with the command, however it ends
 
 
 def _warm_worker(modules):
     """Import ``modules`` in a fresh worker (a no-op after a fork-server preload)."""
-    import importlib
-
     for name in modules:
         importlib.import_module(name)
     return os.getpid()
@@ -98,7 +97,7 @@ class LocalProcessExecutor(Executor):
     """
 
     def __init__(self, workers=None, start_method=None, preload=()):
-        import multiprocessing as mp
+        import multiprocessing as mp  # here: fast --help
 
         n = default_workers() if workers is None else int(workers)
         if n < 1:
@@ -138,14 +137,12 @@ class LocalProcessExecutor(Executor):
         the simulator imported already; started from the main thread, it dies with the
         command)."""
         if self._method == "forkserver":
-            from lunarnav.lifeline import pool_context
-
             limit_threads()  # inherited by the server and the workers before numpy loads
             self._ctx = pool_context(self._preload)
 
     def _make_pool(self):
         if self._pool is None:
-            from concurrent.futures import ProcessPoolExecutor
+            from concurrent.futures import ProcessPoolExecutor  # here: fast --help
 
             limit_threads()  # inherited by the workers before they import numpy
             self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx,
@@ -171,8 +168,6 @@ class LocalProcessExecutor(Executor):
             self._starter.start()
 
     def map_runs(self, fn, run_indices):
-        from concurrent.futures import FIRST_COMPLETED, wait
-
         pool = self._ensure_pool()
         todo = iter(run_indices)  # taken as runs are submitted: no list of every run
         pending = {}
@@ -202,7 +197,7 @@ def stop_fork_server():
     preloaded simulator: a few hundred MB the caller no longer needs once its campaign is
     flown; a later pool starts it again). Uses the standard library's own stop method,
     which is not public: where it is missing, nothing happens."""
-    from multiprocessing import forkserver
+    from multiprocessing import forkserver  # here: fast --help
 
     server = getattr(forkserver, "_forkserver", None)
     stop = getattr(server, "_stop", None)
