@@ -52,13 +52,13 @@ from validation import campaign_folder as _folder
 from validation.campaign_folder import (DISPERSIONS, FORMAT_VERSION, IDENTITY_KEYS,
                                         LEGACY_NOMINAL_FILE, MANIFEST, NOMINAL_FILE,
                                         OPTIONAL_GROUPS, PARQUET_OPTIONS, RESIDUALS, RESULTS,
-                                        RUNS_DIR, RUN_OVERHEAD_BYTES, SCENARIO_FILE, SETUP_FILES,
+                                        RUN_OVERHEAD_BYTES, RUNS_DIR, SCENARIO_FILE, SETUP_FILES,
                                         STORED_BYTES_PER_VALUE, SUMMARY, CampaignError,
                                         DiskSpaceError, atomic_write_bytes, atomic_write_json,
                                         bytes_per_run, check_disk, check_outputs, keeps_residuals,
-                                        kept_columns, kept_rows, load_setup_files,
-                                        package_versions, read_manifest, recorded_runs,
-                                        residual_path, run_paths, verified_bytes, verify_run)
+                                        kept_columns, kept_rows, load_setup_files, package_versions,
+                                        read_manifest, recorded_runs, residual_path, run_paths,
+                                        verified_bytes, verify_run)
 from validation.campaign_results import (CHECKPOINTS, ENSEMBLE_COLUMNS, NAMED_SATURATED,
                                          EnsembleMoments, ensemble_statistics, format_ensemble,
                                          load_results, parquet_metadata, read_residuals,

@@ -26,7 +26,6 @@ from lunarnav.errors import EnvironmentFault, InputError
 from lunarnav.io import atomic_write_bytes
 from lunarnav.provenance import code_hash, nominal_provenance
 
-
 MANIFEST = "manifest.json"
 SCENARIO_FILE = "scenario.toml"
 NOMINAL_FILE = "nominal.npz"
@@ -127,7 +126,7 @@ def _sha256(path):
 def _write_parquet_atomic(table, path):
     """Write a pyarrow table atomically (:data:`PARQUET_OPTIONS`); return the sha256 of
     the file written."""
-    import pyarrow.parquet as pq  # local: the module stays light
+    import pyarrow.parquet as pq  # here: mc checks the disk first
 
     with _io.atomic_file(path) as tmp:
         pq.write_table(table, tmp, **PARQUET_OPTIONS)
@@ -199,7 +198,7 @@ def check_outputs(outputs=None, output_step=None, output_interval=None):
     is given, an integer multiple of it; returned as a float, or None when it equals the
     interval. Raises :class:`CampaignError` naming the option and the problem.
     """
-    from truth_sim.simulator import OUTPUT_GROUPS  # local: the module stays light
+    from truth_sim.simulator import OUTPUT_GROUPS  # here: mc checks the disk first
 
     groups = None
     if outputs is not None:
@@ -246,7 +245,7 @@ def check_outputs(outputs=None, output_step=None, output_interval=None):
 def kept_columns(groups):
     """The output columns a campaign keeping ``groups`` (None: all) stores, ``t`` first,
     in :data:`truth_sim.simulator.OUTPUT_COLUMNS` order."""
-    from truth_sim.simulator import OUTPUT_COLUMNS, OUTPUT_GROUPS  # local: the module stays light
+    from truth_sim.simulator import OUTPUT_COLUMNS, OUTPUT_GROUPS  # here: mc checks the disk first
 
     if groups is None:
         return list(OUTPUT_COLUMNS)
@@ -263,7 +262,7 @@ def keeps_residuals(groups):
 def kept_rows(output_ticks, dt, step):
     """Indices of the output rows kept at ``step`` s (None: all): the output times that are
     multiples of ``step``, and always the last (landing, or the end time)."""
-    import numpy as np  # local: the module stays light
+    import numpy as np  # here: mc checks the disk first
 
     ticks = np.asarray(output_ticks, dtype=np.int64)
     if step is None:
@@ -279,8 +278,8 @@ def load_setup_files(out_dir, files, scenario_hash=None):
     """``(scenario, nominal)`` of a campaign folder, each file checked against its sha256
     in ``files`` (``manifest.json["files"]``) before it is parsed, and the scenario
     against ``scenario_hash``; raises :class:`CampaignError` naming the refused file."""
-    from lunarnav.scenario import load_scenario  # local: the module stays light
-    from trajectory.nominal import NominalTrajectory  # local: the module stays light
+    from lunarnav.scenario import load_scenario  # here: mc checks the disk first
+    from trajectory.nominal import NominalTrajectory  # here: mc checks the disk first
 
     sc_path = os.path.join(out_dir, SCENARIO_FILE)
     nom_path = os.path.join(out_dir, NOMINAL_FILE)
@@ -336,7 +335,7 @@ def verify_run(out_dir, index, expected_rows, rejected=None):
         if _sha256(pq_path) != rec.get("sha256"):
             return reject(f"{name}: sha256 differs from its record (size "
                           f"{os.path.getsize(pq_path)} bytes)")
-        import pyarrow.parquet as pq  # local: the module stays light
+        import pyarrow.parquet as pq  # here: mc checks the disk first
 
         rows = pq.read_metadata(pq_path).num_rows
     except Exception as exc:  # unreadable file: run again
@@ -441,8 +440,8 @@ def _write_setup(out_dir, scenario, identity, t_end):
         load_setup_files(out_dir, files, identity["scenario_hash"])
         return rows, files
 
-    from trajectory.design import build_nominal  # local: the module stays light
-    from truth_sim.simulator import prepare  # local: the module stays light
+    from trajectory.design import build_nominal  # here: mc checks the disk first
+    from truth_sim.simulator import prepare  # here: mc checks the disk first
 
     nominal = build_nominal(scenario)
     try:

@@ -27,8 +27,8 @@ def residual_files(out_dir):
 
 def read_residuals(path, sha256):
     """The residual table (pyarrow) of one run, refused unless its bytes match ``sha256``."""
-    import pyarrow as pa  # local: the module stays light
-    import pyarrow.parquet as pq  # local: the module stays light
+    import pyarrow as pa  # here: mc checks the disk first
+    import pyarrow.parquet as pq  # here: mc checks the disk first
 
     return pq.read_table(pa.BufferReader(verified_bytes(path, sha256)))
 
@@ -37,7 +37,7 @@ def parquet_metadata(path):
     """``(units, campaign)`` of a run file, from its Parquet metadata alone: ``{column:
     unit}`` and the campaign's identity (root seed, scenario hash, code identity, t_end),
     the run index and its seed."""
-    import pyarrow.parquet as pq  # local: the module stays light
+    import pyarrow.parquet as pq  # here: mc checks the disk first
 
     meta = pq.read_schema(path).metadata or {}
     units = json.loads(meta.get(b"lunarnav.units", b"{}"))
@@ -48,9 +48,9 @@ def parquet_metadata(path):
 def touchdown_records(records):
     """``(N, TOUCHDOWN_COLUMNS)`` array (NaN rows: no touchdown) and the nominal landing
     time (None when no run touched down) of successful run records."""
-    import numpy as np  # local: the module stays light
+    import numpy as np  # here: mc checks the disk first
 
-    from truth_sim.simulator import TOUCHDOWN_COLUMNS  # local: the module stays light
+    from truth_sim.simulator import TOUCHDOWN_COLUMNS  # here: mc checks the disk first
 
     rows, t_land = [], None
     for rec in records:
@@ -66,7 +66,7 @@ def touchdown_records(records):
 def touchdown_summary(records):
     """:func:`validation.touchdown.distribution` of successful run records (None when no
     run touched down, e.g. a campaign stopped before landing)."""
-    from validation.touchdown import distribution  # local: the module stays light
+    from validation.touchdown import distribution  # here: mc checks the disk first
 
     values, t_land = touchdown_records(records)
     return None if t_land is None else distribution(values, t_land)
@@ -106,7 +106,7 @@ class EnsembleMoments:
 
     def add(self, index, record):
         """Take run ``index``'s record (a failed run, status != 0, is left out)."""
-        import numpy as np  # local: the module stays light
+        import numpy as np  # here: mc checks the disk first
 
         value = None
         if record["status"] == 0:
@@ -119,7 +119,7 @@ class EnsembleMoments:
             self._next += 1
 
     def _fold(self, value):
-        import numpy as np  # local: the module stays light
+        import numpy as np  # here: mc checks the disk first
 
         if value is None:
             return
@@ -138,7 +138,7 @@ class EnsembleMoments:
         runs): for each of :data:`ENSEMBLE_COLUMNS` the mean, the sample standard
         deviation, 3-sigma and, for navigation errors, the RMS of the filter's own sigma
         over the runs (of the runs folded so far: all of them once every run has landed)."""
-        import numpy as np  # local: the module stays light
+        import numpy as np  # here: mc checks the disk first
 
         if not self.runs:
             return {}
@@ -284,7 +284,7 @@ def stored_columns(out_dir):
 def require_columns(out_dir, columns, what):
     """Raise :class:`CampaignError` when the campaign in ``out_dir`` did not keep every one
     of ``columns`` (``what`` names the consumer), naming the output groups to keep."""
-    from truth_sim.simulator import OUTPUT_GROUPS  # local: the module stays light
+    from truth_sim.simulator import OUTPUT_GROUPS  # here: mc checks the disk first
 
     missing = [c for c in columns if c not in set(stored_columns(out_dir))]
     if missing:
@@ -299,13 +299,13 @@ def load_results(out_dir, columns=None):
     """The results of a campaign (its successful runs, index order) as a pandas DataFrame;
     only ``columns`` if given, else every stored column (a 1000-run campaign holds about
     1.2 GB of float64 in all its columns)."""
-    import pyarrow.dataset as ds  # local: the module stays light
+    import pyarrow.dataset as ds  # here: mc checks the disk first
 
     files = result_files(out_dir)
     cols = stored_columns(out_dir) if columns is None else list(columns)
     require_columns(out_dir, cols, "load_results")
     if not files:
-        import pandas as pd  # local: the module stays light
+        import pandas as pd  # here: mc checks the disk first
 
         return pd.DataFrame({c: pd.Series(dtype="int64" if c == "run" else "float64")
                              for c in cols})

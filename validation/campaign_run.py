@@ -20,16 +20,14 @@ from tqdm import tqdm
 from lunarnav.errors import EnvironmentFault, environment_fault
 from lunarnav.provenance import code_hash
 from validation.campaign_folder import (DISPERSIONS, RESIDUALS, RESULTS, RUN_OVERHEAD_BYTES,
-                                        RUNS_DIR, SUMMARY, CampaignError, _identity,
-                                        _prepare_dir, _record_status, _write_parquet_atomic,
-                                        _write_setup, atomic_write_json, bytes_per_run,
-                                        check_disk, check_outputs, keeps_residuals,
-                                        kept_columns, kept_rows, load_setup_files,
+                                        RUNS_DIR, SUMMARY, CampaignError, _identity, _prepare_dir,
+                                        _record_status, _write_parquet_atomic, _write_setup,
+                                        atomic_write_json, bytes_per_run, check_disk, check_outputs,
+                                        keeps_residuals, kept_columns, kept_rows, load_setup_files,
                                         recorded_runs, residual_path, run_paths, verify_run)
-from validation.campaign_results import (CHECKPOINTS, ENSEMBLE_COLUMNS, _SIGMA_OF,
-                                         EnsembleMoments, saturation_summary, touchdown_summary)
+from validation.campaign_results import (_SIGMA_OF, CHECKPOINTS, ENSEMBLE_COLUMNS, EnsembleMoments,
+                                         saturation_summary, touchdown_summary)
 from validation.executors import SerialExecutor
-
 
 # ---------------------------------------------------------------- one run (worker side)
 #: The prepared setup of the campaign a worker flies: one entry at most, keyed by the
@@ -42,7 +40,7 @@ def _setup_for(out_dir, scenario_hash, t_end, files):
            tuple(sorted((files or {}).items())))
     setup = _SETUPS.get(key)
     if setup is None:
-        from truth_sim.simulator import prepare  # local: the module stays light
+        from truth_sim.simulator import prepare  # here: mc checks the disk first
 
         scenario, nominal = load_setup_files(out_dir, files, scenario_hash)
         setup = prepare(scenario, t_end=t_end, nominal=nominal)
@@ -60,10 +58,10 @@ def result_table(result, campaign=None, columns=None, rows=None):
     JSON) and, when ``campaign`` (a dict: the manifest's identity) is given, that dict with
     the run's index and seed (``lunarnav.campaign``, JSON).
     """
-    import numpy as np  # local: the module stays light
-    import pyarrow as pa  # local: the module stays light
+    import numpy as np  # here: mc checks the disk first
+    import pyarrow as pa  # here: mc checks the disk first
 
-    from truth_sim.simulator import OUTPUT_COLUMNS, OUTPUT_UNITS  # local: the module stays light
+    from truth_sim.simulator import OUTPUT_COLUMNS, OUTPUT_UNITS  # here: mc checks the disk first
 
     table = result.table if rows is None else result.table[rows]
     names = list(OUTPUT_COLUMNS) if columns is None else list(columns)
@@ -86,11 +84,11 @@ def residual_table(result, meas_tick, meas_sensor, dt, campaign=None):
     up to the run's end (NaN where an update was skipped). The metadata say each sensor's
     name, rows and unit (``lunarnav.sensors``) and, with ``campaign``, the campaign's
     identity (``lunarnav.campaign``)."""
-    import numpy as np  # local: the module stays light
-    import pyarrow as pa  # local: the module stays light
+    import numpy as np  # here: mc checks the disk first
+    import pyarrow as pa  # here: mc checks the disk first
 
-    from flight_sw.schedule import MEAS_DIM, MEAS_UNIT, SENSORS  # local: the module stays light
-    from truth_sim.simulator import RESIDUAL_COLUMNS  # local: the module stays light
+    from flight_sw.schedule import MEAS_DIM, MEAS_UNIT, SENSORS  # here: mc checks the disk first
+    from truth_sim.simulator import RESIDUAL_COLUMNS  # here: mc checks the disk first
 
     res = result.residuals
     n = res.shape[0]
@@ -116,9 +114,9 @@ def checkpoint_values(table, events):
 
     ``table``: the run's (rows, OUTPUT_COLUMNS) array; ``events``: nominal event times, s.
     """
-    import numpy as np  # local: the module stays light
+    import numpy as np  # here: mc checks the disk first
 
-    from truth_sim.simulator import OUTPUT_COLUMNS  # local: the module stays light
+    from truth_sim.simulator import OUTPUT_COLUMNS  # here: mc checks the disk first
 
     col = {c: j for j, c in enumerate(OUTPUT_COLUMNS)}
     t_all = table[:, col["t"]]
@@ -137,7 +135,7 @@ def checkpoint_values(table, events):
 def _touchdown_record(values, t_landing):
     """A run record's ``touchdown``: None without one, else ``{column: value}`` of
     :data:`truth_sim.simulator.TOUCHDOWN_COLUMNS` and the nominal's landing time."""
-    from truth_sim.simulator import TOUCHDOWN_COLUMNS  # local: the module stays light
+    from truth_sim.simulator import TOUCHDOWN_COLUMNS  # here: mc checks the disk first
 
     if not math.isfinite(float(values[0])):
         return None
@@ -173,7 +171,7 @@ class RunTask:
                 "output_step": self.output_step}
 
     def __call__(self, index):
-        from truth_sim.simulator import simulate_run  # local: the module stays light
+        from truth_sim.simulator import simulate_run  # here: mc checks the disk first
 
         setup = _setup_for(self.out_dir, self.scenario_hash, self.t_end, self.files)
         t0 = time.perf_counter()
@@ -210,7 +208,7 @@ class RunTask:
 def _draws_record(setup, index, root_seed):
     """``{name: value}`` of the run's deorbit draws (:func:`validation.dispersions.run_draws`),
     or None when they cannot be made (the run fails there too)."""
-    from validation.dispersions import run_draws  # local: the module stays light
+    from validation.dispersions import run_draws  # here: mc checks the disk first
 
     try:
         return run_draws(setup, index, root_seed).as_dict()
@@ -292,7 +290,7 @@ def _write_dispersions(out_dir, indices, failures, identity, files, t_end):
     (the runs of this command and any stored before), its status and its deorbit draws,
     recomputed from the seed (:func:`validation.dispersions.run_draws`); returns ``{"file",
     "runs", "sha256"}`` for the summary."""
-    from validation.dispersions import write_dispersions  # local: the module stays light
+    from validation.dispersions import write_dispersions  # here: mc checks the disk first
 
     wanted = indices if isinstance(indices, range) else set(indices)
     runs, status = [], []
