@@ -21,7 +21,7 @@ docs/validation.md.
 
 import numpy as np
 import pandas as pd
-from scipy import stats
+from scipy import signal, stats
 
 from validation import statistics as st
 from validation.compare import HISTORY_SHARE, decision, family_rejections
@@ -92,8 +92,6 @@ def synthetic_campaign(rng, N, T=300, C=6, rho=0.98, factor=1.0, item=(0, 1), wi
     if not 0.0 <= rho < 1.0:
         raise ValueError(f"rho must lie in [0, 1), got {rho}")
     corr = output_correlation(C) if corr is None else np.asarray(corr, dtype=float)
-    from scipy import signal
-
     L = np.linalg.cholesky(corr)
     W = _innovations(rng, (N, T, C), dist) @ L.T            # correlated across outputs
     W[:, 1:] *= np.sqrt(1.0 - rho * rho)                      # stationary AR(1) in time

@@ -25,6 +25,12 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+from scipy import stats
+
+from validation.campaign import DISPERSIONS, SUMMARY, CampaignError
+from validation.dispersions import DRAW_COLUMNS, read_dispersions, write_frame
 
 #: parameters shown, at most
 TOP = 10
@@ -48,17 +54,13 @@ def family_level(n, tests, alpha=0.05):
     """``z_(1 - alpha / (2 tests)) / sqrt(n - 1)``: the |rho| that one of ``tests``
     correlations of independent quantities over ``n`` runs passes with probability at most
     ``alpha`` (Bonferroni; rho is about normal with variance 1/(n - 1) under independence)."""
-    from scipy.stats import norm
-
     if n < 3 or tests < 1:
         return float("inf")
-    return float(norm.ppf(1.0 - alpha / (2.0 * tests)) / np.sqrt(n - 1.0))
+    return float(stats.norm.ppf(1.0 - alpha / (2.0 * tests)) / np.sqrt(n - 1.0))
 
 
 def _ranks(x):
-    from scipy.stats import rankdata
-
-    return rankdata(x, axis=0)
+    return stats.rankdata(x, axis=0)
 
 
 def spearman(x, y):
@@ -112,8 +114,6 @@ def drivers(draws, runs, nav, disp, units=None, sigmas=None, top=TOP, worst=WORS
     ``units``, ``sigmas``: ``{column: unit}``, ``{column: 1-sigma}``. Draws that do not
     vary over the runs (a source switched off) are left out.
     """
-    import pandas as pd
-
     nav, disp = np.asarray(nav, dtype=float), np.asarray(disp, dtype=float)
     runs = np.asarray(runs, dtype=int)
     if not (len(draws) == runs.size == nav.shape[0] == disp.shape[0]):
@@ -203,8 +203,6 @@ def _rho_text(rho, axis, threshold, shown=float("inf")):
 def drivers_figure(d):
     """Bars of the drivers' rho (navigation error and dispersion) with the noise band,
     and the landing navigation error against the first driver, the worst runs marked."""
-    from matplotlib.figure import Figure
-
     fig = Figure(figsize=(12, 4.8))
     ax, sc = fig.subplots(1, 2, gridspec_kw={"width_ratios": [3, 2]})
     fig.subplots_adjust(left=0.25, right=0.98, bottom=0.2, top=0.9, wspace=0.3)
@@ -257,9 +255,6 @@ def landing_drivers(mc_dir, out_dir, runs, nav, disp, t_landing=None):
     campaign records no dispersions file. A file that fails its sha256 check is named in
     the section instead (no figure, no file written).
     """
-    from validation.campaign import DISPERSIONS, SUMMARY, CampaignError
-    from validation.dispersions import DRAW_COLUMNS, read_dispersions, write_frame
-
     try:
         with open(os.path.join(mc_dir, SUMMARY)) as fh:
             entry = json.load(fh).get("dispersions")

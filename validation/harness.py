@@ -27,6 +27,25 @@ import time
 import traceback
 
 import numpy as np
+import pyarrow.parquet as pq
+
+from lincov.engine import LinCovResult, prepare, propagate_covariances
+from lunarnav.constants import OMEGA_MOON
+from lunarnav.io import atomic_write_text
+from lunarnav.provenance import code_hash, nominal_provenance
+from truth_sim.simulator import OUTPUT_GROUPS
+from validation.campaign import (SCENARIO_FILE, CampaignError, check_outputs, keeps_residuals,
+                                 kept_columns, package_versions, read_manifest, result_files,
+                                 run_campaign, saturation_line, saturation_of, stored_records,
+                                 touchdown_records)
+from validation.compare import build_comparison, worst_runs
+from validation.drivers import landing_drivers
+from validation.executors import stop_fork_server
+from validation.report import MAX_PLOTTED_RUNS, summary_json, write_report
+from validation.residuals import InnovationRecorder, campaign_moments, check_residuals
+from validation.samples import CampaignSamples
+from validation.tails import requirement, tail_table
+from validation.touchdown import distribution, lincov_prediction, table
 
 _AX = ("downrange", "crosstrack", "altitude")
 #: output name -> (Monte Carlo column, LinCov (what, column of sigma_lvlh))
@@ -47,9 +66,6 @@ COMPARED_COLUMNS = ("run", "t", *(col for col, _ in OUTPUTS.values()), *PV_COLUM
 def check_kept_outputs(outputs):
     """Refuse (:class:`validation.campaign.CampaignError`, naming ``--outputs``) output
     groups that leave out a column the comparison reads."""
-    from truth_sim.simulator import OUTPUT_GROUPS
-    from validation.campaign import CampaignError, check_outputs, kept_columns
-
     groups, _ = check_outputs(outputs)
     kept = set(kept_columns(groups)) | {"run"}
     missing = [c for c in COMPARED_COLUMNS if c not in kept]
@@ -65,9 +81,6 @@ def lincov_to(scenario, t_end=None, nominal=None, innovations=False):
     """LinCov result (histories) of ``scenario`` up to ``t_end`` (s; default landing).
     ``innovations``: also record each update's true and onboard innovation covariances
     (:class:`validation.residuals.InnovationRecorder`, the result's ``innovations``)."""
-    from lincov.engine import LinCovResult, prepare, propagate_covariances
-    from validation.residuals import InnovationRecorder
-
     t0 = time.perf_counter()
     nominal, sched, model, ticks = prepare(scenario, nominal)
     stop = None if t_end is None else int(round(t_end / sched.step))
@@ -83,8 +96,6 @@ def lincov_to(scenario, t_end=None, nominal=None, innovations=False):
 def rebuild_command(mc_dir, run, root_seed, t_end=None):
     """The ``lunarnav mc --only`` command that rebuilds one run of the campaign in
     ``mc_dir`` alone (from its stored effective scenario), bit-identical."""
-    from validation.campaign import SCENARIO_FILE
-
     parts = ["lunarnav", "mc", "--scenario", os.path.join(mc_dir, SCENARIO_FILE), "--only",
              str(int(run)), "--seed", str(int(root_seed))]
     if t_end is not None:
@@ -99,8 +110,6 @@ def _plotted_runs(n, most):
 
 
 def _times_of(path):
-    import pyarrow.parquet as pq
-
     return pq.read_table(path, columns=["t"]).column("t").to_numpy()
 
 
@@ -132,16 +141,12 @@ def validate(scenario, out_dir, runs, root_seed, executor=None, t_end=None, forc
     ``_lincov_scenario`` (tests only) gives LinCov a different scenario than the Monte
     Carlo, to show that the harness sees a modelling mismatch.
     """
-    from validation.campaign import run_campaign
-
     check_kept_outputs(outputs)
     t0 = time.perf_counter()
     mc_dir = os.path.join(out_dir, "mc")
     camp = run_campaign(scenario, mc_dir, root_seed, runs=runs, executor=executor, t_end=t_end,
                         force=force, progress=progress, outputs=outputs, output_step=output_step)
     if release_executor and executor is not None:
-        from validation.executors import stop_fork_server
-
         executor.close()
         stop_fork_server()
     return compare_campaign(scenario, out_dir, root_seed, t_end, camp.get("wall_s"), t0,
@@ -180,8 +185,6 @@ def compare_campaign(scenario, out_dir, root_seed, t_end=None, mc_wall_s=None, t
 
 def _write_failure(out_dir, exc, done):
     """Write the partial summary, a short report and the traceback; return the error."""
-    from lunarnav.io import atomic_write_text
-
     os.makedirs(out_dir, exist_ok=True)
     tb = "".join(traceback.format_exception(exc))
     err = os.path.join(out_dir, "comparison_error.txt")
@@ -214,8 +217,6 @@ def lined_up(res, mc_dir):
     """LinCov (``res``) on the output times of the campaign in ``mc_dir``: ``(times, idx,
     sigmas, pv_cov, checkpoints)`` as :func:`validation.compare.build_comparison` takes
     them (``idx``: the times' indices in ``res``)."""
-    from validation.campaign import result_files
-
     files = result_files(mc_dir)
     if not files:
         raise ValueError(f"{mc_dir}: no successful run to compare")
@@ -238,8 +239,6 @@ def comparison_of(res, mc_dir, alpha=0.05, tol=0.10):
     """The :class:`validation.compare.Comparison` of the campaign in ``mc_dir`` against the
     LinCov result ``res``, exactly as :func:`compare_campaign` builds it, without the
     report (for many campaigns of one scenario, e.g. the verdict's calibration)."""
-    from validation.samples import CampaignSamples
-
     common, _, lc, pv_cov, checkpoints = lined_up(res, mc_dir)
     with CampaignSamples(mc_dir, _columns(), common) as mc:
         return _build(mc, lc, common, checkpoints, pv_cov, alpha, tol)
@@ -248,22 +247,12 @@ def comparison_of(res, mc_dir, alpha=0.05, tol=0.10):
 def _build(mc, lc, times, checkpoints, pv_cov, alpha, tol):
     """validate's comparison of the open campaign samples ``mc`` (spreads about zero,
     NEES on the inertial position-velocity errors)."""
-    from validation.compare import build_comparison
-
     return build_comparison(mc, lc, times, checkpoints, pv_errors=PV_COLUMNS, pv_cov=pv_cov,
                             about_zero=True, alpha=alpha, tol=tol)
 
 
 def _compare_campaign(scenario, out_dir, root_seed, t_end, mc_wall_s, t0, alpha, tol,
                       requirement_m, figure_format, _lincov_scenario, done):
-    from lunarnav.provenance import code_hash, nominal_provenance
-    from validation.campaign import (keeps_residuals, package_versions, read_manifest,
-                                     saturation_line, saturation_of, stored_records)
-    from validation.compare import worst_runs
-    from validation.drivers import landing_drivers
-    from validation.report import MAX_PLOTTED_RUNS, summary_json, write_report
-    from validation.samples import CampaignSamples
-
     t0 = time.perf_counter() if t0 is None else t0
     mc_dir = os.path.join(out_dir, "mc")
     with_residuals = keeps_residuals((read_manifest(mc_dir) or {}).get("outputs"))
@@ -321,9 +310,6 @@ def _compare_campaign(scenario, out_dir, root_seed, t_end, mc_wall_s, t0, alpha,
 def _touchdown(res, records, good, comp):
     """``(distribution, table)`` of the touchdown of the compared runs beside LinCov at the
     nominal landing (:mod:`validation.touchdown`); None when no run touched down."""
-    from validation.campaign import touchdown_records
-    from validation.touchdown import distribution, lincov_prediction, table
-
     keep = set(int(k) for k in good)
     values, t_land = touchdown_records([r for r in records if int(r["index"]) in keep])
     if t_land is None:
@@ -331,8 +317,6 @@ def _touchdown(res, records, good, comp):
     dist = distribution(values, t_land)
     lc = None
     if abs(comp.checkpoints["landing"].time - t_land) < 1e-6 + res.schedule.step:
-        from lunarnav.constants import OMEGA_MOON
-
         k = res.index_at(t_land)
         nom = res.nominal
         j = int(np.argmin(np.abs(nom.t - t_land)))
@@ -343,8 +327,6 @@ def _touchdown(res, records, good, comp):
 def _residuals(res, mc_dir, alpha):
     """The filter residual check (:mod:`validation.residuals`) of the campaign in
     ``mc_dir`` against the LinCov result ``res`` (run with ``innovations``)."""
-    from validation.residuals import campaign_moments, check_residuals
-
     sched = res.schedule
     mom = campaign_moments(mc_dir, sched.meas_tick * sched.step, sched.meas_sensor)
     return check_residuals(mom, res.innovations, alpha)
@@ -352,8 +334,6 @@ def _residuals(res, mc_dir, alpha):
 
 def _tails(comp, at_cp, nav_lvlh, requirement_m):
     """The tail table at the checkpoints and the requirement (None without one)."""
-    from validation.tails import requirement, tail_table
-
     samples = {c: {k: v[c] for k, v in at_cp.items()} for c in comp.checkpoints}
     covs = {c: {"nav_pos": nav_lvlh[s.index, :3, :3], "rel_pos": nav_lvlh[s.index, 9:12, 9:12]}
             for c, s in comp.checkpoints.items()}

@@ -42,14 +42,14 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
+from scipy import stats
 
+from lunarnav.io import FIGURE_FORMATS, atomic_write_bytes, figure_bytes
 from validation.compare import CHECKPOINTS, Comparison
 from validation.residuals import figure as residual_figure
 from validation.residuals import sections as residual_sections
 from validation.tails import tail_lines
 from validation.touchdown import sections as touchdown_sections
-
-from lunarnav.io import FIGURE_FORMATS, atomic_write_bytes, figure_bytes
 
 __all__ = ["write_report", "summary_json", "ellipse_axes", "draw_ellipse", "scatter_figure",
            "distribution_figure"]
@@ -389,8 +389,6 @@ def distribution_figure(comparison, checkpoint, runs):
     """Histogram with the LinCov Gaussian and a normal QQ plot (in LinCov sigmas) of each
     headline output with samples in ``runs`` ({output: (N,)}, the values at the
     checkpoint)."""
-    from scipy import stats
-
     names = [n for n in comparison.headline_outputs if n in runs]
     c = comparison.checkpoints[checkpoint]
     ncol = 3

@@ -41,8 +41,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from matplotlib.figure import Figure
 
 from flight_sw.schedule import MEAS_DIM, MEAS_UNIT, SENSORS
+from validation.campaign import CampaignError, read_residuals, residual_files
 from validation.statistics import equality_band
 
 __all__ = ["InnovationRecorder", "ResidualMoments", "ResidualCheck", "check_residuals",
@@ -115,8 +117,6 @@ def campaign_moments(mc_dir, t, sensor):
     """:class:`ResidualMoments` of the campaign in ``mc_dir`` (its runs' residual files,
     each checked against the sha256 of its run record before it is read); ``t`` and
     ``sensor``: the schedule's updates (times in s, codes)."""
-    from validation.campaign import CampaignError, read_residuals, residual_files
-
     files = residual_files(mc_dir)
     if not files:
         raise CampaignError(f"{mc_dir}: no run holds filter residuals (fly the campaign with "
@@ -271,8 +271,6 @@ def sections(check):
 
 def figure(check):
     """Innovation ratio (left) and NIS / m (right) against time, one row per sensor."""
-    from matplotlib.figure import Figure
-
     t = check.table
     n = len(t)
     height = 3.0 * n + 0.4

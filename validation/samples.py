@@ -23,6 +23,9 @@ import tempfile
 import time
 
 import numpy as np
+import pyarrow.parquet as pq
+
+from validation.campaign import result_files
 
 #: output times per block handed to the statistics, at most (N x block float64 per column)
 BLOCK = 256
@@ -153,10 +156,6 @@ class CampaignSamples(ArraySamples):
     BUFFER_BYTES = 32 * 2**20
 
     def __init__(self, mc_dir, columns, times, scratch_dir=None):
-        import pyarrow.parquet as pq
-
-        from validation.campaign import result_files
-
         times = np.asarray(times, dtype=float)
         key = np.round(times, 6)
         source = dict(columns) if isinstance(columns, dict) else {c: c for c in columns}

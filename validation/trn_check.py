@@ -24,8 +24,12 @@ range, not an exact interval of the sum).
 import math
 import os
 
+from lincov import trn_study as ts
 from lunarnav.errors import InputError
 from lunarnav.io import atomic_write_json
+from lunarnav.scenario import load_scenario
+from validation.harness import validate
+from validation.statistics import runs_to_resolve
 
 #: The compared outputs: relative (to the site) navigation position error, LVLH.
 REL_OUTPUTS = ("rel_pos_downrange", "rel_pos_crosstrack", "rel_pos_altitude")
@@ -52,8 +56,6 @@ def verdict_of(rows):
 def _runs_to_resolve(rows):
     """Runs that would resolve every undecided component at its observed ratio (None if
     all are resolved or a ratio sits on a band edge)."""
-    from validation.statistics import runs_to_resolve
-
     open_rows = rows[~(rows["equivalent"].astype(bool) | rows["outside"].astype(bool))]
     if not len(open_rows):
         return None
@@ -87,10 +89,6 @@ def check_cell(trajectory, type_, region, schedule, out_dir, runs=500, seed=21, 
     component bounds ``mc_3sigma_bounds_m``, per-component ``components`` (sigma MC,
     sigma LinCov, ratio and its interval, status), ``verdict``, ``runs``, ``runs_failed`` and ``report``.
     """
-    from lincov import trn_study as ts
-    from lunarnav.scenario import load_scenario
-    from validation.harness import validate
-
     ts.check_choice("type", type_, ts.TRN_TYPES)
     ts.check_choice("region", region, ts.REGIONS)
     ts.check_choice("schedule", schedule, ts.SCHEDULES)

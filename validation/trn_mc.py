@@ -43,18 +43,30 @@ LocalCluster, or a cluster on a shared file system).
 
 import glob
 import hashlib
+import inspect
 import io
 import json
 import math
 import os
+import shutil
 import sys
 import time
 
 import numpy as np
 
+from flight_sw.schedule import update_counts
+from lincov import trn_study as ts
+from lincov.trn_cells import REGIONS, SCHEDULE_LABELS, SCHEDULES
 from lunarnav.errors import InputError
 from lunarnav.io import (NPZ_ERRORS, atomic_write_bytes, atomic_write_json, atomic_write_text,
-                         npz_meta, read_json_object)
+                         npz_meta, read_json_object, save_figure, write_csv)
+from lunarnav.provenance import hash_sources, package_roots
+from truth_sim.simulator import (N_OUTPUT_COLUMNS, OUTPUT_COLUMNS, STATUS_EXCEPTION, STATUS_OK,
+                                 RunPoint, RunState, check_continuation, copy_state, fly_state,
+                                 generator_states, generators_of, initial_state, initial_truth,
+                                 prepare, run_generators)
+from validation.executors import SerialExecutor
+from validation.trn_mc_solve import solve_requirement
 
 #: Runs per task (a prefix chunk file holds this many runs' states per region).
 CHUNK = 25
@@ -83,8 +95,6 @@ _SETUPS = {}
 
 def _setup(scenario):
     """The simulator's setup of ``scenario`` (kept per worker, a few at a time)."""
-    from truth_sim.simulator import prepare
-
     key = scenario.content_hash
     s = _SETUPS.get(key)
     if s is None:
@@ -106,8 +116,6 @@ def chunk_bytes(runs, points):
     """A prefix chunk as ``.npz`` bytes: per region, the RunState arrays of its flown runs
     stacked (``REGION/FIELD``) and the update counts; the runs' status, tick, error and
     generator state in a JSON string (``meta``). No object arrays, no pickle."""
-    from truth_sim.simulator import RunState
-
     meta = {"format": PREFIX_FORMAT, "version": PREFIX_VERSION, "runs": list(runs),
             "points": {}}
     arrays = {}
@@ -128,8 +136,6 @@ def read_chunk(data, region=None, name="prefix chunk"):
     """``(regions, points)`` of a prefix chunk's bytes (:func:`chunk_bytes`): the regions
     it holds and, for ``region``, its RunPoints (else None). Never unpickles; a file that
     is not a chunk of this version raises ValueError naming it."""
-    from truth_sim.simulator import RunPoint, RunState
-
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
             meta = npz_meta(z, PREFIX_FORMAT, PREFIX_VERSION, "TRN prefix chunk")
@@ -184,11 +190,6 @@ class PrefixTask:
         self.folder = folder
 
     def __call__(self, k):
-        from flight_sw.schedule import update_counts
-        from truth_sim.simulator import (N_OUTPUT_COLUMNS, STATUS_EXCEPTION, STATUS_OK,
-                                         RunPoint, copy_state, fly_state, initial_state,
-                                         generator_states, initial_truth, run_generators)
-
         setups = [(region, _setup(sc), int(tick)) for region, sc, tick in self.legs]
         first = setups[0][1]
         out = np.empty((first.output_ticks.shape[0], N_OUTPUT_COLUMNS))
@@ -229,9 +230,6 @@ class TrialTask:
         self.checksums = dict(checksums)
 
     def __call__(self, k):
-        from truth_sim.simulator import (N_OUTPUT_COLUMNS, OUTPUT_COLUMNS, STATUS_OK,
-                                         copy_state, fly_state, generators_of)
-
         path = chunk_path(self.folder, k)
         data, why = verified_bytes(path, self.checksums.get(k))
         if data is None:
@@ -271,11 +269,6 @@ FLIGHT_PACKAGES = ("lunarnav", "truth_sim", "flight_sw", "trajectory")
 def flight_code_hash():
     """sha256 (hex) of the sources of :data:`FLIGHT_PACKAGES` and of the tasks that fly
     the runs here (:class:`PrefixTask`, :class:`TrialTask` and their helpers)."""
-    import hashlib
-    import inspect
-
-    from lunarnav.provenance import hash_sources, package_roots
-
     roots = {k: v for k, v in package_roots().items() if k in FLIGHT_PACKAGES}
     h = hashlib.sha256(hash_sources(roots).encode())
     for obj in (_setup, _chunk_runs, chunk_path, chunk_bytes, read_chunk, PrefixTask,
@@ -339,8 +332,6 @@ def _check_folder(out_dir, manifest, force):
             raise TrnMcError(f"--out {out_dir} holds a Monte Carlo TRN study of other inputs "
                              f"({', '.join(diff)} differ); use another --out or --force")
         if diff:
-            import shutil
-
             for name in ("prefix", "trials"):
                 shutil.rmtree(os.path.join(out_dir, name), ignore_errors=True)
         elif isinstance(old.get("files"), dict):
@@ -371,8 +362,6 @@ class _Trajectory:
 
     def __init__(self, scenario, regions, out_dir, runs, seed, chunk, executor, progress,
                  files):
-        from lincov import trn_study as ts
-
         self.files = files
         self.lin = ts.TrajectoryStudy(scenario, regions=regions, budget=False)
         self.name = self.lin.name
@@ -391,8 +380,6 @@ class _Trajectory:
 
     def legs(self, regions):
         """``(region, scenario, start tick)`` of ``regions`` in time order."""
-        from truth_sim.simulator import prepare
-
         if self._legs is None:
             legs = []
             for reg in regions:
@@ -405,8 +392,6 @@ class _Trajectory:
 
     def prefix(self, regions):
         """Fly (or find on disk) every run's state at each region's start."""
-        from truth_sim.simulator import check_continuation
-
         t0 = time.perf_counter()
         legs = self.legs(regions)
         for (_, _, ta, sa), (_, _, _, sb) in zip(legs, legs[1:]):
@@ -426,8 +411,6 @@ class _Trajectory:
 
     def evaluate(self, type_, region, schedule):
         """``f(sigma) -> (N, 3)`` landing errors of a cell (trials kept on disk)."""
-        from truth_sim.simulator import STATUS_OK, check_continuation, prepare
-
         legs = {r: (t, s) for r, _, t, s in self._legs}
         order = [r for r, *_ in self._legs]
         cell_dir = os.path.join(self.trials_dir, f"{type_}_{region}_{schedule}")
@@ -504,10 +487,6 @@ def run_mc_study(trajectories=("high", "low"), types=("position", "angles"),
     Cells LinCov finds infeasible, or met by any accuracy, are listed without a Monte
     Carlo solution (``verdict`` ``"not solved (LinCov: ...)"``).
     """
-    from lincov import trn_study as ts
-    from validation.executors import SerialExecutor
-    from validation.trn_mc_solve import solve_requirement
-
     t_start = time.perf_counter()
     runs = int(runs)
     if runs < 10:
@@ -587,7 +566,7 @@ def _fmt(x):
 def cells_frame(result):
     """One row per cell: the cell, LinCov's and the Monte Carlo's accuracy, interval,
     ratio, trials and verdict (pandas DataFrame)."""
-    import pandas as pd
+    import pandas as pd  # here: keeps pandas out of the workers (PrefixTask, TrialTask)
 
     rows = []
     for c in result["cells"]:
@@ -605,8 +584,6 @@ def cells_frame(result):
 
 def markdown(result):
     """The Monte Carlo requirement table (Markdown), one table per trajectory and type."""
-    from lincov.trn_cells import SCHEDULE_LABELS
-
     frame = cells_frame(result)
     lines = [f"Monte Carlo: {result['runs']} runs per trial (root seed {result['root_seed']}), "
              f"requirement {result['requirement_m']:g} m 3-sigma; {result['method']}.", ""]
@@ -643,13 +620,11 @@ def markdown(result):
 def plot_grids(result):
     """Figure: per trajectory (rows) and TRN type (columns), the grid of sigma_MC /
     sigma_LinCov (colour, log scale), the cells where LinCov is optimistic outlined."""
-    import matplotlib
+    import matplotlib  # here: keeps matplotlib out of the workers
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import LogNorm
-
-    from lincov.trn_cells import REGIONS, SCHEDULE_LABELS, SCHEDULES
+    import matplotlib.pyplot as plt  # here: pyplot only once the Agg backend is chosen
+    from matplotlib.colors import LogNorm  # here: keeps matplotlib out of the workers
 
     frame = cells_frame(result)
     trajs = list(dict.fromkeys(frame.trajectory))
@@ -698,8 +673,6 @@ def plot_grids(result):
 def write_outputs(result, out_dir, plots=True, figure_format="png"):
     """``trn_mc.csv``, ``trn_mc.md`` and (with ``plots``) ``trn_mc_grids.png`` (or .svg,
     .pdf: ``figure_format``) in ``out_dir``; returns the paths."""
-    from lunarnav.io import save_figure, write_csv
-
     paths = [os.path.join(out_dir, "trn_mc.csv"), os.path.join(out_dir, "trn_mc.md")]
     write_csv(cells_frame(result), paths[0])
     atomic_write_text(paths[1], markdown(result))

@@ -35,13 +35,18 @@ layout, the row, the state and the point of the worst element of each failing bl
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 
-from lunarnav.constants import OMEGA_MOON, RHO_MOON
+from flight_sw.navigation import dense_F, nav_derivative, nav_jacobian
+from flight_sw.schedule import SENSORS, build_schedule
+from lincov.model import truth_full_on
+from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import site_dcm
+from lunarnav.model_arrays import initial_truth_covariance, scenario_arrays
 from lunarnav.models import measurements as ms
-from lunarnav.constants import GM_MOON, J2_MOON, R_J2_MOON
 from lunarnav.rotations import attitude_error, dcm_apply_into, dq_small, quat_conj, quat_mul
 from lunarnav.states import NAV, NAV_FULL, TRUTH, TRUTH_FULL, nav_full_of_truth
+from trajectory.design import build_nominal
 
 __all__ = ["TOLERANCE", "SENSOR_ROWS", "verify", "Verification"]
 
@@ -144,10 +149,6 @@ def central_rows(fun, x, layout, extra, quat_out=False):
 def _points(scenario, nominal, sensor, n_nominal, n_dispersed, rng):
     """The points of one sensor: along the nominal at its scheduled updates (or the powered
     descent), and dispersed about those."""
-    from flight_sw.schedule import SENSORS, build_schedule
-    from lincov.model import truth_full_on
-    from lunarnav.model_arrays import initial_truth_covariance, scenario_arrays
-
     arrays = scenario_arrays(scenario)
     sched = build_schedule(scenario, nominal)
     ticks = sched.meas_tick[sched.meas_sensor == SENSORS.index(sensor)]
@@ -232,8 +233,6 @@ def _nav_dynamics_check(p, nominal, step):
     """(F_hat analytic, F_hat by central differences) at point ``p``: the nominal's thrust
     acceleration (body axes) and body rate at ``p.t`` as the IMU outputs, the filter's
     Markov rates, the accelerometer in use when the nominal thrusts."""
-    from flight_sw.navigation import dense_F, nav_derivative, nav_jacobian
-
     j = int(round(p.t / step))
     x = nav_full_of_truth(p.x)
     a_meas = np.empty(3)
@@ -260,8 +259,6 @@ def _nav_dynamics_check(p, nominal, step):
 
 
 def _dynamics_records(scenario, nominal, n_nominal, n_dispersed, rng, tolerance, check):
-    from flight_sw.schedule import build_schedule
-
     step = build_schedule(scenario, nominal).step
     worst, used = {}, 0
     for p in _points(scenario, nominal, "star_camera", n_nominal, n_dispersed, rng):
@@ -289,10 +286,6 @@ def verify(scenario, nominal=None, sensors=None, n_nominal=4, n_dispersed=4, see
     tests). Points where a sensor has no measurement (a TRN
     landmark not found) are left out; a sensor left with none is in ``skipped``.
     """
-    import pandas as pd
-
-    from trajectory.design import build_nominal
-
     rows = SENSOR_ROWS if rows is None else rows
     nominal = build_nominal(scenario) if nominal is None else nominal
     rng = np.random.default_rng(seed)
