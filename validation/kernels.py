@@ -19,6 +19,8 @@ import threading
 import time
 
 from lunarnav.cores import default_workers
+from lunarnav.kernel_cache import announce, compile_seconds, is_cold
+from trajectory.design import build_nominal
 
 #: Kernel groups: the module whose cache tells whether the group is compiled.
 GROUPS = {"mc": "truth_sim.kernel", "lincov": "lincov.loop"}
@@ -26,12 +28,12 @@ GROUPS = {"mc": "truth_sim.kernel", "lincov": "lincov.loop"}
 
 def _compile_group(group, scenario, nominal):
     if group == "mc":
-        from truth_sim.simulator import prepare, simulate_run
+        from truth_sim.simulator import prepare, simulate_run  # here: a child loads one engine
 
         setup = prepare(scenario, t_end=scenario.simulation.imu_step, nominal=nominal)
         simulate_run(setup, 0, 0)
     elif group == "lincov":
-        from lincov.engine import load_kernels
+        from lincov.engine import load_kernels  # here: a child loads one engine
 
         load_kernels(scenario, nominal)
     else:
@@ -50,8 +52,6 @@ def _child(group, scenario, nominal, conn):
 
 def cold_groups(groups):
     """The groups among ``groups`` with nothing compiled for their current sources."""
-    from lunarnav.kernel_cache import is_cold
-
     for g in groups:
         if g not in GROUPS:
             raise ValueError(f"unknown kernel group {g!r}; known: {', '.join(GROUPS)}")
@@ -68,9 +68,6 @@ def compile_kernels(scenario, groups=tuple(GROUPS), jobs=None):
     compiling (the nominal's kernels when they alone were cold, else 0). A
     failure to compile in a child process is raised here (RuntimeError naming the group).
     """
-    from lunarnav.kernel_cache import announce, compile_seconds
-    from trajectory.design import build_nominal
-
     t0 = time.perf_counter()
     before = compile_seconds()
     cold = cold_groups(groups)
