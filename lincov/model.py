@@ -686,11 +686,11 @@ _BATCHED = np.array([STARCAM, ALTIMETER, VELOCIMETER], dtype=np.int64)
 def _rows_stack(code, xt, xn, q_t, q_f, vel_t, vel_f):
     """Rows of the star-camera, altimeter and velocimeter events ``code`` (ne,) at stacked
     full states (:mod:`lunarnav.models.measurements`, as :meth:`LinearModel.measurement`):
-    rows ``m`` (ne,), H truth (ne, 3, 84) and H nav (ne, 3, 81), zero-padded."""
+    rows ``m`` (ne,), H truth (ne, MAX_ROWS, 84) and H nav (ne, MAX_ROWS, 81), zero-padded."""
     ne = xt.shape[0]
     m = np.zeros(ne, dtype=np.int64)
-    ht = np.zeros((ne, 3, _N_TRUTH))
-    hn = np.zeros((ne, 3, _N_NAV))
+    ht = np.zeros((ne, MAX_ROWS, _N_TRUTH))
+    hn = np.zeros((ne, MAX_ROWS, _N_NAV))
     for k in range(ne):
         if code[k] == STARCAM:
             _, a = meas.starcam_truth_rows(xt[k], q_t)
