@@ -5,7 +5,7 @@ altitude operating range is used at the ticks where the *nominal* altitude lies 
 that range, the accelerometer while the nominal burns (or always with
 ``use_in_coast``), TRN measurements at the Table 8 region times of the scenario. The
 Monte Carlo and LinCov read the same :class:`Schedule`, so both process exactly the same
-measurement sequence.
+measurement sequence. Each sensor declares its rule (:data:`lunarnav.sensors.SCHEDULES`).
 
 The master clock is an integer tick counter of the IMU step (``scenario.simulation.imu_step``):
 tick ``k`` is time ``k * step`` (s from the start of the deorbit burn). Measurements
@@ -17,18 +17,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lunarnav import sensors
 from lunarnav.constants import RHO_MOON
 
-#: Sensor codes (measurement events), in processing order within one tick.
-STARCAM, ALTIMETER, VELOCIMETER, TRN_POSITION, TRN_ANGLES = 0, 1, 2, 3, 4
-SENSORS = ("star_camera", "altimeter", "velocimeter", "trn_position", "trn_angles")
-MEAS_DIM = (3, 1, 3, 3, 2)
-#: Unit of each sensor's measurement rows (the star camera's derived small-angle
-#: measurement and the TRN angles in rad).
-MEAS_UNIT = ("rad", "m", "m/s", "m", "rad")
+#: The declared sensors (:mod:`lunarnav.sensors`), in code order: the processing order
+#: within one tick. Their names, rows per measurement and the unit of the rows.
+SENSORS = tuple(s.name for s in sensors.SENSORS)
+MEAS_DIM = tuple(s.rows for s in sensors.SENSORS)
+MEAS_UNIT = tuple(s.unit for s in sensors.SENSORS)
+#: The codes of the paper's sensors (measurement events).
+STARCAM, ALTIMETER, VELOCIMETER, TRN_POSITION, TRN_ANGLES = (
+    sensors.BY_NAME[n].code for n in ("star_camera", "altimeter", "velocimeter", "trn_position",
+                                      "trn_angles"))
 #: The most rows of any sensor's measurement (the padding of stacked measurements).
 MAX_ROWS = max(MEAS_DIM)
-assert len(SENSORS) == len(MEAS_DIM) == len(MEAS_UNIT)
 
 
 def update_counts():
@@ -121,29 +123,25 @@ def build_schedule(scenario, nominal):
 
     ticks, codes = [], []
     every = np.ones(n_ticks + 1, dtype=bool)
-    if sens.star_camera.enabled:
-        t = _periodic(_period(sens.star_camera.rate, step, "star_camera"), n_ticks, every)
-        ticks.append(t)
-        codes.append(np.full(t.size, STARCAM))
-    for code, cfg, name in ((ALTIMETER, sens.altimeter, "altimeter"),
-                            (VELOCIMETER, sens.velocimeter, "velocimeter")):
-        if not cfg.enabled:
-            continue
-        inside = (altitude >= cfg.min_altitude) & (altitude <= cfg.max_altitude)
-        t = _periodic(_period(cfg.rate, step, name), n_ticks, inside)
-        ticks.append(t)
-        codes.append(np.full(t.size, code))
     trn = scenario.trn
     t_pdi = float(nominal.events["pdi"])
-    for code, cfg, name in ((TRN_POSITION, sens.trn_position, "trn_position"),
-                            (TRN_ANGLES, sens.trn_angles, "trn_angles")):
-        if not cfg.enabled or trn.region == "none":
+    for sensor in sensors.SENSORS:
+        cfg = getattr(sens, sensor.name)
+        if not cfg.enabled:
             continue
-        rel = trn.measurement_times(rate=cfg.rate)
-        t = np.array([_ticks(t_pdi + x, step) for x in rel], dtype=np.int64)
-        t = t[(t >= 1) & (t <= n_ticks)]
+        if sensor.schedule == "periodic":
+            t = _periodic(_period(cfg.rate, step, sensor.name), n_ticks, every)
+        elif sensor.schedule == "altitude_band":
+            inside = (altitude >= cfg.min_altitude) & (altitude <= cfg.max_altitude)
+            t = _periodic(_period(cfg.rate, step, sensor.name), n_ticks, inside)
+        else:  # "trn": the region's measurement times
+            if trn.region == "none":
+                continue
+            rel = trn.measurement_times(rate=cfg.rate)
+            t = np.array([_ticks(t_pdi + x, step) for x in rel], dtype=np.int64)
+            t = t[(t >= 1) & (t <= n_ticks)]
         ticks.append(t)
-        codes.append(np.full(t.size, code))
+        codes.append(np.full(t.size, sensor.code))
     if ticks:
         tick = np.concatenate(ticks)
         code = np.concatenate(codes).astype(np.int64)

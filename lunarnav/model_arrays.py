@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lunarnav import sensors
 from lunarnav.constants import OMEGA_MOON
 from lunarnav.frames import lvlh_dcm, site_dcm
 from lunarnav.models.markov import reciprocal_rates
@@ -24,9 +25,9 @@ from lunarnav.rotations import dcm_to_quat
 from lunarnav.states import NAV_IN_TRUTH, TRUTH
 
 #: Sensors with a mounting frame (``Scenario.mount_dcm``).
-MOUNTED_SENSORS = ("star_camera", "velocimeter", "trn_position", "trn_angles")
+MOUNTED_SENSORS = tuple(s.name for s in sensors.SENSORS if s.mounted)
 #: Sensors whose measurement noise does not depend on the state (the altimeter's does).
-FIXED_NOISE_SENSORS = MOUNTED_SENSORS
+FIXED_NOISE_SENSORS = tuple(s.name for s in sensors.SENSORS if s.noise is not None)
 
 
 @dataclass(frozen=True, eq=False)

@@ -142,6 +142,9 @@ def _with_parents(name):
 _IMPORT_START = re.compile(r"^[ \t]*(?:from[ \t]+[\w.]+[ \t]+import\b|import[ \t]+[\w.])", re.M)
 #: A module imported by name (``importlib.import_module("a.b")``, ``__import__("a.b")``).
 _IMPORT_CALL = re.compile(r"""(?:import_module|__import__)\(\s*["']([\w.]+)["']""")
+#: The line of a package ``__init__`` that imports every module in its folder by discovery
+#: (:mod:`lunarnav.sensors`): the package reaches each of them.
+DISCOVERY_MARK = "# lunarnav: this package imports every module in its folder"
 
 
 def import_statements(text):
@@ -181,7 +184,8 @@ def imported_modules(name, path, modules, statements=None):
     source (top level or inside functions), with the packages their import executes:
     ``import a.b`` and ``from a.b import c`` reach ``a``, ``a.b`` and, when ``c`` is a module,
     ``a.b.c``. Only names in ``modules`` (the project's) are kept. ``statements`` (default:
-    :func:`import_statements` of the file) are the parsed statements to read."""
+    :func:`import_statements` of the file) are the parsed statements to read. A package
+    whose ``__init__`` holds :data:`DISCOVERY_MARK` imports each module of its folder."""
     if statements is None:
         with open(path, encoding="utf-8") as fh:
             statements = import_statements(fh.read())
@@ -200,6 +204,10 @@ def imported_modules(name, path, modules, statements=None):
                 target = node.module
             found.update(_with_parents(target))
             found.update(f"{target}.{alias.name}" for alias in node.names)
+    if os.path.basename(path) == "__init__.py":
+        with open(path, encoding="utf-8") as fh:
+            if DISCOVERY_MARK in fh.read():
+                found.update(m for m in modules if m.rpartition(".")[0] == name)
     found.discard(name)
     return {m for m in found if m in modules}
 

@@ -19,8 +19,12 @@ import hashlib
 
 import numpy as np
 
+from lunarnav import sensors
+
 #: Error sources of the budget: initial-covariance blocks (truth layout), Markov blocks with
-#: driving noise, dense noise inputs, measurement-noise sensors, and reset ownership.
+#: driving noise, dense noise inputs, measurement-noise sensors, and reset ownership. The
+#: sensors' sources (their error states, then their noise, in code order) come from their
+#: declarations (:mod:`lunarnav.sensors`).
 SOURCES = {
     "initial_state": dict(init=("r", "v", "theta", "omega")),
     "map_tie": dict(init=("r_o",)),
@@ -34,17 +38,19 @@ SOURCES = {
     "accel_noise": dict(noise=("accel",)),
     "gyro": dict(init=("gyro",), markov=("gyro",)),
     "gyro_noise": dict(noise=("gyro",)),
-    "starcam": dict(init=("starcam",), markov=("starcam",)),
-    "starcam_noise": dict(sensors=("star_camera",)),
-    "altimeter": dict(init=("alt",), markov=("alt",), resets=("terrain",)),
-    "altimeter_noise": dict(sensors=("altimeter",)),
-    "velocimeter": dict(init=("vel",), markov=("vel",)),
-    "velocimeter_noise": dict(sensors=("velocimeter",)),
-    "trn_position": dict(init=("trnpos",), markov=("trnpos",)),
-    "trn_position_noise": dict(sensors=("trn_position",)),
-    "trn_angles": dict(init=("trnang",), markov=("trnang",)),
-    "trn_angles_noise": dict(sensors=("trn_angles",)),
 }
+for _s in sensors.SENSORS:
+    SOURCES[_s.source] = dict(init=(_s.prefix,), markov=(_s.prefix,),
+                              **({"resets": _s.resets} if _s.resets else {}))
+    SOURCES[_s.noise_source] = dict(sensors=(_s.name,))
+
+
+def _sensor_sources(breakdown, group):
+    return tuple(x for s in sensors.SENSORS if s.budget[breakdown] == group
+                 for x in (s.source, s.noise_source))
+
+
+_IMU = ("accel", "accel_noise", "gyro", "gyro_noise")
 
 #: Budget groups of the paper's figures (Figs. 3-6 and A1-A10) in terms of SOURCES.
 GROUPS = {
@@ -52,39 +58,27 @@ GROUPS = {
         "gravity": ("gravity",),
         "nongrav": ("nongrav", "attitude_disturbance", "actuators"),
         "initial_state": ("initial_state",),
-        "instruments": ("accel", "accel_noise", "gyro", "gyro_noise", "starcam", "starcam_noise",
-                        "altimeter", "altimeter_noise", "velocimeter", "velocimeter_noise"),
-        "map_and_trn": ("map", "map_tie", "trn_position", "trn_position_noise", "trn_angles",
-                        "trn_angles_noise"),
+        "instruments": _IMU + _sensor_sources("inertial", "instruments"),
+        "map_and_trn": ("map", "map_tie") + _sensor_sources("inertial", "map_and_trn"),
     },
     "trn": {
         "map": ("map",),
         "map_tie": ("map_tie",),
-        "inertial_instruments": ("accel", "accel_noise", "gyro", "gyro_noise", "starcam",
-                                 "starcam_noise", "altimeter", "altimeter_noise", "velocimeter",
-                                 "velocimeter_noise"),
-        "trn_instrument": ("trn_position", "trn_position_noise", "trn_angles",
-                           "trn_angles_noise"),
+        "inertial_instruments": _IMU + _sensor_sources("trn", "inertial_instruments"),
+        "trn_instrument": _sensor_sources("trn", "trn_instrument"),
         "other": ("initial_state", "gravity", "nongrav", "attitude_disturbance", "actuators"),
     },
 }
 
-
-
 #: Parameter group (:data:`lunarnav.states.PARAM_GROUPS`) -> the source of its states.
-PARAM_SOURCE = {
-    "accel": "accel", "gyro": "gyro", "vel": "velocimeter", "trnpos": "trn_position",
-    "trnang": "trn_angles", "starcam": "starcam", "alt": "altimeter", "thrust": "actuators",
-    "torque": "actuators",
-}
+PARAM_SOURCE = ({"accel": "accel", "gyro": "gyro"} | {s.prefix: s.source for s in sensors.LAYOUT_ORDER}
+                | {"thrust": "actuators", "torque": "actuators"})
 
 #: Sensor (:data:`flight_sw.schedule.SENSORS`) -> the source of its error parameters.
-SENSOR_SOURCE = {"star_camera": "starcam", "altimeter": "altimeter", "velocimeter": "velocimeter",
-                 "trn_position": "trn_position", "trn_angles": "trn_angles"}
+SENSOR_SOURCE = {s.name: s.source for s in sensors.SENSORS}
 
 #: Sensor -> the source of its measurement noise (the ``sensors`` entries of SOURCES).
-SENSOR_NOISE = {sensor: name for name, spec in SOURCES.items()
-                for sensor in spec.get("sensors", ())}
+SENSOR_NOISE = {s.name: s.noise_source for s in sensors.SENSORS}
 
 #: The Monte Carlo's random streams, one per source, in this order (:func:`stream_seeds`).
 STREAMS = tuple(SOURCES)

@@ -17,38 +17,38 @@ block ordered scale factor f, misalignment eps, bias b)::
 
     accel(f,eps,b) gyro(f,eps,b) vel(f,eps,b) trnpos(f,eps,b) trnang(eps)
     starcam(eps) alt(f_alt, b_alt, b_terrain) thrust(f,eps,b) torque(f,eps,b)
+
+The sensors' blocks (vel ... alt) are those their declarations name (:mod:`lunarnav.sensors`),
+in the order of their ``layout`` positions.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
 
-# ---------------------------------------------------------------- parameter blocks
-#: (name, components) of the 63 sensor and actuator parameter states, in order.
-PARAM_BLOCKS = (
-    ("accel_f", 3), ("accel_eps", 3), ("accel_b", 3),
-    ("gyro_f", 3), ("gyro_eps", 3), ("gyro_b", 3),
-    ("vel_f", 3), ("vel_eps", 3), ("vel_b", 3),
-    ("trnpos_f", 3), ("trnpos_eps", 3), ("trnpos_b", 3),
-    ("trnang_eps", 3),
-    ("starcam_eps", 3),
-    ("alt_f", 1), ("alt_b", 1), ("alt_terrain", 1),
-    ("thrust_f", 3), ("thrust_eps", 3), ("thrust_b", 3),
-    ("torque_f", 3), ("torque_eps", 3), ("torque_b", 3),
-)
+from lunarnav import sensors
 
-#: Sensor/actuator groups (Table 1) and the parameter blocks each holds.
-PARAM_GROUPS = {
-    "accel": ("accel_f", "accel_eps", "accel_b"),
-    "gyro": ("gyro_f", "gyro_eps", "gyro_b"),
-    "vel": ("vel_f", "vel_eps", "vel_b"),
-    "trnpos": ("trnpos_f", "trnpos_eps", "trnpos_b"),
-    "trnang": ("trnang_eps",),
-    "starcam": ("starcam_eps",),
-    "alt": ("alt_f", "alt_b", "alt_terrain"),
-    "thrust": ("thrust_f", "thrust_eps", "thrust_b"),
-    "torque": ("torque_f", "torque_eps", "torque_b"),
+# ---------------------------------------------------------------- parameter blocks
+#: (name, components) of the IMU's and the actuators' parameter blocks (the sensors' come
+#: from their declarations, :mod:`lunarnav.sensors`, in between).
+_IMU_BLOCKS = {
+    "accel": (("accel_f", 3), ("accel_eps", 3), ("accel_b", 3)),
+    "gyro": (("gyro_f", 3), ("gyro_eps", 3), ("gyro_b", 3)),
 }
+_ACTUATOR_BLOCKS = {
+    "thrust": (("thrust_f", 3), ("thrust_eps", 3), ("thrust_b", 3)),
+    "torque": (("torque_f", 3), ("torque_eps", 3), ("torque_b", 3)),
+}
+_SENSOR_BLOCKS = {s.prefix: tuple((b.name, b.size) for b in s.blocks)
+                  for s in sensors.LAYOUT_ORDER}
+
+#: Sensor/actuator groups (Table 1) and the parameter blocks each holds, in layout order.
+PARAM_GROUPS = {g: tuple(name for name, _ in blocks)
+                for g, blocks in (_IMU_BLOCKS | _SENSOR_BLOCKS | _ACTUATOR_BLOCKS).items()}
+
+#: (name, components) of the 63 sensor and actuator parameter states, in order.
+PARAM_BLOCKS = tuple(b for blocks in (_IMU_BLOCKS | _SENSOR_BLOCKS | _ACTUATOR_BLOCKS).values()
+                     for b in blocks)
 
 N_PARAM = sum(n for _, n in PARAM_BLOCKS)
 assert N_PARAM == 63

@@ -17,8 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from lunarnav import sensors
 from lunarnav.io import read_toml
-from lunarnav.sources import PARAM_SOURCE, SENSOR_SOURCE
+from lunarnav.sources import PARAM_SOURCE
 from lunarnav.states import N_PARAM, PARAM_BLOCKS, param_offset
 
 from .parse import (_check_models, _check_top, _Collector, _deep_merge, _fmt, _parse_values,
@@ -398,17 +399,9 @@ class Scenario:
             "gyro_f": (s.gyro.scale_factor, s.gyro.scale_factor_tau),
             "gyro_eps": (s.gyro.misalignment, s.gyro.misalignment_tau),
             "gyro_b": (s.gyro.bias, s.gyro.bias_tau),
-            "vel_f": (s.velocimeter.scale_factor, s.velocimeter.scale_factor_tau),
-            "vel_eps": (s.velocimeter.misalignment, s.velocimeter.misalignment_tau),
-            "vel_b": (s.velocimeter.bias, s.velocimeter.bias_tau),
-            "trnpos_f": (s.trn_position.scale_factor, s.trn_position.scale_factor_tau),
-            "trnpos_eps": (s.trn_position.misalignment, s.trn_position.misalignment_tau),
-            "trnpos_b": (s.trn_position.bias_sigma, s.trn_position.bias_tau),
-            "trnang_eps": (s.trn_angles.sigma, s.trn_angles.bias_tau),
-            "starcam_eps": (s.star_camera.misalignment, s.star_camera.misalignment_tau),
-            "alt_f": (s.altimeter.scale_factor, s.altimeter.scale_factor_tau),
-            "alt_b": (s.altimeter.bias, s.altimeter.bias_tau),
-            "alt_terrain": (s.altimeter.terrain, math.nan),
+            **{b.name: (getattr(getattr(s, d.name), b.sigma),
+                        getattr(getattr(s, d.name), b.tau) if b.tau else math.nan)
+               for d in sensors.SENSORS for b in d.blocks},
             "thrust_f": (a.thrust.scale_factor, a.thrust.scale_factor_tau),
             "thrust_eps": (a.thrust.misalignment, a.thrust.misalignment_tau),
             "thrust_b": (a.thrust.bias, a.thrust.bias_tau),
@@ -505,22 +498,16 @@ class Scenario:
         m/s; trn_position (3,) m per TRN axis; trn_angles (2,) focal-plane units (rad).
         For the filter, the sigmas include sqrt(noise_scale).
         """
-        s = self.models(which).sensors
-        if sensor == "star_camera":
-            sig = np.full(3, s.star_camera.noise)
-        elif sensor == "altimeter":
+        decl = sensors.declared(sensor)
+        cfg = getattr(self.models(which).sensors, sensor)
+        if decl.noise is None:  # the altimeter's noise bands
             if altitude is None:
-                raise ValueError("altimeter noise depends on the altitude: pass altitude=")
-            sig = np.array([s.altimeter.noise_at(altitude)])
-        elif sensor == "velocimeter":
-            sig = np.full(3, s.velocimeter.noise)
-        elif sensor == "trn_position":
-            sig = np.array(s.trn_position.noise_sigma)
-        elif sensor == "trn_angles":
-            sig = np.full(2, s.trn_angles.sigma)
+                raise ValueError(f"{sensor} noise depends on the altitude: pass altitude=")
+            sig = np.array([cfg.noise_at(altitude)])
         else:
-            raise ValueError(f"unknown sensor {sensor!r}; known: {', '.join(SENSOR_SOURCE)}")
-        sig = sig * self.source_factor(SENSOR_SOURCE[sensor], which)
+            sig = np.broadcast_to(np.asarray(getattr(cfg, decl.noise), dtype=float),
+                                  (decl.rows,)).copy()
+        sig = sig * self.source_factor(decl.source, which)
         if which == "filter":
             sig = sig * math.sqrt(getattr(self.filter.noise_scale, sensor))
         return sig
@@ -538,7 +525,7 @@ class Scenario:
         """Nominal mounting DCM T_l^sensor (3x3) of star_camera, velocimeter, trn_position, trn_angles."""
         from lunarnav.rotations import dcm_from_rotvec  # here: loading a scenario needs no numba
 
-        if sensor not in ("star_camera", "velocimeter", "trn_position", "trn_angles"):
+        if not sensors.declared(sensor).mounted:
             raise ValueError(f"{sensor!r} has no sensor frame")
         rotvec = getattr(self.models(which).sensors, sensor).mount_rotvec
         return dcm_from_rotvec(np.array(rotvec, dtype=float))

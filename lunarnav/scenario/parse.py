@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from lunarnav import sensors
+
 from .schema import TABLE_KINDS, TRN_REGIONS, ScenarioError, keys
 from .units import UNIT_SUFFIXES, _split_suffix, _to_si
 
@@ -292,7 +294,7 @@ def _check_models(v, err):
             err.add(f"initial_error.sets.{name}", "initial position/velocity covariance is not "
                                                   "positive definite (check the correlations)")
     sen = v["sensors"]
-    for sname in ("altimeter", "velocimeter"):
+    for sname in (d.name for d in sensors.SENSORS if d.schedule == "altitude_band"):
         s = getattr(sen, sname)
         if s.min_altitude >= s.max_altitude:
             err.add(f"sensors.{sname}.max_altitude_km",
@@ -359,7 +361,7 @@ def _check_top(v, err):
         err.add("simulation.imu_step_s", "must be an integer multiple of dynamics_step_s")
     if not _multiple(sim.output_interval, sim.imu_step):
         err.add("simulation.output_interval_s", "must be an integer multiple of imu_step_s")
-    for sname in ("star_camera", "altimeter", "velocimeter", "trn_position", "trn_angles"):
+    for sname in (d.name for d in sensors.SENSORS):
         s = getattr(sen, sname)
         if s.enabled and not _multiple(1.0 / s.rate, sim.imu_step):
             err.add(f"sensors.{sname}.rate_hz", f"the period 1/rate_hz = {1.0 / s.rate:g} s must be an "

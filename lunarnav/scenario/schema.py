@@ -10,10 +10,11 @@ unit suffix.
 
 import functools
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields, make_dataclass, replace
 
 import numpy as np
 
+from lunarnav import sensors
 from lunarnav.errors import InputError
 
 
@@ -633,15 +634,19 @@ def _noise_scale(sensor):
     return field_("", "pos", f"factor on the filter's {sensor} noise variance R", _CHOICE)
 
 
-@dataclass(frozen=True)
-class FilterNoiseScale:
-    """Factors on the filter's measurement-noise variance R, per sensor (tuning)."""
+def _declared_dataclass(name, doc, specs):
+    """A frozen dataclass ``name`` of this module with the fields ``specs`` ((name, type,
+    field), ...): a section whose keys follow from the sensor declarations."""
+    cls = make_dataclass(name, specs, frozen=True)
+    cls.__module__ = __name__
+    cls.__doc__ = doc
+    return cls
 
-    star_camera: float = _noise_scale("star_camera")
-    altimeter: float = _noise_scale("altimeter")
-    velocimeter: float = _noise_scale("velocimeter")
-    trn_position: float = _noise_scale("trn_position")
-    trn_angles: float = _noise_scale("trn_angles")
+
+#: Factors on the filter's measurement-noise variance R, one per declared sensor.
+FilterNoiseScale = _declared_dataclass(
+    "FilterNoiseScale", "Factors on the filter's measurement-noise variance R, per sensor (tuning).",
+    [(d.name, float, _noise_scale(d.name)) for d in sensors.SENSORS])
 
 
 @dataclass(frozen=True)
@@ -689,24 +694,15 @@ class SourceSwitch:
         return self.scale if self.enabled else 0.0
 
 
-@dataclass(frozen=True)
-class SourcesConfig:
-    """Per-source switches for error budgets (each a :class:`SourceSwitch`)."""
-
-    initial_state: SourceSwitch = subtable()
-    gravity: SourceSwitch = subtable()
-    nongrav: SourceSwitch = subtable()
-    accel: SourceSwitch = subtable()
-    gyro: SourceSwitch = subtable()
-    starcam: SourceSwitch = subtable()
-    altimeter: SourceSwitch = subtable()
-    velocimeter: SourceSwitch = subtable()
-    trn_position: SourceSwitch = subtable()
-    trn_angles: SourceSwitch = subtable()
-    map: SourceSwitch = subtable()
-    map_tie: SourceSwitch = subtable()
-    actuators: SourceSwitch = subtable()
-    attitude_disturbance: SourceSwitch = subtable()
+#: Per-source switches: the sources of the environment and the IMU, each declared sensor's
+#: (its error states and its noise together), then the map's, the actuators' and the
+#: attitude disturbance.
+SourcesConfig = _declared_dataclass(
+    "SourcesConfig", "Per-source switches for error budgets (each a :class:`SourceSwitch`).",
+    [(n, SourceSwitch, subtable())
+     for n in (("initial_state", "gravity", "nongrav", "accel", "gyro")
+               + tuple(d.source for d in sensors.SENSORS)
+               + ("map", "map_tie", "actuators", "attitude_disturbance"))])
 
 
 SOURCE_NAMES = tuple(f.name for f in fields(SourcesConfig))

@@ -1,0 +1,117 @@
+"""What a sensor declares: its measurement, error states, noise, schedule, mount and budget.
+
+A sensor is one module of :mod:`lunarnav.sensors` holding ``SENSOR = Sensor(...)``. The
+shared tables every engine reads are derived from these declarations (the sensor codes,
+row counts and units of :mod:`flight_sw.schedule`, the sensors' parameter blocks of
+:mod:`lunarnav.states`, the error sources and budget groups of :mod:`lunarnav.sources`,
+the parameter sigmas and time constants, noises and mounts of
+:class:`lunarnav.scenario.Scenario`); nothing else names a sensor's blocks or sources.
+"""
+
+import importlib
+from dataclasses import dataclass, field
+
+#: How a sensor's measurement events are scheduled (:func:`flight_sw.schedule.build_schedule`).
+SCHEDULES = {
+    "periodic": "every 1/rate_hz from the start of the deorbit burn",
+    "altitude_band": "every 1/rate_hz while the nominal altitude is inside "
+                     "[min_altitude_km, max_altitude_km]",
+    "trn": "at the TRN measurement times of the selected region (the [trn] table)",
+}
+
+#: The budget groups of the paper's figures a sensor's sources can join, per breakdown.
+BUDGET_GROUPS = {"inertial": ("instruments", "map_and_trn"),
+                 "trn": ("inertial_instruments", "trn_instrument")}
+
+
+@dataclass(frozen=True)
+class ErrorBlock:
+    """One block of a sensor's error states (a first-order Markov process per component).
+
+    name : state-block name in :mod:`lunarnav.states` (``<prefix>_<kind>``)
+    size : components (1 or 3)
+    sigma : field of the sensor's scenario section holding the steady-state 1-sigma (SI)
+    tau : field holding the time constant (s); None when the engines set it otherwise (the
+        altimeter's terrain state is correlated by distance)
+    """
+
+    name: str
+    size: int
+    sigma: str
+    tau: str | None
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A measurement sensor (see the module docstring).
+
+    name : its section under ``[sensors]`` of a scenario file
+    code : its processing order among the sensors of one tick (0, 1, ...), the index of its
+        counters and of its events in a schedule
+    layout : the position of its error blocks among the sensors' in the state layout
+    rows, unit : rows of one measurement and their unit
+    prefix : the parameter group of its error blocks in the state layout (``"alt"``)
+    blocks : its :class:`ErrorBlock` s, in layout order
+    source : the error source (budget and random stream) of its error states
+    noise_source : the error source of its measurement noise
+    resets : the reset sets its source owns (the altimeter's terrain tier change)
+    schedule : a key of :data:`SCHEDULES`
+    mounted : it has a mounting frame (``mount_rotvec`` in its section)
+    noise : field of its section holding the measurement-noise 1-sigma: a number for every
+        row or one per row; None when the noise depends on the state (altimeter)
+    budget : ``{breakdown: group}``, the group of :data:`BUDGET_GROUPS` its sources join
+    rows_model : ``"module:stem"``: ``stem_truth_rows`` and ``stem_nav_rows`` of that
+        module give the predicted measurement and its partials (truth and navigation
+        layouts, :mod:`lunarnav.models.measurements`)
+    """
+
+    name: str
+    code: int
+    layout: int
+    rows: int
+    unit: str
+    prefix: str
+    blocks: tuple
+    source: str
+    noise_source: str
+    schedule: str
+    mounted: bool
+    noise: str | None
+    budget: dict
+    rows_model: str
+    resets: tuple = ()
+    description: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        where = f"sensor {self.name!r}"
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"{where}: schedule {self.schedule!r} is not one of "
+                             f"{', '.join(SCHEDULES)}")
+        if self.rows < 1:
+            raise ValueError(f"{where}: rows must be at least 1, got {self.rows}")
+        for b in self.blocks:
+            if not b.name.startswith(self.prefix + "_"):
+                raise ValueError(f"{where}: error block {b.name!r} must start with its prefix "
+                                 f"{self.prefix!r} and an underscore")
+            if b.size not in (1, 3):
+                raise ValueError(f"{where}: error block {b.name!r} has {b.size} components "
+                                 "(1 or 3)")
+        if set(self.budget) != set(BUDGET_GROUPS):
+            raise ValueError(f"{where}: budget must name a group for each of "
+                             f"{', '.join(BUDGET_GROUPS)}")
+        for breakdown, group in self.budget.items():
+            if group not in BUDGET_GROUPS[breakdown]:
+                raise ValueError(f"{where}: budget group {group!r} of {breakdown!r} is not one "
+                                 f"of {', '.join(BUDGET_GROUPS[breakdown])}")
+
+    @property
+    def block_names(self):
+        """Names of its error blocks."""
+        return tuple(b.name for b in self.blocks)
+
+    def rows_functions(self):
+        """``(truth_rows, nav_rows)``: the compiled functions giving the predicted measurement
+        and its partials in the truth and navigation layouts."""
+        module, _, stem = self.rows_model.partition(":")
+        mod = importlib.import_module(module)
+        return getattr(mod, f"{stem}_truth_rows"), getattr(mod, f"{stem}_nav_rows")
