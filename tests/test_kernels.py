@@ -1,6 +1,5 @@
 """Compiling ahead: the compile notice, compile time beside run time, ``lunarnav compile``."""
 
-import io
 import json
 import os
 import pathlib
