@@ -136,12 +136,13 @@ def _linear_limit(args, scenario, runs, workers):
 
 def _print_linear_limit(lin):
     t = lin.table
-    lo, hi = float(t["lo"].iloc[0]), float(t["hi"].iloc[0])
-    for kind, g in t.groupby("kind", sort=False):
+    for (kind, stat), g in t.groupby(["kind", "statistic"], sort=False):
         far = g.loc[(g["value"] - 1.0).abs().idxmax()]
         where = f" at {far['checkpoint']}" if kind == "state" else ""
-        print(f"linear limit {kind:6s}: {len(g)} items, {int((~g['ok']).sum())} outside "
-              f"[{lo:.3f}, {hi:.3f}]; farthest {far['item']}{where} {far['value']:.3f}")
+        lo, hi = g["lo"].min(), g["hi"].max()
+        band = "[" + ", ".join("-" if v != v else f"{v:.3f}" for v in (lo, hi)) + "]"
+        print(f"linear limit {kind:6s} {stat:11s}: {len(g):2d} items, {int((~g['ok']).sum())} "
+              f"outside {band}; farthest {far['item']}{where} {far['value']:.3f}")
     for line in lin.failures():
         print(f"lunarnav verify: {line}", file=sys.stderr)
     print(f"linear limit ({lin.runs} runs, every source at {lin.scale:g}): "

@@ -1,57 +1,79 @@
 """The linear-limit check (``lunarnav verify --linear-limit``): every source at 1/100, the
 Monte Carlo must be LinCov within the sampling noise, state by state and sensor by sensor.
 
-The sensor items' rule (the median over updates of the innovation ratio, against one
-ratio's band at half the level) is checked here on synthetic campaigns whose innovations
-are correlated across updates as a filter's are; the bounds come from the number of
-synthetic campaigns (binomial, 99 %).
+The sensor items' rule (the median, 5th and 95th percentiles over updates of the innovation
+ratio, each against a band that Markov's inequality makes valid whatever the correlation
+between updates) is checked here on synthetic campaigns whose innovations are correlated
+across updates as a filter's are; the bounds come from the number of synthetic campaigns
+(binomial, 99 %).
 """
 
 import numpy as np
+import pandas as pd
 import pytest
 from scipy import stats
 
 from lunarnav.scenario import load_scenario
 from lunarnav_cli.main import main
+from validation.compare import CHECKPOINTS
 from validation.executors import LocalProcessExecutor
-from validation.linear_limit import check_linear_limit, linear_limit, linear_limit_scenario
+from validation.harness import OUTPUTS
+from validation.linear_limit import (SENSOR_STATISTICS, check_linear_limit, linear_limit,
+                                     linear_limit_scenario, sensor_bands)
 from validation.statistics import equality_band
 
+_PERCENTILE = {stat: q for stat, q, _ in SENSOR_STATISTICS}
 
-def _median_ratios(rng, campaigns, runs, updates, rho, sigma):
-    """Median over ``updates`` of the innovation ratio sqrt(mean nu^2) of each synthetic
-    campaign; the innovations are AR(1) across updates (correlation ``rho`` between
-    neighbours) with true sigma ``sigma`` against a predicted sigma of 1."""
+
+def _ratios(rng, campaigns, runs, updates, rho, sigma):
+    """Innovation ratios sqrt(mean nu^2) (campaigns, updates) of synthetic campaigns; the
+    innovations are AR(1) across updates (correlation ``rho`` between neighbours) with true
+    sigma ``sigma`` (a number, or one per update) against a predicted sigma of 1."""
     nu = np.empty((campaigns, runs, updates))
     nu[..., 0] = rng.standard_normal((campaigns, runs))
     c = np.sqrt(1.0 - rho * rho)
     for u in range(1, updates):
         nu[..., u] = rho * nu[..., u - 1] + c * rng.standard_normal((campaigns, runs))
-    ratio = sigma * np.sqrt(np.mean(nu * nu, axis=1))
-    return np.median(ratio, axis=1)
+    return np.asarray(sigma) * np.sqrt(np.mean(nu * nu, axis=1))
+
+
+def _alarms(ratios, runs, level):
+    """Per statistic, the campaigns whose statistic is outside its band."""
+    bands = sensor_bands(runs, ratios.shape[1], level)
+    out = {}
+    for stat, (lo, hi) in bands.items():
+        v = np.percentile(ratios, _PERCENTILE[stat], axis=1)
+        out[stat] = (~np.isnan(lo) & (v < lo)) | (~np.isnan(hi) & (v > hi))
+    return out
 
 
 @pytest.mark.parametrize("rho", [0.0, 0.9, 0.999])
-def test_the_median_rule_keeps_its_false_alarm_rate_whatever_the_correlation(rho):
-    alpha, runs, campaigns = 0.05, 200, 2000
+def test_each_sensor_statistic_keeps_its_false_alarm_rate_whatever_the_correlation(rho):
+    level, runs, campaigns = 0.05, 200, 2000
     rng = np.random.default_rng(20261224)
-    lo, hi = equality_band(runs, alpha=alpha / 2, about_zero=True)
-    med = _median_ratios(rng, campaigns, runs, 60, rho, 1.0)
-    alarms = int(np.count_nonzero((med < lo) | (med > hi)))
-    assert alarms <= stats.binom.ppf(0.99, campaigns, alpha), alarms
+    ratios = _ratios(rng, campaigns, runs, 60, rho, 1.0)
+    bound = stats.binom.ppf(0.99, campaigns, level)
+    for stat, alarm in _alarms(ratios, runs, level).items():
+        assert np.count_nonzero(alarm) <= bound, (stat, np.count_nonzero(alarm))
 
 
-def test_the_median_rule_sees_a_wrong_innovation_covariance():
-    """A 20 % error of the predicted innovation sigma (the size a wrong partial makes at the
-    least) is seen in nearly every 300-run campaign (the default), correlated updates and
-    all, at the level of a family of 60 items."""
-    runs, campaigns = 300, 400
+def test_the_sensor_statistics_see_a_wrong_innovation_covariance():
+    """At the default 300 runs and the level of a family of 63 items, correlated updates and
+    all: a 20 % error of every predicted innovation sigma (the size a wrong partial makes at
+    the least) is seen by the median, and a noise three times too large on a third of the
+    updates only (one noise band of an altimeter) by the 5th percentile, in nearly every
+    campaign."""
+    runs, campaigns, updates = 300, 400, 60
     rng = np.random.default_rng(7)
-    lo, hi = equality_band(runs, alpha=0.05 / (2 * 60), about_zero=True)
+    level = 0.05 / 63
+    floor = stats.binom.ppf(0.01, campaigns, 0.95)
     for sigma in (1.2, 0.8):
-        med = _median_ratios(rng, campaigns, runs, 60, 0.9, sigma)
-        seen = np.count_nonzero((med < lo) | (med > hi))
-        assert seen >= stats.binom.ppf(0.01, campaigns, 0.95), (sigma, seen)
+        seen = _alarms(_ratios(rng, campaigns, runs, updates, 0.9, sigma), runs, level)
+        assert np.count_nonzero(seen["median"]) >= floor, (sigma, seen)
+    band = np.where(np.arange(updates) < updates // 3, 1.0 / 3.0, 1.0)
+    seen = _alarms(_ratios(rng, campaigns, runs, updates, 0.9, band), runs, level)
+    assert np.count_nonzero(seen["p05"]) >= floor
+    assert np.count_nonzero(seen["median"]) < floor   # the median alone would miss it
 
 
 def test_the_scale_is_checked():
@@ -85,34 +107,33 @@ def test_linear_limit_every_source_scaled_down(limit_dir, executor):
     lin = linear_limit(load_scenario("high"), limit_dir, runs=300, seed=5, executor=executor)
     assert lin.summary["runs_failed"] == 0 and lin.runs == 300
     t = lin.table
-    assert set(t[t["kind"] == "sensor"]["item"]) == {
-        "star_camera", "altimeter", "velocimeter", "trn_position", "trn_angles"}
+    # the sensors with updates (TRN is off in the high baseline), three statistics each
+    assert sorted(t[t["kind"] == "sensor"]["item"]) == sorted(
+        3 * ["star_camera", "altimeter", "velocimeter"])
     assert lin.ok, lin.failures()
 
 
 @pytest.mark.slow  # reuses the campaign above
 def test_linear_limit_names_a_mistuned_sensor(limit_dir, executor):
     """LinCov told the altimeter is three times noisier than the Monte Carlo flies it: the
-    check names the altimeter's innovations, farther out than any other sensor's."""
+    noise dominates the innovation in part of the flight only, so the median moves little,
+    and the 5th percentile names the altimeter, and no other sensor."""
     sc = load_scenario("high")
     wrong = sc.with_overrides({"sensors.altimeter.noise_m": [3.0, 15.0, 30.0]})
     lin = linear_limit(sc, limit_dir, runs=300, seed=5, executor=executor,
                        _lincov_scenario=wrong)
     t = lin.table
-    sensors = t[t["kind"] == "sensor"].set_index("item")
-    alt = sensors.loc["altimeter"]
-    assert not alt["ok"] and alt["value"] < alt["lo"], lin.failures()
-    assert (sensors["value"] - 1.0).abs().idxmax() == "altimeter"
-    assert any("sensor altimeter" in line for line in lin.failures())
+    bad = t[(t["kind"] == "sensor") & ~t["ok"]]
+    assert set(bad["item"]) == {"altimeter"}, lin.failures()
+    p05 = t[(t["item"] == "altimeter") & (t["statistic"] == "p05")].iloc[0]
+    assert p05["value"] < p05["lo"]
+    assert any(line.startswith("linear limit: sensor altimeter: 5th percentile")
+               for line in lin.failures())
     assert not lin.ok
 
 
 def test_check_reads_the_comparison_and_the_residual_summary():
-    """check_linear_limit on a hand-made comparison: the items and their band."""
-    import pandas as pd
-
-    from validation.compare import CHECKPOINTS
-    from validation.harness import OUTPUTS
+    """check_linear_limit on a hand-made comparison: the items and their bands."""
 
     class _Cp:
         def __init__(self, time):
@@ -123,13 +144,22 @@ def test_check_reads_the_comparison_and_the_residual_summary():
     rows[3]["ratio"] = 1.5
     comp = type("C", (), {"table": pd.DataFrame(rows),
                           "checkpoints": {c: _Cp(float(k)) for k, c in enumerate(CHECKPOINTS)}})
-    resid = {"sensors": {"altimeter": {"updates": 40, "ratio_median": 0.5},
-                         "velocimeter": {"updates": 40, "ratio_median": 1.01},
+    ok = {"ratio_median": 1.0, "ratio_p05": 0.95, "ratio_p95": 1.05}
+    resid = {"sensors": {"altimeter": {"updates": 40, "rows": 1, **ok, "ratio_median": 0.5},
+                         "velocimeter": {"updates": 40, "rows": 3, **ok, "ratio_p05": 0.3},
+                         "star_camera": {"updates": 40, "rows": 3, **ok},
                          "trn_angles": {"updates": 0, "ratio_median": None}}}
     t = check_linear_limit(comp, resid, 200)
-    assert len(t) == len(OUTPUTS) * len(CHECKPOINTS) + 2
-    lo, hi = equality_band(200, alpha=0.05 / (2 * len(t)), about_zero=True)
+    k = len(OUTPUTS) * len(CHECKPOINTS) + 3 * len(SENSOR_STATISTICS)
+    assert len(t) == k
+    lo, hi = equality_band(200, alpha=0.05 / k, about_zero=True)
     assert t["lo"].iloc[0] == pytest.approx(lo) and t["hi"].iloc[0] == pytest.approx(hi)
     bad = t[~t["ok"]]
-    assert list(zip(bad["kind"], bad["item"])) == [("state", list(OUTPUTS)[3]),
-                                                    ("sensor", "altimeter")]
+    assert list(zip(bad["kind"], bad["item"], bad["statistic"])) == [
+        ("state", list(OUTPUTS)[3], "sigma ratio"), ("sensor", "altimeter", "median"),
+        ("sensor", "velocimeter", "p05")]
+    vel = sensor_bands(200, 120, 0.05 / k)
+    row = t[(t["item"] == "velocimeter") & (t["statistic"] == "p05")].iloc[0]
+    assert row["lo"] == pytest.approx(vel["p05"][0]) and np.isnan(row["hi"])
+    # a one-sided band is wider on its side than the median's two-sided one is on its own
+    assert vel["p05"][0] < vel["median"][0] < 1.0 < vel["median"][1] < vel["p95"][1]
