@@ -520,7 +520,7 @@ def test_every_file_field_is_declared_with_its_key():
     (the Scenario's provenance and ``[nominal]`` file, the filter's resolved models) do not."""
     import dataclasses
 
-    from lunarnav.scenario import schema
+    from lunarnav import config_fields as schema
 
     derived = {"source_path", "content_hash", "nominal_file", "nominal_sha256", "_raw",
                "_entries", "models"}

@@ -8,7 +8,8 @@ import pytest
 from flight_sw import schedule
 from lunarnav import model_arrays, provenance, sensors, sources, states
 from lunarnav.models import measurements as meas
-from lunarnav.scenario import load_scenario
+from lunarnav.scenario import ScenarioError, load_scenario
+from lunarnav.scenario.schema import FilterNoiseScale, SensorsConfig, SourcesConfig
 from lunarnav.sensors import ErrorBlock, Sensor
 
 PAPER = ("star_camera", "altimeter", "velocimeter", "trn_position", "trn_angles")
@@ -82,8 +83,31 @@ def test_each_declared_rows_function_is_the_engines_one():
         assert callable(t) and callable(n)
 
 
+@dataclasses.dataclass(frozen=True)
+class _LidarConfig:
+    enabled: bool
+    rate: float
+    min_altitude: float
+    max_altitude: float
+    mount_rotvec: tuple
+    scale_factor: float
+    tau: float
+    noise: float
+
+
+@dataclasses.dataclass(frozen=True)
+class _NoMount:
+    enabled: bool
+    rate: float
+    min_altitude: float
+    max_altitude: float
+    scale_factor: float
+    tau: float
+    noise: float
+
+
 def _lidar(**kw):
-    base = dict(name="lidar", code=5, layout=5, rows=3, unit="m",
+    base = dict(config=_LidarConfig, name="lidar", code=5, layout=5, rows=3, unit="m",
                 prefix="lidar", blocks=(ErrorBlock("lidar_f", 3, "scale_factor", "tau"),),
                 source="lidar", noise_source="lidar_noise", schedule="altitude_band",
                 mounted=True, noise="noise",
@@ -101,6 +125,9 @@ def _lidar(**kw):
     (dict(budget={"inertial": "instruments"}), "budget must name a group for each of"),
     (dict(budget={"inertial": "gravity", "trn": "trn_instrument"}),
      "budget group 'gravity' of 'inertial' is not one of instruments, map_and_trn"),
+    (dict(config=dict), "config must be the dataclass of its scenario section"),
+    (dict(config=_NoMount), r"its section \(_NoMount\) lacks mount_rotvec"),
+    (dict(noise="noise_m_per_s"), r"lacks noise_m_per_s"),
 ])
 def test_a_malformed_declaration_is_refused_naming_the_sensor_and_field(kw, message):
     with pytest.raises(ValueError, match=message) as err:
@@ -140,3 +167,20 @@ def test_a_new_sensor_module_is_part_of_every_kernel_s_code_identity(tmp_path):
                "lunarnav.sensors.lidar": str(pkg / "lidar.py")}
     assert "lunarnav.sensors.lidar" in provenance.imported_modules(
         "lunarnav.sensors", modules["lunarnav.sensors"], modules)
+
+
+def test_the_scenario_schema_takes_each_sensor_s_section_from_its_module():
+    sections = {f.name: f.type for f in dataclasses.fields(SensorsConfig)}
+    assert list(sections) == ["accelerometer", "gyro"] + list(PAPER)
+    for s in sensors.SENSORS:
+        assert sections[s.name] is s.config
+        assert s.config.__module__ == f"lunarnav.sensors.{s.name}"
+    assert [f.name for f in dataclasses.fields(FilterNoiseScale)] == list(PAPER)
+    switches = [f.name for f in dataclasses.fields(SourcesConfig)]
+    assert all(s.source in switches for s in sensors.SENSORS)
+    assert sorted(switches) == sorted(n for n in sources.SOURCES if not n.endswith("_noise"))
+
+
+def test_a_sensor_s_own_consistency_check_names_its_key():
+    with pytest.raises(ScenarioError, match=r"sensors\.altimeter\.noise_m: expected 3 values"):
+        load_scenario("high").with_overrides({"sensors.altimeter.noise_m": [1.0, 2.0]})

@@ -29,31 +29,29 @@ A file may start from another one: ``base = "high"`` (a shipped name or a path r
 to the file) merges the file's tables over the base's, key by key.
 """
 
-from .docs import schema_rows, scenario_json_schema, scenario_markdown
+from .docs import scenario_json_schema, scenario_markdown, schema_rows
 from .load import Scenario, _build, available_scenarios, load_scenario
 from .parse import _deep_merge, _set_dotted
-from .schema import (SOURCE_NAMES, TRN_REGIONS, TRN_SCHEDULES, AccelerometerConfig,
-                     ActuatorConfig, ActuatorsConfig, AltimeterConfig, AttitudeDisturbanceConfig,
-                     ControlConfig, EnvironmentConfig, FilterConfig, FilterNoiseScale,
-                     GravityErrorConfig, GyroConfig, InitialErrorConfig, InitialErrorSet,
-                     MapConfig, MapTieConfig, ModelSet, NongravConfig, ScenarioError,
-                     SensorsConfig, SimulationConfig, SourcesConfig, SourceSwitch,
-                     StarCameraConfig, ThrustConfig, TorqueConfig, TrajectoryConfig,
-                     TrnAnglesConfig, TrnConfig, TrnPositionConfig, TrnTable8, TrnWindows,
-                     VehicleConfig, VelocimeterConfig)
+from .schema import (SOURCE_NAMES, TRN_REGIONS, TRN_SCHEDULES, AccelerometerConfig, ActuatorConfig,
+                     ActuatorsConfig, AttitudeDisturbanceConfig, ControlConfig, EnvironmentConfig,
+                     FilterConfig, FilterNoiseScale, GravityErrorConfig, GyroConfig,
+                     InitialErrorConfig, InitialErrorSet, MapConfig, MapTieConfig, ModelSet,
+                     NongravConfig, ScenarioError, SensorsConfig, SimulationConfig, SourcesConfig,
+                     SourceSwitch, ThrustConfig, TorqueConfig, TrajectoryConfig, TrnConfig,
+                     TrnTable8, TrnWindows, VehicleConfig)
 from .units import UNIT_SUFFIXES, _to_si
 
 __all__ = [
     "load_scenario", "available_scenarios", "Scenario", "ScenarioError", "schema_rows",
     "scenario_markdown", "scenario_json_schema", "SOURCE_NAMES", "TRN_REGIONS",
     "TRN_SCHEDULES", "UNIT_SUFFIXES", "AccelerometerConfig", "ActuatorConfig",
-    "ActuatorsConfig", "AltimeterConfig", "AttitudeDisturbanceConfig", "ControlConfig",
+    "ActuatorsConfig", "AttitudeDisturbanceConfig", "ControlConfig",
     "EnvironmentConfig", "FilterConfig", "FilterNoiseScale", "GravityErrorConfig",
     "GyroConfig", "InitialErrorConfig", "InitialErrorSet", "MapConfig", "MapTieConfig",
     "ModelSet", "NongravConfig", "SensorsConfig", "SimulationConfig", "SourcesConfig",
-    "SourceSwitch", "StarCameraConfig", "ThrustConfig", "TorqueConfig", "TrajectoryConfig",
-    "TrnAnglesConfig", "TrnConfig", "TrnPositionConfig", "TrnTable8", "TrnWindows",
-    "VehicleConfig", "VelocimeterConfig",
+    "SourceSwitch", "ThrustConfig", "TorqueConfig", "TrajectoryConfig",
+    "TrnConfig", "TrnTable8", "TrnWindows",
+    "VehicleConfig",
     # private helpers that tests and callers of the former single module import from here
     "_build", "_deep_merge", "_set_dotted", "_to_si",
 ]

@@ -11,7 +11,7 @@ of ``docs/scenarios.md``, printed by ``lunarnav scenario schema --markdown``) an
 import json
 
 from .load import _MODEL_SECTIONS, _OPERATION_KEYS, Scenario, load_scenario
-from .schema import keys
+from lunarnav.config_fields import keys
 from .units import si_unit, written_unit
 
 #: What the table of named initial-error sets is called in a key path.

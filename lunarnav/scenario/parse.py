@@ -16,7 +16,9 @@ import numpy as np
 
 from lunarnav import sensors
 
-from .schema import TABLE_KINDS, TRN_REGIONS, ScenarioError, keys
+from lunarnav.config_fields import TABLE_KINDS, keys
+
+from .schema import TRN_REGIONS, ScenarioError
 from .units import UNIT_SUFFIXES, _split_suffix, _to_si
 
 
@@ -300,17 +302,10 @@ def _check_models(v, err):
             err.add(f"sensors.{sname}.max_altitude_km",
                     f"operating range is empty: min {s.min_altitude / 1e3:g} km >= max "
                     f"{s.max_altitude / 1e3:g} km")
-    alt = sen.altimeter
-    edges = alt.noise_band_edges
-    if any(b <= a for a, b in zip(edges, edges[1:])):
-        err.add("sensors.altimeter.noise_band_edges_km", "band edges must be strictly increasing")
-    elif len(alt.noise) != len(edges) - 1:
-        err.add("sensors.altimeter.noise_m", f"expected {len(edges) - 1} values (one per band of "
-                                             f"noise_band_edges_km), got {len(alt.noise)}")
-    elif alt.min_altitude < edges[0] or alt.max_altitude > edges[-1]:
-        err.add("sensors.altimeter.noise_band_edges_km",
-                f"bands [{edges[0] / 1e3:g}, {edges[-1] / 1e3:g}] km do not cover the operating range "
-                f"[{alt.min_altitude / 1e3:g}, {alt.max_altitude / 1e3:g}] km")
+    for d in sensors.SENSORS:  # a sensor's own consistency checks (its section's problems())
+        section = getattr(sen, d.name)
+        for key, problem in getattr(section, "problems", lambda: ())():
+            err.add(f"sensors.{d.name}.{key}", problem)
     for sname in ("accelerometer", "gyro"):
         if not getattr(sen, sname).enabled:
             err.add(f"sensors.{sname}.enabled", "the navigation runs in model-replacement mode and "

@@ -2,19 +2,21 @@
 
 Every field read from a scenario file carries its key's metadata (:class:`Key`: unit
 suffix, check, meaning, source) through :func:`field_`; a sub-table is a field whose type
-is another such dataclass (:func:`subtable`). Parsing, the conversion to SI, ``schema_rows()``,
+is another such dataclass (:func:`subtable`); both live in :mod:`lunarnav.config_fields`,
+which the sensors' own sections (:mod:`lunarnav.sensors`) use too. Parsing, the conversion to SI, ``schema_rows()``,
 the key table of ``docs/scenarios.md`` and the JSON Schema are all generated from these
-declarations (:func:`keys` walks them). Fields hold SI values and are named without the
+declarations (:func:`lunarnav.config_fields.keys` walks them). Fields hold SI values and are named without the
 unit suffix.
 """
 
-import functools
 import math
-from dataclasses import dataclass, field, fields, make_dataclass, replace
+from dataclasses import dataclass, fields, make_dataclass
 
 import numpy as np
 
 from lunarnav import sensors
+from lunarnav.config_fields import (ARCSEC, CHOICE, DEG, PCT, POS, PPM, REF, T2, T4, T8, VEL,
+                                    field_, flag_field, subtable, tau_field, text_field, vec_field)
 from lunarnav.errors import InputError
 
 
@@ -31,109 +33,6 @@ class ScenarioError(InputError):
         self.errors = tuple(errors)
 
 
-# ===================================================================== key metadata
-
-#: Kinds of a key that hold a table: a sub-table, a table of user-named sub-tables, and the
-#: free-form table of the filter's overrides.
-TABLE_KINDS = ("table", "map", "overrides")
-_META = "lunarnav.scenario"
-
-
-@dataclass(frozen=True)
-class Key:
-    """What a scenario file holds for one dataclass field.
-
-    ``name`` is the field's name (SI, no suffix); ``unit`` the key's unit suffix ('' when
-    unitless). ``kind``: a value ('float', 'vec' of ``n`` floats, 'list' of >= 1 floats,
-    'bool', 'str', 'enum' of ``choices``) or one of :data:`TABLE_KINDS`, with ``item`` the
-    dataclass of the sub-table (kind 'table') or of each named sub-table (kind 'map').
-    ``check`` of a number: 'any' (finite), 'pos' (> 0), 'nonneg' (>= 0), 'tau' and 'dist'
-    (> 0, inf allowed), 'corr' ([-1, 1]), 'frac' ((0, 1]), 'unit' ([0, 1]) or
-    ``('range', lo, hi)``. ``sigma3``: written as 3-sigma, stored as 1-sigma. ``valid``: for
-    a value feeding a small-angle or linearized model, ``(limit, why)``: its magnitude, as
-    written, must not exceed ``limit`` (docs/model_reference.md, "Validity ranges").
-    """
-
-    unit: str
-    check: object
-    doc: str
-    src: str
-    kind: str = "float"
-    n: int = 0
-    choices: tuple = ()
-    sigma3: bool = False
-    item: type = None
-    name: str = ""
-    valid: tuple = ()
-
-    @functools.cached_property
-    def key(self):
-        """The key as written: ``<name>[_3sigma][_<unit>]``."""
-        parts = [self.name]
-        if self.sigma3:
-            parts.append("3sigma")
-        if self.unit:
-            parts.append(self.unit)
-        return "_".join(parts)
-
-
-def field_(unit="", check="nonneg", doc="", src="", **kw):
-    """A dataclass field read from the scenario file (see :class:`Key` for the arguments)."""
-    return field(metadata={_META: Key(unit, check, doc, src, **kw)})
-
-
-@functools.cache
-def keys(cls):
-    """The :class:`Key` of every field of ``cls`` read from the file, in declaration order."""
-    out = []
-    for f in fields(cls):
-        meta = f.metadata.get(_META)
-        if meta is not None:
-            item = f.type if meta.kind == "table" else meta.item
-            out.append(replace(meta, name=f.name, item=item))
-    return tuple(out)
-
-
-def _flag(doc, src=""):
-    return field_("", "any", doc, src, kind="bool")
-
-
-def _tau(src, doc="time constant; inf = random constant"):
-    return field_("s", "tau", doc, src)
-
-
-def _vec(unit, n, check="any", doc="", src=""):
-    return field_(unit, check, doc, src, kind="vec", n=n)
-
-
-def _text(doc, src):
-    return field_("", "any", doc, src, kind="str")
-
-
-def subtable():
-    """A dataclass field holding a sub-table: the dataclass its annotation names."""
-    return field_("", "any", kind="table")
-
-
-_T2 = "Table 2"
-_T3 = "Table 3"
-_T4 = "Table 4"
-_REF = "docs/model_reference.md"      # the project's reading of the paper, with its sources
-_T7 = "Table 7, " + _REF
-_T8 = "Table 8"
-_CHOICE = "project choice"
-_MOUNT_DOC = "mounting rotation vector: T_l^sensor = dcm_from_rotvec(rad)"
-#: Validity ranges (written units) of values feeding small-angle or linearized models
-_SMALL = "small-angle rotation vector, 1-sigma at most 0.1 rad"
-_ARCSEC = (20626.5, _SMALL)
-_DEG = (5.7296, _SMALL)
-_SCALE = "scale factor 1 + f linearized, 1-sigma at most 10 %"
-_PPM = (1.0e5, _SCALE)
-_PCT = (10.0, _SCALE)
-_POS = (5.0e4, "dispersion linearized about the nominal, 1-sigma at most 50 km")
-_VEL = (50.0, "dispersion linearized about the nominal, 1-sigma at most 50 m/s")
-
-
 # ===================================================================== trajectory, vehicle
 
 
@@ -145,33 +44,33 @@ class TrajectoryConfig:
     points downrange (from the site toward where the lander goes) and y axis up.
     """
 
-    name: str = _text("trajectory design name", _REF)
-    orbit_altitude: float = field_("km", "pos", "initial circular orbit altitude", _REF)
+    name: str = text_field("trajectory design name", REF)
+    orbit_altitude: float = field_("km", "pos", "initial circular orbit altitude", REF)
     perilune_altitude: float = field_("km", "pos", "initial guess of the descent-orbit perilune "
-                                      "altitude", _REF)
-    site_latitude: float = field_("deg", ("range", -90.0, 90.0), "landing-site latitude", _REF)
-    site_longitude: float = field_("deg", ("range", -360.0, 360.0), "landing-site longitude", _REF)
+                                      "altitude", REF)
+    site_latitude: float = field_("deg", ("range", -90.0, 90.0), "landing-site latitude", REF)
+    site_longitude: float = field_("deg", ("range", -360.0, 360.0), "landing-site longitude", REF)
     orbit_inclination: float = field_("deg", ("range", 0.0, 180.0),
-                                      "orbit inclination, 0 = prograde equatorial", _REF)
-    pdi_range: float = field_("km", "pos", "surface distance to the site at PDI (target)", _REF)
-    pdi_altitude: float = field_("km", "pos", "altitude at PDI (target)", _REF)
-    braking_duration: float = field_("s", "pos", "braking phase duration, PDI to high gate", _REF)
-    high_gate_range: float = field_("km", "nonneg", "surface distance to the site at high gate", _REF)
-    high_gate_altitude: float = field_("km", "pos", "altitude at high gate", _REF)
-    high_gate_velocity: tuple = _vec("m_per_s", 2, doc="high-gate velocity (horizontal, vertical)",
-                                     src=_REF)
+                                      "orbit inclination, 0 = prograde equatorial", REF)
+    pdi_range: float = field_("km", "pos", "surface distance to the site at PDI (target)", REF)
+    pdi_altitude: float = field_("km", "pos", "altitude at PDI (target)", REF)
+    braking_duration: float = field_("s", "pos", "braking phase duration, PDI to high gate", REF)
+    high_gate_range: float = field_("km", "nonneg", "surface distance to the site at high gate", REF)
+    high_gate_altitude: float = field_("km", "pos", "altitude at high gate", REF)
+    high_gate_velocity: tuple = vec_field("m_per_s", 2, doc="high-gate velocity (horizontal, vertical)",
+                                     src=REF)
     approach_duration: float = field_("s", "pos", "approach phase duration, high gate to "
-                                      "vertical-descent gate", _REF)
-    vd_gate_altitude: float = field_("m", "pos", "vertical-descent gate altitude above the site", _REF)
-    vd_gate_velocity: tuple = _vec("m_per_s", 2, doc="velocity at the vertical-descent gate "
-                                   "(downrange, up)", src=_REF)
-    vd_gate_acceleration: tuple = _vec("m_per_s2", 2, doc="approach target acceleration at the gate "
-                                       "(downrange, up)", src=_REF)
+                                      "vertical-descent gate", REF)
+    vd_gate_altitude: float = field_("m", "pos", "vertical-descent gate altitude above the site", REF)
+    vd_gate_velocity: tuple = vec_field("m_per_s", 2, doc="velocity at the vertical-descent gate "
+                                   "(downrange, up)", src=REF)
+    vd_gate_acceleration: tuple = vec_field("m_per_s2", 2, doc="approach target acceleration at the gate "
+                                       "(downrange, up)", src=REF)
     vd_deceleration: float = field_("m_per_s2", "pos", "net deceleration of the final vertical "
-                                    "descent", _REF)
-    touchdown_speed: float = field_("m_per_s", "pos", "touchdown speed", _REF)
+                                    "descent", REF)
+    touchdown_speed: float = field_("m_per_s", "pos", "touchdown speed", REF)
     open_loop_time: float = field_("s", "nonneg", "last part of each guided phase flown open loop",
-                                   _REF)
+                                   REF)
     trn_region_duration: float = field_("s", "pos", "length of each TRN operating region",
                                         "Section VI.B")
 
@@ -180,17 +79,17 @@ class TrajectoryConfig:
 class VehicleConfig:
     """Lander vehicle (Altair-class defaults, docs/model_reference.md), SI units."""
 
-    isp: float = field_("s", "pos", "specific impulse of the descent engine", _REF)
+    isp: float = field_("s", "pos", "specific impulse of the descent engine", REF)
     initial_thrust_accel: float = field_("m_per_s2", "pos", "full-throttle thrust acceleration at "
-                                         "PDI", _REF)
-    throttle_min: float = field_("", "unit", "minimum throttle (fraction of full thrust)", _REF)
-    throttle_max: float = field_("", "frac", "maximum throttle (fraction of full thrust)", _REF)
-    initial_mass: float = field_("kg", "pos", "mass at deorbit (Altair-class)", _CHOICE)
-    inertia: tuple = _vec("kg_m2", 3, "pos", "principal inertia (Ixx, Iyy, Izz), body axes "
-                          "(Altair-class)", _CHOICE)
-    throttle_saturation: bool = _flag("the Monte Carlo's engine keeps to the throttle range "
+                                         "PDI", REF)
+    throttle_min: float = field_("", "unit", "minimum throttle (fraction of full thrust)", REF)
+    throttle_max: float = field_("", "frac", "maximum throttle (fraction of full thrust)", REF)
+    initial_mass: float = field_("kg", "pos", "mass at deorbit (Altair-class)", CHOICE)
+    inertia: tuple = vec_field("kg_m2", 3, "pos", "principal inertia (Ixx, Iyy, Izz), body axes "
+                          "(Altair-class)", CHOICE)
+    throttle_saturation: bool = flag_field("the Monte Carlo's engine keeps to the throttle range "
                                       "(a command beyond it is cut to throttle_max or raised to "
-                                      "throttle_min); LinCov, linear, cannot", _CHOICE)
+                                      "throttle_min); LinCov, linear, cannot", CHOICE)
 
     def full_thrust(self, mass_pdi):
         """Full engine thrust (N): the full-throttle acceleration at PDI times the mass
@@ -205,12 +104,12 @@ class VehicleConfig:
 class GravityErrorConfig:
     """Gravity-model error eps_grav (eq. 13, Table 4): distance-correlated Markov, per axis."""
 
-    compensation: bool = _flag("use the compensated gravity-error sigma", _T4)
-    sigma: float = field_("mgal", "nonneg", "gravity error 1-sigma per axis, uncompensated", _T4)
+    compensation: bool = flag_field("use the compensated gravity-error sigma", T4)
+    sigma: float = field_("mgal", "nonneg", "gravity error 1-sigma per axis, uncompensated", T4)
     compensated_sigma: float = field_("mgal", "nonneg", "gravity error 1-sigma per axis, "
-                                      "compensated", _T4)
+                                      "compensated", T4)
     correlation_distance: float = field_("km", "dist", "correlation distance (tau = d/|v|)",
-                                         _T4 + ", " + _REF)
+                                         T4 + ", " + REF)
 
     @property
     def effective_sigma(self):
@@ -223,7 +122,7 @@ class NongravConfig:
     """Random non-gravitational acceleration w_a (eq. 14), white, per inertial axis."""
 
     noise: float = field_("mm_per_s_per_rts", "nonneg", "random non-gravitational acceleration "
-                          "amplitude per axis (S_a = noise^2)", _T4)
+                          "amplitude per axis (S_a = noise^2)", T4)
 
 
 @dataclass(frozen=True)
@@ -231,7 +130,7 @@ class AttitudeDisturbanceConfig:
     """Random angular acceleration w_alpha (eq. 15), white, per body axis."""
 
     noise: float = field_("rad_per_s2_per_rts", "nonneg", "random angular acceleration amplitude "
-                          "per axis (S_alpha = noise^2)", _CHOICE)
+                          "per axis (S_alpha = noise^2)", CHOICE)
 
 
 @dataclass(frozen=True)
@@ -255,7 +154,7 @@ class MapConfig:
     tier_radius: float = field_("km", "pos", "distance from the site where the map tier changes",
                                 "Section VI.A")
     correlation_distance: float = field_("km", "dist", "terrain-map error correlation distance",
-                                         _REF)
+                                         REF)
 
 
 @dataclass(frozen=True)
@@ -276,16 +175,16 @@ class EnvironmentConfig:
 class InitialErrorSet:
     """Initial position/velocity errors at deorbit, 1-sigma in LVLH (Table 4, Section V)."""
 
-    downrange: float = field_("m", "pos", "downrange position error", _T4, valid=_POS)
-    crosstrack: float = field_("m", "pos", "cross-track position error", _T4, valid=_POS)
-    altitude: float = field_("m", "pos", "altitude error", _T4, valid=_POS)
-    downrange_rate: float = field_("m_per_s", "pos", "downrange velocity error", _T4, valid=_VEL)
-    crosstrack_rate: float = field_("m_per_s", "pos", "cross-track velocity error", _T4, valid=_VEL)
-    altitude_rate: float = field_("m_per_s", "pos", "altitude-rate error", _T4, valid=_VEL)
+    downrange: float = field_("m", "pos", "downrange position error", T4, valid=POS)
+    crosstrack: float = field_("m", "pos", "cross-track position error", T4, valid=POS)
+    altitude: float = field_("m", "pos", "altitude error", T4, valid=POS)
+    downrange_rate: float = field_("m_per_s", "pos", "downrange velocity error", T4, valid=VEL)
+    crosstrack_rate: float = field_("m_per_s", "pos", "cross-track velocity error", T4, valid=VEL)
+    altitude_rate: float = field_("m_per_s", "pos", "altitude-rate error", T4, valid=VEL)
     corr_downrange_altitude_rate: float = field_("", "corr", "correlation downrange ~ altitude rate",
-                                                 _T4)
+                                                 T4)
     corr_downrange_rate_altitude: float = field_("", "corr", "correlation downrange rate ~ altitude",
-                                                 _T4)
+                                                 T4)
 
     def covariance(self):
         """6x6 covariance (m, m/s) of (downrange, cross, altitude, and their rates)."""
@@ -304,11 +203,11 @@ class InitialErrorConfig:
     ``sets`` is ``((name, InitialErrorSet), ...)`` sorted by name.
     """
 
-    set: str = _text("name of the initial-error set in use", _T4)
+    set: str = text_field("name of the initial-error set in use", T4)
     attitude: float = field_("arcsec", "nonneg", "initial attitude error 1-sigma per body axis",
-                             _CHOICE, valid=_ARCSEC)
+                             CHOICE, valid=ARCSEC)
     angular_rate: float = field_("rad_per_s", "nonneg", "initial angular-rate dispersion 1-sigma "
-                                 "per axis", _CHOICE,
+                                 "per axis", CHOICE,
                                  valid=(0.1, "attitude dispersion linearized, at most 0.1 rad/s"))
     sets: tuple = field_("", "any", "named initial-error sets", kind="map", item=InitialErrorSet)
 
@@ -322,153 +221,34 @@ class InitialErrorConfig:
 
 
 @dataclass(frozen=True)
-class StarCameraConfig:
-    """Star camera (eqs. 30-31, Table 2)."""
-
-    enabled: bool = _flag("process star-camera measurements", _T2)
-    rate: float = field_("hz", "pos", "measurement rate", _T2)
-    mount_rotvec: tuple = _vec("deg", 3, doc=_MOUNT_DOC, src=_CHOICE)
-    misalignment: float = field_("arcsec", "nonneg", "misalignment per axis", _T2, valid=_ARCSEC)
-    misalignment_tau: float = _tau(_T2)
-    noise: float = field_("arcsec", "nonneg", "measurement noise per axis", _T2)
-
-
-@dataclass(frozen=True)
 class AccelerometerConfig:
     """Accelerometers (eqs. 24, 26, 28, Table 2); S_eta_accel = random_walk^2 I."""
 
-    enabled: bool = _flag("IMU accelerometers (must be true: model replacement)", _T2)
-    use_in_coast: bool = _flag("use accelerometer data in coast", _T2 + ", " + _REF)
-    bias: float = field_("ug", "nonneg", "bias per axis", _T2)
-    bias_tau: float = _tau(_T2)
-    scale_factor: float = field_("ppm", "nonneg", "scale-factor error per axis", _T2, valid=_PPM)
-    scale_factor_tau: float = _tau(_T2)
-    misalignment: float = field_("arcsec", "nonneg", "misalignment per axis", _T2, valid=_ARCSEC)
-    misalignment_tau: float = _tau(_T2)
-    random_walk: float = field_("m_per_s_per_rts", "nonneg", "velocity random walk per axis", _T2)
+    enabled: bool = flag_field("IMU accelerometers (must be true: model replacement)", T2)
+    use_in_coast: bool = flag_field("use accelerometer data in coast", T2 + ", " + REF)
+    bias: float = field_("ug", "nonneg", "bias per axis", T2)
+    bias_tau: float = tau_field(T2)
+    scale_factor: float = field_("ppm", "nonneg", "scale-factor error per axis", T2, valid=PPM)
+    scale_factor_tau: float = tau_field(T2)
+    misalignment: float = field_("arcsec", "nonneg", "misalignment per axis", T2, valid=ARCSEC)
+    misalignment_tau: float = tau_field(T2)
+    random_walk: float = field_("m_per_s_per_rts", "nonneg", "velocity random walk per axis", T2)
 
 
 @dataclass(frozen=True)
 class GyroConfig:
     """Gyros (eqs. 25, 27, 29, Table 2); S_eta_gyro = angle_random_walk^2 I."""
 
-    enabled: bool = _flag("IMU gyros (must be true: model replacement)", _T2)
-    bias: float = field_("deg_per_h", "nonneg", "bias per axis", _T2)
-    bias_tau: float = _tau(_T2)
-    scale_factor: float = field_("ppm", "nonneg", "scale-factor error per axis", _T2, valid=_PPM)
-    scale_factor_tau: float = _tau(_T2)
-    misalignment: float = field_("arcsec", "nonneg", "misalignment per axis", _T2, valid=_ARCSEC)
-    misalignment_tau: float = _tau(_T2)
-    angle_random_walk: float = field_("deg_per_rts", "nonneg", "angle random walk per axis", _T2)
+    enabled: bool = flag_field("IMU gyros (must be true: model replacement)", T2)
+    bias: float = field_("deg_per_h", "nonneg", "bias per axis", T2)
+    bias_tau: float = tau_field(T2)
+    scale_factor: float = field_("ppm", "nonneg", "scale-factor error per axis", T2, valid=PPM)
+    scale_factor_tau: float = tau_field(T2)
+    misalignment: float = field_("arcsec", "nonneg", "misalignment per axis", T2, valid=ARCSEC)
+    misalignment_tau: float = tau_field(T2)
+    angle_random_walk: float = field_("deg_per_rts", "nonneg", "angle random walk per axis", T2)
 
 
-@dataclass(frozen=True)
-class AltimeterConfig:
-    """Altimeter (eqs. 32-33, Table 3)."""
-
-    enabled: bool = _flag("process altimeter measurements", _T3)
-    rate: float = field_("hz", "pos", "measurement rate", _T3)
-    min_altitude: float = field_("km", "nonneg", "lowest operating altitude", _T3 + ", " + _REF)
-    max_altitude: float = field_("km", "pos", "highest operating altitude", _T3 + ", " + _REF)
-    bias: float = field_("m", "nonneg", "bias", _T3)
-    bias_tau: float = _tau(_T3)
-    scale_factor: float = field_("percent", "nonneg", "scale-factor error",
-                                 _T3 + " (\"0.1% ppm\" = 0.1 %)", valid=_PCT)
-    scale_factor_tau: float = _tau(_T3)
-    terrain: float = field_("m", "nonneg", "terrain elevation error beyond terrain_near_range", _T3)
-    terrain_near: float = field_("m", "nonneg", "terrain elevation error within terrain_near_range",
-                                 _T3)
-    terrain_near_range: float = field_("km", "nonneg", "surface distance to the site of the terrain "
-                                       "tier", _T3)
-    terrain_correlation_distance: float = field_("m", "dist", "terrain error correlation distance",
-                                                 _T3)
-    noise_band_edges: tuple = field_("km", "nonneg", "altitude edges of the noise bands, increasing",
-                                     _T3, kind="list")
-    noise: tuple = field_("m", "nonneg", "noise 1-sigma in each band", _T3, kind="list")
-
-    def noise_at(self, altitude):
-        """Measurement-noise 1-sigma (m) at ``altitude`` (m); bands are [edge_k, edge_k+1)."""
-        edges = self.noise_band_edges
-        k = int(np.searchsorted(edges, altitude, side="right")) - 1
-        return self.noise[min(max(k, 0), len(self.noise) - 1)]
-
-
-@dataclass(frozen=True)
-class VelocimeterConfig:
-    """Velocimeter (eqs. 34-35, Table 3)."""
-
-    enabled: bool = _flag("process velocimeter measurements", _T3)
-    rate: float = field_("hz", "pos", "measurement rate", _T3)
-    min_altitude: float = field_("km", "nonneg", "lowest operating altitude", _T3 + ", " + _REF)
-    max_altitude: float = field_("km", "pos", "highest operating altitude", _T3 + ", " + _REF)
-    mount_rotvec: tuple = _vec("deg", 3, doc=_MOUNT_DOC, src=_CHOICE)
-    bias: float = field_("m_per_s", "nonneg", "bias per axis", _T3)
-    bias_tau: float = _tau(_T3)
-    scale_factor: float = field_("percent", "nonneg", "scale-factor error per axis", _T3, valid=_PCT)
-    scale_factor_tau: float = _tau(_T3)
-    misalignment: float = field_("arcsec", "nonneg", "misalignment per axis", _T3, valid=_ARCSEC)
-    misalignment_tau: float = _tau(_T3)
-    noise: float = field_("m_per_s", "nonneg", "measurement noise per axis", _T3)
-
-
-@dataclass(frozen=True)
-class TrnPositionConfig:
-    """Position TRN (eqs. 39-40, Table 7). Per-axis values are in TRN-frame axes (x, y, z)."""
-
-    enabled: bool = _flag("process position-TRN measurements", _CHOICE)
-    rate: float = field_("hz", "pos", "measurement rate (schedule 'rate' only)", _REF)
-    mount_rotvec: tuple = _vec("deg", 3, doc=_MOUNT_DOC, src=_CHOICE)
-    sigma_pos: float = field_("m", "nonneg", "instrument accuracy sigma_pos", _T7)
-    bias_fractions: tuple = _vec("", 3, "nonneg", "bias 1-sigma / sigma_pos per TRN axis (x, y, z)",
-                                 _T7)
-    noise_fractions: tuple = _vec("", 3, "nonneg", "noise 1-sigma / sigma_pos per TRN axis "
-                                  "(x, y, z)", _T7)
-    bias_tau: float = _tau(_T7)
-    scale_factor: float = field_("percent", "nonneg", "scale-factor error per axis", _T7, valid=_PCT)
-    scale_factor_tau: float = _tau(_T7)
-    misalignment: float = field_("arcsec", "nonneg", "misalignment per axis", _T7, valid=_ARCSEC)
-    misalignment_tau: float = _tau(_T7)
-
-    @property
-    def bias_sigma(self):
-        """Bias 1-sigma per TRN axis (m)."""
-        return tuple(self.sigma_pos * f for f in self.bias_fractions)
-
-    @property
-    def noise_sigma(self):
-        """Noise 1-sigma per TRN axis (m)."""
-        return tuple(self.sigma_pos * f for f in self.noise_fractions)
-
-
-@dataclass(frozen=True)
-class TrnAnglesConfig:
-    """Angles TRN (eqs. 36-38, Table 7): bias on the 3 misalignment states, noise per coordinate."""
-
-    enabled: bool = _flag("process angles-TRN measurements", _CHOICE)
-    rate: float = field_("hz", "pos", "measurement rate (schedule 'rate' only)", _REF)
-    mount_rotvec: tuple = _vec("deg", 3, doc=_MOUNT_DOC, src=_CHOICE)
-    sigma_ang: float = field_("arcsec", "nonneg", "angle bias (misalignment states) and noise "
-                              "sigma_ang", _T7)
-    sigma_fraction: float = field_("", "nonneg", "angle bias and noise 1-sigma / sigma_ang", _T7)
-    bias_tau: float = _tau(_T7)
-
-    @property
-    def sigma(self):
-        """Angle bias and focal-plane noise 1-sigma (rad)."""
-        return self.sigma_ang * self.sigma_fraction
-
-
-@dataclass(frozen=True)
-class SensorsConfig:
-    """All sensors."""
-
-    star_camera: StarCameraConfig = subtable()
-    accelerometer: AccelerometerConfig = subtable()
-    gyro: GyroConfig = subtable()
-    altimeter: AltimeterConfig = subtable()
-    velocimeter: VelocimeterConfig = subtable()
-    trn_position: TrnPositionConfig = subtable()
-    trn_angles: TrnAnglesConfig = subtable()
 
 
 # ===================================================================== TRN operation
@@ -478,11 +258,11 @@ TRN_SCHEDULES = ("start", "30s", "10s", "rate")
 
 
 def _window(region):
-    return _vec("s", 2, doc=f"region {region} window, s after PDI", src=_REF)
+    return vec_field("s", 2, doc=f"region {region} window, s after PDI", src=REF)
 
 
 def _interval(region, quantity):
-    return _vec("km", 2, "nonneg", doc=f"Table 8 region {region} {quantity} interval", src=_T8)
+    return vec_field("km", 2, "nonneg", doc=f"Table 8 region {region} {quantity} interval", src=T8)
 
 
 @dataclass(frozen=True)
@@ -516,7 +296,7 @@ class TrnTable8:
 class TrnConfig:
     """TRN operating region and measurement schedule (Section VI.B, Table 8)."""
 
-    region: str = field_("", "any", "TRN operating region", _T8, kind="enum",
+    region: str = field_("", "any", "TRN operating region", T8, kind="enum",
                          choices=("none",) + TRN_REGIONS)
     schedule: str = field_("", "any", "TRN measurement schedule", "Section VI.B", kind="enum",
                            choices=TRN_SCHEDULES)
@@ -565,30 +345,30 @@ class ActuatorConfig:
     :class:`TorqueConfig` add the bias and the noise in their own units.
     """
 
-    scale_factor: float = field_("percent", "nonneg", "scale-factor error per axis", _REF, valid=_PCT)
-    scale_factor_tau: float = _tau(_REF)
-    misalignment: float = field_("deg", "nonneg", "misalignment per axis", _REF, valid=_DEG)
-    misalignment_tau: float = _tau(_REF)
+    scale_factor: float = field_("percent", "nonneg", "scale-factor error per axis", REF, valid=PCT)
+    scale_factor_tau: float = tau_field(REF)
+    misalignment: float = field_("deg", "nonneg", "misalignment per axis", REF, valid=DEG)
+    misalignment_tau: float = tau_field(REF)
 
 
 @dataclass(frozen=True)
 class ThrustConfig(ActuatorConfig):
     """Thrust error model (eq. 20): bias in m/s^2, noise in m/s/sqrt(s) (S_w, eq. 22)."""
 
-    bias: float = field_("m_per_s2", "nonneg", "thrust bias per axis", _REF)
-    bias_tau: float = _tau(_REF)
+    bias: float = field_("m_per_s2", "nonneg", "thrust bias per axis", REF)
+    bias_tau: float = tau_field(REF)
     noise: float = field_("m_per_s_per_rts", "nonneg", "thrust white actuation noise amplitude per "
-                          "axis", _CHOICE)
+                          "axis", CHOICE)
 
 
 @dataclass(frozen=True)
 class TorqueConfig(ActuatorConfig):
     """Torque error model (eq. 21): bias in N m, noise in N m sqrt(s) (S_w, eq. 23)."""
 
-    bias: float = field_("n_m", "nonneg", "torque bias per axis", _CHOICE)
-    bias_tau: float = _tau(_REF)
+    bias: float = field_("n_m", "nonneg", "torque bias per axis", CHOICE)
+    bias_tau: float = tau_field(REF)
     noise: float = field_("n_m_rts", "nonneg", "torque white actuation noise amplitude per axis",
-                          _CHOICE)
+                          CHOICE)
 
 
 @dataclass(frozen=True)
@@ -607,11 +387,11 @@ class ControlConfig:
     """PD control bandwidths (eqs. 63-64, docs/model_reference.md); gains follow from them."""
 
     translational_natural_frequency: float = field_("rad_per_s", "pos", "translational loop natural "
-                                                    "frequency", _REF)
-    translational_damping: float = field_("", "pos", "translational loop damping ratio", _REF)
+                                                    "frequency", REF)
+    translational_damping: float = field_("", "pos", "translational loop damping ratio", REF)
     attitude_natural_frequency: float = field_("rad_per_s", "pos", "attitude loop natural frequency",
-                                               _REF)
-    attitude_damping: float = field_("", "pos", "attitude loop damping ratio", _REF)
+                                               REF)
+    attitude_damping: float = field_("", "pos", "attitude loop damping ratio", REF)
 
     @property
     def K_r(self):
@@ -631,7 +411,7 @@ class ControlConfig:
 
 
 def _noise_scale(sensor):
-    return field_("", "pos", f"factor on the filter's {sensor} noise variance R", _CHOICE)
+    return field_("", "pos", f"factor on the filter's {sensor} noise variance R", CHOICE)
 
 
 def _declared_dataclass(name, doc, specs):
@@ -642,6 +422,12 @@ def _declared_dataclass(name, doc, specs):
     cls.__doc__ = doc
     return cls
 
+
+#: All sensors: the IMU's sections, then each declared sensor's (its module's ``config``).
+SensorsConfig = _declared_dataclass(
+    "SensorsConfig", "All sensors.",
+    [("accelerometer", AccelerometerConfig, subtable()), ("gyro", GyroConfig, subtable())]
+    + [(d.name, d.config, subtable()) for d in sensors.SENSORS])
 
 #: Factors on the filter's measurement-noise variance R, one per declared sensor.
 FilterNoiseScale = _declared_dataclass(
@@ -672,11 +458,11 @@ class FilterConfig:
     """
 
     process_noise_scale: float = field_("", "nonneg", "factor on the filter's process-noise "
-                                        "densities", _CHOICE)
-    follow_sources: bool = _flag("apply [sources] to the filter's copy too", _CHOICE)
+                                        "densities", CHOICE)
+    follow_sources: bool = flag_field("apply [sources] to the filter's copy too", CHOICE)
     noise_scale: FilterNoiseScale = subtable()
     overrides: tuple = field_("", "any", "dotted keys (quoted) of the error-model sections that "
-                              "change the filter's copy of the error models", _CHOICE,
+                              "change the filter's copy of the error models", CHOICE,
                               kind="overrides")
     models: ModelSet = None
 
@@ -685,8 +471,8 @@ class FilterConfig:
 class SourceSwitch:
     """Switch and scale of one error source; ``scale`` multiplies its 1-sigma values."""
 
-    enabled: bool = _flag("source on/off", _CHOICE)
-    scale: float = field_("", "nonneg", "factor on the source's 1-sigma values", _CHOICE)
+    enabled: bool = flag_field("source on/off", CHOICE)
+    scale: float = field_("", "nonneg", "factor on the source's 1-sigma values", CHOICE)
 
     @property
     def factor(self):
@@ -713,9 +499,9 @@ class SimulationConfig:
     """Time steps (s). The IMU step is an integer multiple of the dynamics step; sensor
     periods and the output interval are integer multiples of the IMU step."""
 
-    dynamics_step: float = field_("s", "pos", "truth-dynamics integration step", _CHOICE)
-    imu_step: float = field_("s", "pos", "IMU sampling, navigation and control step", _CHOICE)
-    output_interval: float = field_("s", "pos", "interval of recorded outputs", _CHOICE)
-    accept_beyond_validity: bool = _flag("accept values beyond the validity range of a "
+    dynamics_step: float = field_("s", "pos", "truth-dynamics integration step", CHOICE)
+    imu_step: float = field_("s", "pos", "IMU sampling, navigation and control step", CHOICE)
+    output_interval: float = field_("s", "pos", "interval of recorded outputs", CHOICE)
+    accept_beyond_validity: bool = flag_field("accept values beyond the validity range of a "
                                          "linearized model with a warning (stress tests); "
-                                         "false: refuse them", _CHOICE)
+                                         "false: refuse them", CHOICE)

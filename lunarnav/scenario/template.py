@@ -15,7 +15,7 @@ import math
 
 from .docs import _describe, _written
 from .load import Scenario
-from .schema import keys
+from lunarnav.config_fields import keys
 
 _RULE = "# " + "-" * 78
 

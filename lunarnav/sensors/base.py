@@ -9,7 +9,7 @@ the parameter sigmas and time constants, noises and mounts of
 """
 
 import importlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, is_dataclass
 
 #: How a sensor's measurement events are scheduled (:func:`flight_sw.schedule.build_schedule`).
 SCHEDULES = {
@@ -63,6 +63,11 @@ class Sensor:
     rows_model : ``"module:stem"``: ``stem_truth_rows`` and ``stem_nav_rows`` of that
         module give the predicted measurement and its partials (truth and navigation
         layouts, :mod:`lunarnav.models.measurements`)
+    config : the frozen dataclass of its ``[sensors.<name>]`` section, its fields declared with
+        :func:`lunarnav.config_fields.field_` (``enabled``, ``rate``, ``mount_rotvec`` when
+        mounted, ``min_altitude`` and ``max_altitude`` for an altitude band, and the fields
+        its blocks and noise name); a method ``problems()`` may return ``(key, message)``
+        pairs of a section whose values contradict each other
     """
 
     name: str
@@ -79,6 +84,7 @@ class Sensor:
     noise: str | None
     budget: dict
     rows_model: str
+    config: type
     resets: tuple = ()
     description: str = field(default="", compare=False)
 
@@ -103,6 +109,20 @@ class Sensor:
             if group not in BUDGET_GROUPS[breakdown]:
                 raise ValueError(f"{where}: budget group {group!r} of {breakdown!r} is not one "
                                  f"of {', '.join(BUDGET_GROUPS[breakdown])}")
+        if not (isinstance(self.config, type) and is_dataclass(self.config)):
+            raise ValueError(f"{where}: config must be the dataclass of its scenario section")
+        have = {f.name for f in fields(self.config)} | {
+            k for k, v in vars(self.config).items() if isinstance(v, property)}
+        need = {"enabled", "rate"} | {b.sigma for b in self.blocks} | {
+            b.tau for b in self.blocks if b.tau}
+        need |= {"mount_rotvec"} if self.mounted else set()
+        need |= {"min_altitude", "max_altitude"} if self.schedule == "altitude_band" else set()
+        need |= {self.noise} if self.noise else {"noise_at"}
+        have |= {k for k, v in vars(self.config).items() if callable(v)}
+        missing = sorted(need - have)
+        if missing:
+            raise ValueError(f"{where}: its section ({self.config.__name__}) lacks "
+                             f"{', '.join(missing)}")
 
     @property
     def block_names(self):
