@@ -48,6 +48,7 @@ import numpy as np
 from numba import njit
 
 from flight_sw.navigation import imu_noise_density, nav_jacobian
+from flight_sw.schedule import MAX_ROWS
 from flight_sw.starcam import starcam_derived, starcam_prediction
 from lunarnav.covariance import (cholesky_solve_rows, innovation_products, joseph_apply, markov_q,
                                  propagate)
@@ -68,8 +69,8 @@ _F_P = NAV_FULL["params"].start
 _F_SC = NAV_FULL["params"].start + param_offset("starcam_eps")
 
 assert N_MARKOV == 69 and NAV["params"].start == N_DYN
-#: Length of the ``info`` buffer of an update of at most 3 rows (innovation, then S).
-_INFO = 3 + 9
+#: Length of the ``info`` buffer of an update of at most MAX_ROWS rows (innovation, then S).
+_INFO = MAX_ROWS * (1 + MAX_ROWS)
 
 
 # ---------------------------------------------------------------- propagation

@@ -192,15 +192,16 @@ OUTPUT_UNITS = dict(zip(OUTPUT_COLUMNS, (
 assert len(OUTPUT_UNITS) == N_OUTPUT_COLUMNS
 #: Columns of a run's filter residual record (one row per scheduled measurement, the
 #: optional output group ``residuals``): the onboard NIS, the innovation ``z - z_hat``
-#: (``nu_0 .. nu_2``) and the upper triangle of the onboard innovation covariance
-#: ``S = H P H^T + R`` before the update (``s_ab``), in the sensor's measurement units;
-#: the rows a sensor does not have, and every field of a skipped update, are NaN.
-RESIDUAL_COLUMNS = ("nis", "nu_0", "nu_1", "nu_2", "s_00", "s_01", "s_02", "s_11", "s_12",
-                    "s_22")
-N_RESIDUAL_COLUMNS = len(RESIDUAL_COLUMNS)
+#: (``nu_0 ..``, one per row of the sensor with the most rows, MAX_ROWS) and the upper
+#: triangle of the onboard innovation covariance ``S = H P H^T + R`` before the update
+#: (``s_ab``), in the sensor's measurement units; the rows a sensor does not have, and
+#: every field of a skipped update, are NaN.
 _MAX_ROWS = MAX_ROWS
+assert _MAX_ROWS <= 10, "the residual columns s_ab take one digit per row index"
+RESIDUAL_COLUMNS = (("nis",) + tuple(f"nu_{a}" for a in range(_MAX_ROWS))
+                    + tuple(f"s_{a}{b}" for a in range(_MAX_ROWS) for b in range(a, _MAX_ROWS)))
+N_RESIDUAL_COLUMNS = len(RESIDUAL_COLUMNS)
 _INFO = _MAX_ROWS * (1 + _MAX_ROWS)
-assert _MAX_ROWS == 3 and N_RESIDUAL_COLUMNS == 1 + 3 + 6
 #: The touchdown record of a run (:func:`touchdown_into`), SI units: time ``t`` (s from
 #: deorbit), ``extrapolated`` (1: the run ended above the ground and the touchdown is
 #: extrapolated at its final surface-relative velocity, 0: the kernel saw the crossing),
