@@ -37,8 +37,8 @@ from numba import njit
 from flight_sw.control import attitude_command_partials, translational_command_partials
 from flight_sw.navigation import (compensate_gyro_partials, imu_noise_density, nav_input_jacobian,
                                   nav_jacobian)
-from flight_sw.schedule import (ALTIMETER, MAX_ROWS, SENSORS, STARCAM, TRN_ANGLES,
-                                TRN_POSITION, VELOCIMETER)
+from flight_sw.schedule import ALTIMETER, MAX_ROWS, SENSORS, STARCAM, VELOCIMETER
+from lunarnav import sensors
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import lvlh_dcm, relative_speed, site_dcm
 from lunarnav.linalg import add_block, mm, set_block
@@ -382,24 +382,17 @@ class LinearModel:
         st = self.nominal_at(t)
         xt = truth_full_on(st)
         xn = nav_full_on(st)
-        name = SENSORS[sensor]
         sc = self.scenario
         if sensor in _BATCHED:
             m, ht, hn = self._sensor_rows(np.array([sensor], dtype=np.int64), xt[None], xn[None])
             ht, hn = ht[0, :m[0]].copy(), hn[0, :m[0]].copy()
-        elif sensor in (TRN_POSITION, TRN_ANGLES):
+        elif 0 <= sensor < len(SENSORS):  # any declared sensor: its rows and their arguments
+            decl = sensors.SENSORS[sensor]
+            f_truth, f_nav = decl.rows_functions()
             t_s_i = site_dcm(t, sc.trajectory.site_latitude, sc.trajectory.site_longitude,
                              OMEGA_MOON).T.copy()
-            kind = meas.LANDMARK_BELOW if sensor == TRN_POSITION else meas.LANDMARK_BORESIGHT
-            m_t = self.arrays.truth.mounts[name]
-            m_f = self.arrays.filter.mounts[name]
-            dr = meas.trn_landmark(st.r_i, st.r_site_i, st.q_i_l, m_t, kind, RHO_MOON)
-            if not np.all(np.isfinite(dr)):
-                raise ValueError(f"{name}: the TRN boresight misses the surface at t = {t:.1f} s")
-            rows = (meas.trn_position_truth_rows, meas.trn_position_nav_rows) \
-                if sensor == TRN_POSITION else (meas.trn_angles_truth_rows, meas.trn_angles_nav_rows)
-            _, ht = rows[0](xt, dr, t_s_i, m_t)
-            _, hn = rows[1](xn, dr, t_s_i, m_f)
+            _, ht = f_truth(xt, *decl.rows_args(_RowsContext(self.arrays, "truth", t, st, t_s_i)))
+            _, hn = f_nav(xn, *decl.rows_args(_RowsContext(self.arrays, "filter", t, st, t_s_i)))
         else:
             raise ValueError(f"unknown sensor code {sensor}")
         if sensor == ALTIMETER:
@@ -676,6 +669,35 @@ def _assemble_steps(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, inv_tau_h, 
         fh_dp[k] = fhk
         sh[k] = shk
     return f, fp, b, d_d, fh_dp, sh
+
+
+class _RowsContext:
+    """What a sensor's rows need at a nominal state, on one side (``which``: truth or filter):
+    the context of :attr:`lunarnav.sensors.Sensor.rows_args`. A TRN landmark is placed with
+    the truth's mount on both sides (where the sensor really looks) and must exist."""
+
+    rho = RHO_MOON
+    omega = OMEGA_MOON
+
+    def __init__(self, arrays, which, t, st, t_s_i):
+        self._arrays, self._side = arrays, arrays.side(which)
+        self._t, self._st = t, st
+        self.T_s_i = t_s_i
+
+    @property
+    def q_l_sc(self):
+        return self._side.q_l_sc
+
+    def mount(self, name):
+        return self._side.mounts[name]
+
+    def landmark(self, name, kind):
+        st = self._st
+        dr = meas.trn_landmark(st.r_i, st.r_site_i, st.q_i_l, self._arrays.truth.mounts[name],
+                               kind, RHO_MOON)
+        if not np.all(np.isfinite(dr)):
+            raise ValueError(f"{name}: the TRN boresight misses the surface at t = {self._t:.1f} s")
+        return dr
 
 
 #: Sensors whose rows :meth:`LinearModel.measurement_stack` takes from :func:`_rows_stack`

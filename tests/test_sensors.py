@@ -112,7 +112,7 @@ def _lidar(**kw):
                 source="lidar", noise_source="lidar_noise", schedule="altitude_band",
                 mounted=True, noise="noise",
                 budget={"inertial": "instruments", "trn": "inertial_instruments"},
-                rows_model="x:y")
+                rows_model="x:y", rows_args=lambda c: (c.mount("lidar"), c.omega))
     base.update(kw)
     return Sensor(**base)
 
@@ -126,6 +126,7 @@ def _lidar(**kw):
     (dict(budget={"inertial": "gravity", "trn": "trn_instrument"}),
      "budget group 'gravity' of 'inertial' is not one of instruments, map_and_trn"),
     (dict(config=dict), "config must be the dataclass of its scenario section"),
+    (dict(rows_args=None), "rows_args must be a function of a rows context"),
     (dict(config=_NoMount), r"its section \(_NoMount\) lacks mount_rotvec"),
     (dict(noise="noise_m_per_s"), r"lacks noise_m_per_s"),
 ])

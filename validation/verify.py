@@ -40,6 +40,7 @@ import pandas as pd
 from flight_sw.navigation import dense_F, nav_derivative, nav_jacobian
 from flight_sw.schedule import SENSORS, build_schedule
 from lincov.model import truth_full_on
+from lunarnav import sensors
 from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
 from lunarnav.frames import site_dcm
 from lunarnav.model_arrays import initial_truth_covariance, scenario_arrays
@@ -55,25 +56,9 @@ __all__ = ["TOLERANCE", "SENSOR_ROWS", "verify", "Verification"]
 TOLERANCE = 1e-5
 
 
-def _mounts(arrays):
-    return arrays.truth.mounts
-
-
-#: sensor -> (truth rows, navigation rows, extra arguments of a point, output is a quaternion)
-SENSOR_ROWS = {
-    "star_camera": (ms.starcam_truth_rows, ms.starcam_nav_rows,
-                    lambda p: (p.arrays.truth.q_l_sc,), True),
-    "altimeter": (ms.altimeter_truth_rows, ms.altimeter_nav_rows,
-                  lambda p: (0.0, RHO_MOON), False),
-    "velocimeter": (ms.velocimeter_truth_rows, ms.velocimeter_nav_rows,
-                    lambda p: (_mounts(p.arrays)["velocimeter"], OMEGA_MOON), False),
-    "trn_position": (ms.trn_position_truth_rows, ms.trn_position_nav_rows,
-                     lambda p: (p.landmark("trn_position", ms.LANDMARK_BELOW), p.T_s_i,
-                                _mounts(p.arrays)["trn_position"]), False),
-    "trn_angles": (ms.trn_angles_truth_rows, ms.trn_angles_nav_rows,
-                   lambda p: (p.landmark("trn_angles", ms.LANDMARK_BORESIGHT), p.T_s_i,
-                              _mounts(p.arrays)["trn_angles"]), False),
-}
+#: sensor -> (truth rows, navigation rows, extra arguments of a point, output is a quaternion),
+#: from the declarations (:mod:`lunarnav.sensors`)
+SENSOR_ROWS = {d.name: (*d.rows_functions(), d.rows_args, d.quat_out) for d in sensors.SENSORS}
 
 
 @dataclass
@@ -85,9 +70,19 @@ class _Point:
     x: np.ndarray
     arrays: object
 
+    rho = RHO_MOON
+    omega = OMEGA_MOON
+
     @property
     def T_s_i(self):
         return site_dcm(self.t, self.arrays.site_lat, self.arrays.site_lon, OMEGA_MOON).T.copy()
+
+    @property
+    def q_l_sc(self):
+        return self.arrays.truth.q_l_sc
+
+    def mount(self, sensor):
+        return self.arrays.truth.mounts[sensor]
 
     def landmark(self, sensor, kind):
         F = TRUTH_FULL

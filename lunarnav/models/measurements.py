@@ -40,12 +40,8 @@ from numba import njit
 
 from lunarnav.linalg import mm as _mm, mv as _mv
 from lunarnav.rotations import cross, dq_small, quat_mul, quat_to_dcm, skew
+from lunarnav.sensors.base import LANDMARK_BELOW, LANDMARK_BORESIGHT  # trn_landmark's kinds
 from lunarnav.states import NAV, NAV_FULL, PARAM_BLOCKS, TRUTH, TRUTH_FULL, param_offset
-
-#: ``kind`` of :func:`trn_landmark`: the surface point straight below the lander.
-LANDMARK_BELOW = 0
-#: ``kind`` of :func:`trn_landmark`: where the TRN boresight meets the surface.
-LANDMARK_BORESIGHT = 1
 
 
 # ---------------------------------------------------------------- small helpers

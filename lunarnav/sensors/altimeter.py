@@ -64,5 +64,5 @@ SENSOR = Sensor(
     source="altimeter", noise_source="altimeter_noise", schedule="altitude_band",
     mounted=False, noise=None, resets=("terrain",),
     budget={"inertial": "instruments", "trn": "inertial_instruments"},
-    rows_model="lunarnav.models.measurements:altimeter",
+    rows_model="lunarnav.models.measurements:altimeter", rows_args=lambda c: (0.0, c.rho),
     description="altimeter: altitude above the terrain")

@@ -11,6 +11,11 @@ the parameter sigmas and time constants, noises and mounts of
 import importlib
 from dataclasses import dataclass, field, fields, is_dataclass
 
+#: ``kind`` of a TRN landmark (:func:`lunarnav.models.measurements.trn_landmark`): the
+#: surface point straight below the lander, or where the sensor's boresight meets the surface.
+LANDMARK_BELOW = 0
+LANDMARK_BORESIGHT = 1
+
 #: How a sensor's measurement events are scheduled (:func:`flight_sw.schedule.build_schedule`).
 SCHEDULES = {
     "periodic": "every 1/rate_hz from the start of the deorbit burn",
@@ -63,6 +68,17 @@ class Sensor:
     rows_model : ``"module:stem"``: ``stem_truth_rows`` and ``stem_nav_rows`` of that
         module give the predicted measurement and its partials (truth and navigation
         layouts, :mod:`lunarnav.models.measurements`)
+    rows_args : ``rows_args(ctx) -> tuple``, the arguments after the full state of its
+        rows functions, from a context ``ctx`` of one side (truth or filter) at one state:
+        ``ctx.mount(name)`` (3, 3) a sensor's mounting DCM ``T_l^sensor``, ``ctx.q_l_sc`` (4,)
+        the star camera's as a quaternion, ``ctx.T_s_i`` (3, 3) the site frame's DCM,
+        ``ctx.landmark(name, kind)`` (3,) a TRN landmark relative to the site (``kind``
+        :data:`LANDMARK_BELOW` or :data:`LANDMARK_BORESIGHT`; NaN or an error where the
+        boresight misses the surface, as the context decides), ``ctx.rho`` and ``ctx.omega``
+        the Moon's radius (m) and spin (rad/s). LinCov's measurement rows and
+        ``lunarnav verify`` both build their arguments with it
+    quat_out : its measurement function returns a quaternion (its rows are those of the
+        output's small rotation)
     config : the frozen dataclass of its ``[sensors.<name>]`` section, its fields declared with
         :func:`lunarnav.config_fields.field_` (``enabled``, ``rate``, ``mount_rotvec`` when
         mounted, ``min_altitude`` and ``max_altitude`` for an altitude band, and the fields
@@ -84,7 +100,9 @@ class Sensor:
     noise: str | None
     budget: dict
     rows_model: str
+    rows_args: object = field(compare=False)
     config: type
+    quat_out: bool = False
     resets: tuple = ()
     description: str = field(default="", compare=False)
 
@@ -109,6 +127,8 @@ class Sensor:
             if group not in BUDGET_GROUPS[breakdown]:
                 raise ValueError(f"{where}: budget group {group!r} of {breakdown!r} is not one "
                                  f"of {', '.join(BUDGET_GROUPS[breakdown])}")
+        if not callable(self.rows_args):
+            raise ValueError(f"{where}: rows_args must be a function of a rows context")
         if not (isinstance(self.config, type) and is_dataclass(self.config)):
             raise ValueError(f"{where}: config must be the dataclass of its scenario section")
         have = {f.name for f in fields(self.config)} | {

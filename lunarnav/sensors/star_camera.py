@@ -26,5 +26,6 @@ SENSOR = Sensor(
     blocks=(ErrorBlock("starcam_eps", 3, "misalignment", "misalignment_tau"),),
     source="starcam", noise_source="starcam_noise", schedule="periodic", mounted=True,
     noise="noise", budget={"inertial": "instruments", "trn": "inertial_instruments"},
-    rows_model="lunarnav.models.measurements:starcam",
+    rows_model="lunarnav.models.measurements:starcam", rows_args=lambda c: (c.q_l_sc,),
+    quat_out=True,
     description="star camera: attitude of the camera frame")

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 from lunarnav.config_fields import (CHOICE, MOUNT_DOC, REF, T7, field_, flag_field, tau_field,
                                     vec_field)
-from lunarnav.sensors.base import ErrorBlock, Sensor
+from lunarnav.sensors.base import LANDMARK_BORESIGHT, ErrorBlock, Sensor
 
 
 @dataclass(frozen=True)
@@ -32,4 +32,6 @@ SENSOR = Sensor(
     source="trn_angles", noise_source="trn_angles_noise", schedule="trn", mounted=True,
     noise="sigma", budget={"inertial": "map_and_trn", "trn": "trn_instrument"},
     rows_model="lunarnav.models.measurements:trn_angles",
+    rows_args=lambda c: (c.landmark("trn_angles", LANDMARK_BORESIGHT), c.T_s_i,
+                         c.mount("trn_angles")),
     description="angles TRN: focal-plane coordinates of a landmark")

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from lunarnav.config_fields import (ARCSEC, CHOICE, MOUNT_DOC, PCT, REF, T7, field_, flag_field,
                                     tau_field, vec_field)
-from lunarnav.sensors.base import ErrorBlock, Sensor
+from lunarnav.sensors.base import LANDMARK_BELOW, ErrorBlock, Sensor
 
 
 @dataclass(frozen=True)
@@ -46,4 +46,6 @@ SENSOR = Sensor(
     source="trn_position", noise_source="trn_position_noise", schedule="trn", mounted=True,
     noise="noise_sigma", budget={"inertial": "map_and_trn", "trn": "trn_instrument"},
     rows_model="lunarnav.models.measurements:trn_position",
+    rows_args=lambda c: (c.landmark("trn_position", LANDMARK_BELOW), c.T_s_i,
+                         c.mount("trn_position")),
     description="position TRN: landmark position relative to the lander")

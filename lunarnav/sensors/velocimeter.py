@@ -34,4 +34,5 @@ SENSOR = Sensor(
     source="velocimeter", noise_source="velocimeter_noise", schedule="altitude_band",
     mounted=True, noise="noise", budget={"inertial": "instruments", "trn": "inertial_instruments"},
     rows_model="lunarnav.models.measurements:velocimeter",
+    rows_args=lambda c: (c.mount("velocimeter"), c.omega),
     description="velocimeter: surface-relative velocity")
