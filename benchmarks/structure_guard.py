@@ -72,7 +72,7 @@ def _validation():
     with tempfile.TemporaryDirectory(prefix="guard-") as d:
         with LocalProcessExecutor() as ex:
             validate(load_scenario("high"), d, 300, 11, executor=ex, progress=False)
-        frame = pd.read_csv(os.path.join(d, "comparisons.csv"))
+        frame = pd.read_csv(os.path.join(d, "comparisons.csv"), low_memory=False)
     num = frame.select_dtypes(include=[np.number])
     return {"validation_comparisons": num.to_numpy(dtype=float)}
 
