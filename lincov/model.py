@@ -391,8 +391,10 @@ class LinearModel:
             f_truth, f_nav = decl.rows_functions()
             t_s_i = site_dcm(t, sc.trajectory.site_latitude, sc.trajectory.site_longitude,
                              OMEGA_MOON).T.copy()
-            _, ht = f_truth(xt, *decl.rows_args(_RowsContext(self.arrays, "truth", t, st, t_s_i)))
-            _, hn = f_nav(xn, *decl.rows_args(_RowsContext(self.arrays, "filter", t, st, t_s_i)))
+            ctx = [meas.RowsContext(self.arrays.side(w), self.arrays.truth, t, st.r_i, st.r_site_i,
+                                    st.q_i_l, t_s_i) for w in ("truth", "filter")]
+            _, ht = f_truth(xt, *decl.rows_args(ctx[0]))
+            _, hn = f_nav(xn, *decl.rows_args(ctx[1]))
         else:
             raise ValueError(f"unknown sensor code {sensor}")
         if sensor == ALTIMETER:
@@ -669,35 +671,6 @@ def _assemble_steps(q, r, v, w, a_i, t_nom, xn, thrusting, accel_on, inv_tau_h, 
         fh_dp[k] = fhk
         sh[k] = shk
     return f, fp, b, d_d, fh_dp, sh
-
-
-class _RowsContext:
-    """What a sensor's rows need at a nominal state, on one side (``which``: truth or filter):
-    the context of :attr:`lunarnav.sensors.Sensor.rows_args`. A TRN landmark is placed with
-    the truth's mount on both sides (where the sensor really looks) and must exist."""
-
-    rho = RHO_MOON
-    omega = OMEGA_MOON
-
-    def __init__(self, arrays, which, t, st, t_s_i):
-        self._arrays, self._side = arrays, arrays.side(which)
-        self._t, self._st = t, st
-        self.T_s_i = t_s_i
-
-    @property
-    def q_l_sc(self):
-        return self._side.q_l_sc
-
-    def mount(self, name):
-        return self._side.mounts[name]
-
-    def landmark(self, name, kind):
-        st = self._st
-        dr = meas.trn_landmark(st.r_i, st.r_site_i, st.q_i_l, self._arrays.truth.mounts[name],
-                               kind, RHO_MOON)
-        if not np.all(np.isfinite(dr)):
-            raise ValueError(f"{name}: the TRN boresight misses the surface at t = {self._t:.1f} s")
-        return dr
 
 
 #: Sensors whose rows :meth:`LinearModel.measurement_stack` takes from :func:`_rows_stack`

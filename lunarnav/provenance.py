@@ -186,10 +186,14 @@ def imported_modules(name, path, modules, statements=None):
     ``a.b.c``. Only names in ``modules`` (the project's) are kept. ``statements`` (default:
     :func:`import_statements` of the file) are the parsed statements to read. A package
     whose ``__init__`` holds :data:`DISCOVERY_MARK` imports each module of its folder."""
-    if statements is None:
+    is_init = os.path.basename(path) == "__init__.py"
+    text = None
+    if statements is None or is_init:
         with open(path, encoding="utf-8") as fh:
-            statements = import_statements(fh.read())
-    package = name if os.path.basename(path) == "__init__.py" else name.rpartition(".")[0]
+            text = fh.read()
+    if statements is None:
+        statements = import_statements(text)
+    package = name if is_init else name.rpartition(".")[0]
     found = set()
     for node in statements:
         if isinstance(node, ast.Import):
@@ -204,10 +208,8 @@ def imported_modules(name, path, modules, statements=None):
                 target = node.module
             found.update(_with_parents(target))
             found.update(f"{target}.{alias.name}" for alias in node.names)
-    if os.path.basename(path) == "__init__.py":
-        with open(path, encoding="utf-8") as fh:
-            if DISCOVERY_MARK in fh.read():
-                found.update(m for m in modules if m.rpartition(".")[0] == name)
+    if is_init and DISCOVERY_MARK in text:
+        found.update(m for m in modules if m.rpartition(".")[0] == name)
     found.discard(name)
     return {m for m in found if m in modules}
 

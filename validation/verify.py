@@ -41,7 +41,7 @@ from flight_sw.navigation import dense_F, nav_derivative, nav_jacobian
 from flight_sw.schedule import SENSORS, build_schedule
 from lincov.model import truth_full_on
 from lunarnav import sensors
-from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON, RHO_MOON
+from lunarnav.constants import GM_MOON, J2_MOON, OMEGA_MOON, R_J2_MOON
 from lunarnav.frames import site_dcm
 from lunarnav.model_arrays import initial_truth_covariance, scenario_arrays
 from lunarnav.models import measurements as ms
@@ -58,7 +58,8 @@ TOLERANCE = 1e-5
 
 #: sensor -> (truth rows, navigation rows, extra arguments of a point, output is a quaternion),
 #: from the declarations (:mod:`lunarnav.sensors`)
-SENSOR_ROWS = {d.name: (*d.rows_functions(), d.rows_args, d.quat_out) for d in sensors.SENSORS}
+SENSOR_ROWS = {d.name: (*d.rows_functions(), lambda p, d=d: d.rows_args(p.rows_context()),
+                        d.quat_out) for d in sensors.SENSORS}
 
 
 @dataclass
@@ -70,25 +71,15 @@ class _Point:
     x: np.ndarray
     arrays: object
 
-    rho = RHO_MOON
-    omega = OMEGA_MOON
-
     @property
     def T_s_i(self):
         return site_dcm(self.t, self.arrays.site_lat, self.arrays.site_lon, OMEGA_MOON).T.copy()
 
-    @property
-    def q_l_sc(self):
-        return self.arrays.truth.q_l_sc
-
-    def mount(self, sensor):
-        return self.arrays.truth.mounts[sensor]
-
-    def landmark(self, sensor, kind):
-        F = TRUTH_FULL
-        return ms.trn_landmark(self.x[F["r"]].copy(), self.x[F["r_o"]].copy(),
-                               self.x[F["q"]].copy(), self.arrays.truth.mounts[sensor], kind,
-                               RHO_MOON)
+    def rows_context(self):
+        """The rows' context at this point (truth mounts; a missed landmark is NaN)."""
+        F, tr = TRUTH_FULL, self.arrays.truth
+        return ms.RowsContext(tr, tr, self.t, self.x[F["r"]].copy(), self.x[F["r_o"]].copy(),
+                              self.x[F["q"]].copy(), self.T_s_i, strict=False)
 
 
 def _step(layout, j):

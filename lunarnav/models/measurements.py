@@ -38,6 +38,7 @@ import math
 import numpy as np
 from numba import njit
 
+from lunarnav.constants import OMEGA_MOON, RHO_MOON
 from lunarnav.linalg import mm as _mm, mv as _mv
 from lunarnav.rotations import cross, dq_small, quat_mul, quat_to_dcm, skew
 from lunarnav.sensors.base import LANDMARK_BELOW, LANDMARK_BORESIGHT  # trn_landmark's kinds
@@ -358,6 +359,42 @@ def trn_landmark(r_i, r_o_i, q_i_l, T_l_trn, kind, rho):
     for k in range(3):
         out[k] = r_i[k] + t * u[k] - r_o_i[k]
     return out
+
+
+class RowsContext:
+    """What a sensor's rows need at one state, on one side: the context that
+    :attr:`lunarnav.sensors.Sensor.rows_args` reads (LinCov's measurement rows and
+    ``lunarnav verify`` build it).
+
+    ``side`` and ``truth`` are the :class:`lunarnav.model_arrays.ModelArrays` whose mounts
+    the rows use and the truth's: a TRN landmark is placed with the truth's mount, where
+    the sensor really looks. ``t`` (s), the lander's ``r_i``, the site's ``r_o_i`` (m) and
+    the attitude ``q_i_l``, and the site frame's ``T_s_i``. With ``strict`` a landmark the
+    boresight misses raises; otherwise it is NaN.
+    """
+
+    rho = RHO_MOON
+    omega = OMEGA_MOON
+
+    def __init__(self, side, truth, t, r_i, r_o_i, q_i_l, T_s_i, strict=True):
+        self._side, self._truth = side, truth
+        self._t, self._r_i, self._r_o_i, self._q_i_l = t, r_i, r_o_i, q_i_l
+        self.T_s_i = T_s_i
+        self._strict = strict
+
+    @property
+    def q_l_sc(self):
+        return self._side.q_l_sc
+
+    def mount(self, name):
+        return self._side.mounts[name]
+
+    def landmark(self, name, kind):
+        dr = trn_landmark(self._r_i, self._r_o_i, self._q_i_l, self._truth.mounts[name], kind,
+                          RHO_MOON)
+        if self._strict and not np.all(np.isfinite(dr)):
+            raise ValueError(f"{name}: the TRN boresight misses the surface at t = {self._t:.1f} s")
+        return dr
 
 
 # ---------------------------------------------------------------- layout offsets
